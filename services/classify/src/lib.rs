@@ -1,0 +1,1 @@
+//! depthflow classify stage library.

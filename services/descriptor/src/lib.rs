@@ -1,0 +1,1 @@
+//! depthflow descriptor stage library.

@@ -1,0 +1,1 @@
+//! depthflow preprocess stage library.

@@ -1,0 +1,1 @@
+//! depthflow reduce stage library.

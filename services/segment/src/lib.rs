@@ -1,0 +1,1 @@
+//! depthflow segment stage library.

@@ -1,0 +1,1 @@
+//! depthflow stage runtime.
