@@ -1,1 +1,340 @@
-//! depthflow classify stage library.
+//! depthflow classify stage library (paper section 3.5).
+//!
+//! * [`Ksp`]: the kernel sliding perceptron (see [`ksp`] for exactly what is implemented).
+//! * Baselines on the same features (the paper's third experiment): [`Svm`] (RBF, smartcore),
+//!   [`Rf`] (random forest, smartcore), [`Mlp`] (small hand-written MLP).
+//! * [`Classifier`]: one enum over all four with a common train/predict API.
+//! * [`Model`]: the versioned model file bundling descriptor, Isomap and classifier.
+//! * [`eval`]: confusion matrix, accuracy, k-fold and leave-group-out splits.
+//!
+//! **Scores and rejection.** Every classifier produces one score per class where larger is
+//! better: KSP dual scores normalised by `Σ|alpha|` (RBF: in `[-1, 1]`, the winner's is
+//! `>= 0`), SVM pairwise-vote fractions, RF tree-vote fractions, MLP softmax probabilities.
+//! The prediction is the highest score (lowest index on ties); `margin` is its distance to the
+//! runner-up. A sample is "unknown" (class `-1`) when its best score is below
+//! `reject_threshold` (default 0: never rejects, since all winning scores are `>= 0`).
+
+pub mod eval;
+pub mod kernel;
+pub mod ksp;
+pub mod mlp;
+pub mod model;
+pub mod rf;
+pub mod standardize;
+pub mod svm;
+
+use serde::{Deserialize, Serialize};
+
+pub use eval::{accuracy, confusion_matrix, kfold, leave_group_out};
+pub use kernel::Kernel;
+pub use ksp::{Ksp, KspConfig, KspStats};
+pub use mlp::{Mlp, MlpConfig};
+pub use model::{FORMAT_VERSION, MAGIC, MAX_MODEL_BYTES, Model, ModelError, TrainingInfo};
+pub use rf::{Rf, RfConfig};
+pub use standardize::Standardizer;
+pub use svm::{Svm, SvmConfig};
+
+/// Errors of training and prediction.
+#[derive(Debug, thiserror::Error)]
+pub enum ClassifyError {
+    /// Bad training or prediction input.
+    #[error("invalid input: {0}")]
+    InvalidInput(String),
+    /// Bad configuration value.
+    #[error("invalid configuration: {0}")]
+    InvalidConfig(String),
+    /// A (loaded) model is internally inconsistent.
+    #[error("invalid classifier model: {0}")]
+    InvalidModel(String),
+    /// smartcore failed or returned something unexpected.
+    #[error("classifier backend: {0}")]
+    Backend(String),
+}
+
+/// Which classifier.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum ClassifierKind {
+    /// Kernel sliding perceptron (the paper's classifier).
+    Ksp,
+    /// One-vs-one RBF SVM baseline.
+    Svm,
+    /// Random-forest baseline.
+    Rf,
+    /// MLP baseline.
+    Mlp,
+}
+
+impl ClassifierKind {
+    /// All kinds, in a fixed order.
+    pub const ALL: [ClassifierKind; 4] = [Self::Ksp, Self::Svm, Self::Rf, Self::Mlp];
+
+    /// Lower-case name (as in configuration files).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Ksp => "ksp",
+            Self::Svm => "svm",
+            Self::Rf => "rf",
+            Self::Mlp => "mlp",
+        }
+    }
+}
+
+impl std::str::FromStr for ClassifierKind {
+    type Err = ClassifyError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name().eq_ignore_ascii_case(s))
+            .ok_or_else(|| {
+                ClassifyError::InvalidConfig(format!(
+                    "unknown classifier {s:?} (expected ksp, svm, rf or mlp)"
+                ))
+            })
+    }
+}
+
+/// Configuration of all classifiers; `kind` selects which one is trained.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default)]
+pub struct ClassifierConfig {
+    /// Which classifier to train.
+    pub kind: ClassifierKind,
+    /// KSP parameters.
+    pub ksp: KspConfig,
+    /// SVM parameters.
+    pub svm: SvmConfig,
+    /// Random-forest parameters.
+    pub rf: RfConfig,
+    /// MLP parameters.
+    pub mlp: MlpConfig,
+    /// Best score below this gives class -1 ("unknown").
+    pub reject_threshold: f32,
+}
+
+impl Default for ClassifierConfig {
+    fn default() -> Self {
+        Self {
+            kind: ClassifierKind::Ksp,
+            ksp: KspConfig::default(),
+            svm: SvmConfig::default(),
+            rf: RfConfig::default(),
+            mlp: MlpConfig::default(),
+            reject_threshold: 0.0,
+        }
+    }
+}
+
+/// Result for one sample.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Prediction {
+    /// Predicted class, or -1 when rejected as unknown.
+    pub class: i32,
+    /// Highest-scoring class (also when rejected).
+    pub best: u32,
+    /// Score of `best`.
+    pub score: f32,
+    /// `score` minus the runner-up's score (0 with one class).
+    pub margin: f32,
+    /// All class scores.
+    pub scores: Vec<f32>,
+}
+
+impl Prediction {
+    /// Builds a prediction from class scores (lowest index wins ties).
+    pub fn from_scores(scores: Vec<f32>, reject_threshold: f32) -> Self {
+        let mut best = 0usize;
+        for (i, &s) in scores.iter().enumerate() {
+            if s > scores[best] {
+                best = i;
+            }
+        }
+        let score = scores.get(best).copied().unwrap_or(0.0);
+        let runner = scores
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| i != best)
+            .map(|(_, &s)| s)
+            .fold(f32::NEG_INFINITY, f32::max);
+        let margin = if runner.is_finite() {
+            score - runner
+        } else {
+            0.0
+        };
+        let class = if scores.is_empty() || score < reject_threshold {
+            -1
+        } else {
+            best as i32
+        };
+        Self {
+            class,
+            best: best as u32,
+            score,
+            margin,
+            scores,
+        }
+    }
+}
+
+/// A trained classifier of any kind.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub enum Classifier {
+    /// Kernel sliding perceptron.
+    Ksp(Ksp),
+    /// One-vs-one SVM.
+    Svm(Svm),
+    /// Random forest.
+    Rf(Rf),
+    /// MLP.
+    Mlp(Mlp),
+}
+
+/// Wrapper adding the reject threshold to a kind-specific model.
+macro_rules! each {
+    ($self:expr, $m:ident => $e:expr) => {
+        match $self {
+            Classifier::Ksp($m) => $e,
+            Classifier::Svm($m) => $e,
+            Classifier::Rf($m) => $e,
+            Classifier::Mlp($m) => $e,
+        }
+    };
+}
+
+impl Classifier {
+    /// Trains `cfg.kind` on row-major `x` (`y.len() × dim`), labels `y[i] < n_classes`.
+    /// `progress(done, total)` is called as training proceeds (units depend on the kind:
+    /// epochs, class pairs, or 0/1 for the forest).
+    pub fn train(
+        x: &[f32],
+        dim: usize,
+        y: &[usize],
+        n_classes: usize,
+        cfg: &ClassifierConfig,
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<Self, ClassifyError> {
+        let bad = |m: String| Err(ClassifyError::InvalidInput(m));
+        if dim == 0 || y.is_empty() {
+            return bad(format!("empty training set ({} samples, dim {dim})", y.len()));
+        }
+        if x.len() != y.len() * dim {
+            return bad(format!(
+                "{} feature values for {} samples of dim {dim}",
+                x.len(),
+                y.len()
+            ));
+        }
+        if let Some((i, &c)) = y.iter().enumerate().find(|&(_, &c)| c >= n_classes) {
+            return bad(format!("label {c} of sample {i} >= n_classes {n_classes}"));
+        }
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return bad(format!("non-finite feature in sample {}", i / dim));
+        }
+        let mut present = vec![false; n_classes];
+        y.iter().for_each(|&c| present[c] = true);
+        if present.iter().filter(|&&p| p).count() < 2 {
+            return bad("need samples of at least two classes".into());
+        }
+        if !cfg.reject_threshold.is_finite() {
+            return Err(ClassifyError::InvalidConfig(
+                "reject_threshold must be finite".into(),
+            ));
+        }
+        let mut c = match cfg.kind {
+            ClassifierKind::Ksp => {
+                Classifier::Ksp(Ksp::train(x, dim, y, n_classes, &cfg.ksp, progress)?)
+            }
+            ClassifierKind::Svm => {
+                Classifier::Svm(Svm::train(x, dim, y, n_classes, &cfg.svm, progress)?)
+            }
+            ClassifierKind::Rf => Classifier::Rf(Rf::train(x, dim, y, n_classes, &cfg.rf, progress)?),
+            ClassifierKind::Mlp => {
+                Classifier::Mlp(Mlp::train(x, dim, y, n_classes, &cfg.mlp, progress)?)
+            }
+        };
+        c.set_reject_threshold(cfg.reject_threshold);
+        Ok(c)
+    }
+
+    /// Which kind this is.
+    pub fn kind(&self) -> ClassifierKind {
+        match self {
+            Classifier::Ksp(_) => ClassifierKind::Ksp,
+            Classifier::Svm(_) => ClassifierKind::Svm,
+            Classifier::Rf(_) => ClassifierKind::Rf,
+            Classifier::Mlp(_) => ClassifierKind::Mlp,
+        }
+    }
+
+    /// Input dimension.
+    pub fn dim(&self) -> usize {
+        each!(self, m => m.dim)
+    }
+
+    /// Number of classes.
+    pub fn n_classes(&self) -> usize {
+        each!(self, m => m.n_classes)
+    }
+
+    /// Current reject threshold.
+    pub fn reject_threshold(&self) -> f32 {
+        each!(self, m => m.reject_threshold)
+    }
+
+    /// Changes the reject threshold (e.g. after tuning it on validation data).
+    pub fn set_reject_threshold(&mut self, t: f32) {
+        each!(self, m => m.reject_threshold = t)
+    }
+
+    /// Class scores for one sample of length `dim` (no rejection).
+    pub fn scores(&self, x: &[f32]) -> Result<Vec<f32>, ClassifyError> {
+        if x.len() != self.dim() {
+            return Err(ClassifyError::InvalidInput(format!(
+                "sample has {} features, classifier expects {}",
+                x.len(),
+                self.dim()
+            )));
+        }
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err(ClassifyError::InvalidInput("non-finite feature".into()));
+        }
+        Ok(each!(self, m => m.scores(x)))
+    }
+
+    /// Predicts one sample of length `dim`.
+    pub fn predict(&self, x: &[f32]) -> Result<Prediction, ClassifyError> {
+        Ok(Prediction::from_scores(
+            self.scores(x)?,
+            self.reject_threshold(),
+        ))
+    }
+
+    /// Predicts every row of row-major `x`.
+    pub fn predict_batch(&self, x: &[f32]) -> Result<Vec<Prediction>, ClassifyError> {
+        let d = self.dim();
+        if d == 0 || x.len() % d != 0 {
+            return Err(ClassifyError::InvalidInput(format!(
+                "{} values are not a whole number of rows of {d}",
+                x.len()
+            )));
+        }
+        x.chunks_exact(d).map(|r| self.predict(r)).collect()
+    }
+
+    /// Internal consistency (run on every loaded model).
+    pub fn validate(&self) -> Result<(), ClassifyError> {
+        if self.dim() == 0 || self.n_classes() == 0 {
+            return Err(ClassifyError::InvalidModel(format!(
+                "classifier has dim {} and {} classes",
+                self.dim(),
+                self.n_classes()
+            )));
+        }
+        if !self.reject_threshold().is_finite() {
+            return Err(ClassifyError::InvalidModel(
+                "non-finite reject threshold".into(),
+            ));
+        }
+        each!(self, m => m.validate())
+    }
+}

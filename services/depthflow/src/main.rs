@@ -1,1 +1,333 @@
-fn main() {}
+//! `depthflow`: the command a user runs. `up` starts the graph as processes; `demo` runs all
+//! six stages on synthetic scenes with the default model; the offline commands (`process`,
+//! `features`, `train`, `eval`) call the same library functions as the stage processes.
+
+mod commands;
+mod echo;
+mod launch;
+mod learn;
+mod observe;
+mod outputs;
+mod pipeline;
+mod summary;
+mod top;
+mod transport;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use depthflow_contract::{Qos, StageId};
+use depthflow_runtime::manifest::Manifest;
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(name = "depthflow", version, about = "Depth frames to named objects, as a graph of processes over iceoryx2")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct GraphArgs {
+    /// Source spec FORMAT:PATH[?k=v&...] (tum:, washington-object:, washington-scenes:,
+    /// nyu-raw:, images:, synthetic:, mcap:).
+    #[arg(long)]
+    source: Option<String>,
+    /// Run the graph only up to this stage.
+    #[arg(long)]
+    until: Option<String>,
+    /// Stop after this many frames have left the last stage.
+    #[arg(long)]
+    frames: Option<u64>,
+    /// QoS of every edge (overrides the manifest).
+    #[arg(long)]
+    qos: Option<Qos>,
+    /// Write the last stage's outputs here (same files as `depthflow process --out`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Write the run summary as JSON.
+    #[arg(long)]
+    summary_json: Option<PathBuf>,
+    /// Start the source again at its end.
+    #[arg(long = "loop")]
+    looping: bool,
+    /// `max` or frames per second.
+    #[arg(long)]
+    rate: Option<String>,
+    /// Pace by the recording's time stamps.
+    #[arg(long)]
+    realtime: bool,
+    /// Metres per count for `images:` sources.
+    #[arg(long)]
+    depth_scale: Option<f64>,
+    /// Service name prefix (default: the manifest's).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Serve Prometheus metrics on this address (e.g. 127.0.0.1:9464).
+    #[arg(long)]
+    metrics: Option<std::net::SocketAddr>,
+    /// Trained model for descriptor, reduce and classify.
+    #[arg(long)]
+    model: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Start every stage of a manifest as its own process and supervise them.
+    Up {
+        /// Pipeline manifest (default deploy/pipelines/default.toml).
+        manifest: Option<PathBuf>,
+        #[command(flatten)]
+        graph: GraphArgs,
+    },
+    /// Print what flows on a service (like `ros2 topic echo`).
+    Echo {
+        /// Edge name (raw_depth, clean_depth, segments, descriptors, embeddings, detections,
+        /// ground_truth) or stats.
+        service: String,
+        #[arg(long, env = "DEPTHFLOW_PREFIX", default_value = "depthflow")]
+        prefix: String,
+        /// QoS the edge was started with.
+        #[arg(long, default_value_t = Qos::Lossless)]
+        qos: Qos,
+        /// Exit after this many samples.
+        #[arg(long)]
+        count: Option<u64>,
+    },
+    /// All six stages as processes on synthetic scenes with the default model.
+    Demo {
+        /// Stop after N frames (default: run until Ctrl-C).
+        #[arg(long)]
+        frames: Option<u64>,
+        #[arg(long)]
+        summary_json: Option<PathBuf>,
+        /// Serve Prometheus metrics on this address.
+        #[arg(long)]
+        metrics: Option<std::net::SocketAddr>,
+        /// Use this model instead of the default one.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Frames per second (default 15; `max` for as fast as the graph goes).
+        #[arg(long, default_value = "15")]
+        rate: String,
+        #[arg(long)]
+        prefix: Option<String>,
+    },
+    /// Run the graph in this process (same library code as the stages) and write the last
+    /// stage's outputs per frame.
+    Process {
+        #[arg(long)]
+        source: String,
+        #[arg(long, default_value = "classify")]
+        until: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long)]
+        frames: Option<u64>,
+        /// Manifest whose stage configurations to use (default: the default manifest).
+        #[arg(long)]
+        manifest: Option<PathBuf>,
+    },
+    /// One CSV row of descriptors per object segment of a dataset.
+    Features {
+        #[arg(long, required = true)]
+        dataset: Vec<String>,
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_enum, default_value_t = learn::MaskMode::Dataset)]
+        mask: learn::MaskMode,
+        #[arg(long, value_delimiter = ',')]
+        classes: Option<Vec<String>>,
+    },
+    /// Train a model (descriptor codebooks, Isomap, classifier) from datasets.
+    Train {
+        #[arg(long, required = true)]
+        dataset: Vec<String>,
+        #[arg(long, value_delimiter = ',')]
+        classes: Option<Vec<String>>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "ksp")]
+        classifier: String,
+        /// Training configuration (TOML: descriptor, isomap, classifier tables).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, value_enum, default_value_t = learn::MaskMode::Dataset)]
+        mask: learn::MaskMode,
+    },
+    /// Evaluate a model, or cross-validate, and write a report.
+    Eval {
+        #[arg(long, required = true)]
+        dataset: Vec<String>,
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long)]
+        folds: Option<usize>,
+        #[arg(long)]
+        leave_instance_out: bool,
+        #[arg(long)]
+        leave_video_out: bool,
+        #[arg(long, default_value = "ksp")]
+        classifier: String,
+        #[arg(long, value_delimiter = ',')]
+        classes: Option<Vec<String>>,
+        /// e.g. `--sweep kernels=1,2,3 --sweep iterations=10,15,20,25`
+        #[arg(long)]
+        sweep: Vec<String>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        report: PathBuf,
+    },
+    /// Datasets made by the project.
+    Dataset {
+        #[command(subcommand)]
+        cmd: DatasetCmd,
+    },
+    /// Live terminal view of every stage's stats.
+    Top {
+        #[arg(long, env = "DEPTHFLOW_PREFIX", default_value = "depthflow")]
+        prefix: String,
+    },
+    /// Every stage's stats (JSON for scripts).
+    Stats {
+        #[arg(long, env = "DEPTHFLOW_PREFIX", default_value = "depthflow")]
+        prefix: String,
+        #[arg(long)]
+        json: bool,
+        #[arg(long)]
+        once: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum DatasetCmd {
+    /// Render synthetic scenes into the Washington layouts.
+    Synth {
+        #[arg(long)]
+        seed: u64,
+        #[arg(long)]
+        frames: usize,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_parser = ["washington-object", "washington-scenes"])]
+        layout: String,
+    },
+}
+
+fn parse_stage(s: &str) -> anyhow::Result<StageId> {
+    StageId::from_name(s).ok_or_else(|| {
+        anyhow::anyhow!(
+            "unknown stage `{s}` (ingest, preprocess, segment, descriptor, reduce, classify)"
+        )
+    })
+}
+
+fn up_options(g: &GraphArgs) -> anyhow::Result<launch::UpOptions> {
+    Ok(launch::UpOptions {
+        source: g.source.clone(),
+        until: g.until.as_deref().map(parse_stage).transpose()?,
+        frames: g.frames,
+        qos: g.qos,
+        out: g.out.clone(),
+        summary_json: g.summary_json.clone(),
+        looping: g.looping,
+        rate: g.rate.clone(),
+        realtime: g.realtime,
+        depth_scale: g.depth_scale,
+        prefix: g.prefix.clone(),
+        metrics: g.metrics,
+        model: g.model.clone(),
+        ..Default::default()
+    })
+}
+
+fn main() -> anyhow::Result<()> {
+    depthflow_runtime::init_tracing();
+    let cli = Cli::parse();
+    match cli.command {
+        Cmd::Up { manifest, graph } => {
+            let m = match manifest {
+                Some(p) => Manifest::load(&p)?,
+                None => launch::default_manifest()?,
+            };
+            let summary = launch::up(m, &up_options(&graph)?).context("depthflow up")?;
+            summary.print();
+        }
+        Cmd::Echo {
+            service,
+            prefix,
+            qos,
+            count,
+        } => echo::run(&service, &prefix, qos, count)?,
+        Cmd::Demo {
+            frames,
+            summary_json,
+            metrics,
+            model,
+            rate,
+            prefix,
+        } => commands::demo(frames, summary_json, metrics, model, rate, prefix)?,
+        Cmd::Process {
+            source,
+            until,
+            out,
+            model,
+            frames,
+            manifest,
+        } => commands::process(&source, parse_stage(&until)?, &out, model, frames, manifest)?,
+        Cmd::Features {
+            dataset,
+            model,
+            out,
+            mask,
+            classes,
+        } => commands::features(&dataset, model, &out, mask, classes)?,
+        Cmd::Train {
+            dataset,
+            classes,
+            out,
+            classifier,
+            config,
+            mask,
+        } => commands::train(&dataset, classes, &out, &classifier, config, mask)?,
+        Cmd::Eval {
+            dataset,
+            model,
+            folds,
+            leave_instance_out,
+            leave_video_out,
+            classifier,
+            classes,
+            sweep,
+            config,
+            report,
+        } => commands::eval(commands::EvalArgs {
+            datasets: dataset,
+            model,
+            folds,
+            leave_instance_out,
+            leave_video_out,
+            classifier,
+            classes,
+            sweep,
+            config,
+            report,
+        })?,
+        Cmd::Dataset {
+            cmd:
+                DatasetCmd::Synth {
+                    seed,
+                    frames,
+                    out,
+                    layout,
+                },
+        } => commands::dataset_synth(seed, frames, &out, &layout)?,
+        Cmd::Top { prefix } => top::top(&prefix)?,
+        Cmd::Stats { prefix, json, once } => top::stats(&prefix, json, once)?,
+    }
+    Ok(())
+}

@@ -6,10 +6,36 @@
 //! read yields `Some(Err(..))` naming the file and the reason; the caller counts it and goes on.
 //! Every command that reads data (`up`, `process`, `features`, `train`, `eval`, `bench`) goes
 //! through [`open`], so they all read a dataset the same way.
+//!
+//! | format | path | options | unit | intrinsics |
+//! |---|---|---|---|---|
+//! | `tum` | sequence dir with `depth.txt`, plain dir of 16-bit PNGs, or one PNG | - | 0.0002 | `TUM_DEFAULT` |
+//! | `washington-object` | dataset root (cropped and/or full-frame layout) | `classes` | 0.001 | `WASHINGTON` |
+//! | `washington-scenes` | dir with `<scene>.mat` + `<scene>_<n>_depth.png` (v1) or `NNNNN-depth.png` (v2) | - | 0.001 / 0.0001 | `WASHINGTON` |
+//! | `nyu-raw` | a raw `.pgm` or a dir of them | - | 0.001 | `NYU` |
+//! | `images` | a 16-bit PNG / P5 PGM or a dir of them | `scale fx fy cx cy` | `scale` (0.001) | given, else Kinect 525/319.5/239.5 |
+//! | `synthetic` | seed | `frames classes objects=MIN-MAX width height noise=0/1` | renderer's | renderer's |
+//!
+//! All file sources are finite, rewindable and ordered naturally (`2` before `10`); unknown
+//! `?options` are rejected. `SourceOptions::depth_scale` overrides the unit of the file formats
+//! (not of `nyu-raw`, which converts to mm, nor of `synthetic`).
 
 use depthflow_contract::{FrameHeader, PixelBox};
 use std::path::PathBuf;
 use thiserror::Error;
+
+pub mod depth_io;
+pub mod images;
+pub mod mat;
+pub mod nyu;
+pub mod synthetic;
+pub mod tum;
+mod util;
+pub mod washington_object;
+pub mod washington_scenes;
+
+pub use depth_io::{load_depth_png, load_mask_png, load_pgm, probe_png, write_depth_png};
+pub use util::{natural_cmp, safe_stem};
 
 /// One depth frame as a source produced it.
 #[derive(Debug, Clone)]
@@ -141,7 +167,11 @@ impl SourceSpec {
             return Err(bad("empty path"));
         }
         let mut options = Vec::new();
-        for kv in query.into_iter().flat_map(|q| q.split('&')).filter(|s| !s.is_empty()) {
+        for kv in query
+            .into_iter()
+            .flat_map(|q| q.split('&'))
+            .filter(|s| !s.is_empty())
+        {
             let (k, v) = kv
                 .split_once('=')
                 .ok_or_else(|| bad(&format!("option `{kv}` is not key=value")))?;
@@ -162,14 +192,79 @@ impl SourceSpec {
     }
 }
 
-/// Opens a source from its spec.
+impl std::fmt::Display for SourceSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}", self.format, self.path)?;
+        for (i, (k, v)) in self.options.iter().enumerate() {
+            write!(f, "{}{k}={v}", if i == 0 { '?' } else { '&' })?;
+        }
+        Ok(())
+    }
+}
+
+/// The formats [`open`] knows, for help texts.
+pub const FORMATS: [&str; 6] = [
+    "tum",
+    "washington-object",
+    "washington-scenes",
+    "nyu-raw",
+    "images",
+    "synthetic",
+];
+
+/// FNV-1a of the spec text: a stable [`FrameHeader::source_id`] (same spec, same id, on every
+/// machine and run).
+pub fn source_id(spec: &str) -> u64 {
+    spec.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// Sets `source_id` on every frame of the inner source.
+struct Tagged {
+    inner: Box<dyn Source>,
+    id: u64,
+}
+
+impl Source for Tagged {
+    fn next_frame(&mut self) -> Option<Result<Frame, SourceError>> {
+        let mut r = self.inner.next_frame()?;
+        if let Ok(f) = &mut r {
+            f.header.source_id = self.id;
+        }
+        Some(r)
+    }
+    fn len_hint(&self) -> Option<usize> {
+        self.inner.len_hint()
+    }
+    fn rewind(&mut self) -> bool {
+        self.inner.rewind()
+    }
+}
+
+/// Opens a source from its spec. Frames come with width, height, intrinsics, depth unit,
+/// stem, `capture_wall_ns` (the recording's stamp, else 0) and `source_id` ([`source_id`] of
+/// the spec) set; `sequence` is left 0 for the publisher.
 pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceError> {
     let parsed = SourceSpec::parse(spec)?;
-    let _ = opts;
-    Err(SourceError::Spec {
-        spec: spec.to_string(),
-        reason: format!("unknown format `{}`", parsed.format),
-    })
+    let inner = match parsed.format.as_str() {
+        "tum" => tum::open(&parsed, opts)?,
+        "washington-object" => washington_object::open(&parsed, opts)?,
+        "washington-scenes" => washington_scenes::open(&parsed, opts)?,
+        "nyu-raw" => nyu::open(&parsed, opts)?,
+        "images" => images::open(&parsed, opts)?,
+        "synthetic" => synthetic::open(&parsed, opts)?,
+        other => {
+            return Err(SourceError::Spec {
+                spec: spec.to_string(),
+                reason: format!("unknown format `{other}` (known: {})", FORMATS.join(", ")),
+            });
+        }
+    };
+    Ok(Box::new(Tagged {
+        inner,
+        id: source_id(spec),
+    }))
 }
 
 #[cfg(test)]
@@ -186,5 +281,9 @@ mod tests {
         assert!(SourceSpec::parse("nocolon").is_err());
         assert!(SourceSpec::parse("tum:").is_err());
         assert!(SourceSpec::parse("tum:x?bad").is_err());
+        assert_eq!(s.to_string(), "synthetic:7?frames=10&classes=apple,ball");
+        assert!(open("bogus:x", &SourceOptions::default()).is_err());
+        assert_eq!(source_id("a"), source_id("a"));
+        assert_ne!(source_id("tum:a"), source_id("tum:b"));
     }
 }

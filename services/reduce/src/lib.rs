@@ -1,1 +1,577 @@
-//! depthflow reduce stage library.
+//! depthflow reduce stage library: landmark Isomap (paper section 3.4).
+//!
+//! The paper reduces the depth kernel descriptors with Isomap. Plain Isomap needs all-pairs
+//! geodesics and an n x n eigendecomposition and cannot embed a new segment, so this crate
+//! implements its landmark form (de Silva & Tenenbaum 2003, "Global versus local methods in
+//! nonlinear dimensionality reduction" / "Sparse multidimensional scaling using landmark
+//! points"):
+//!
+//! 1. symmetrised kNN graph over the training vectors (brute force via gemm; disconnected
+//!    components are joined by their closest pairs, with a warning),
+//! 2. Dijkstra (petgraph) from the `m` landmarks only (random or MaxMin selection),
+//! 3. classical MDS of the m x m squared landmark geodesics (faer eigendecomposition),
+//! 4. every point, training or new, is placed by distance-based triangulation
+//!    `y = ½ L# (δ_mean − δ_x)`, with `L#` the pseudo-inverse transpose of the landmark
+//!    embedding and `δ_x` the squared geodesic distances from x to the landmarks.
+//!
+//! # Out-of-sample geodesics
+//! A new x is linked to its k nearest *training* points t, and its geodesic distance to
+//! landmark j is `min_t ‖x − t‖ + D(t, j)`. The model therefore keeps the training vectors
+//! and their n x m landmark geodesics (for n = 4000, dim = 1000, m = 256: ~16 MB + 4 MB).
+//! Approximating through the landmarks' neighbourhoods only would be smaller but breaks the
+//! property that a training point is embedded where `fit` put it.
+//!
+//! The neighbour search is the hot path (brute force is n·dim ≈ 4 M flops ≈ 1 ms per
+//! vector). It is done in a PCA subspace of `search_dims` dimensions (fitted in `fit` on a
+//! row sample): the `search_candidates` nearest there are re-ranked with exact full-dim
+//! distances and the best k kept. This is approximate: a true neighbour can be missed when
+//! it is far in the subspace's complement; the candidate pool (default 64 for k = 10) keeps
+//! the recall high on manifold data (see the tests). `search_dims = 0` (or dim ≤
+//! search_dims) searches exactly.
+
+mod geodesic;
+mod knn;
+mod linalg;
+pub mod synthetic;
+
+use faer::{Accum, Mat, MatRef, Par};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use knn::{Centred, TopK, dot, sq_dist};
+
+/// Largest neighbour count (bounds the stack buffers of [`LandmarkIsomap::transform_into`]).
+pub const MAX_K: usize = 256;
+/// Largest candidate pool of the approximate out-of-sample search.
+pub const MAX_CANDIDATES: usize = 1024;
+/// Largest PCA search subspace.
+pub const MAX_SEARCH_DIMS: usize = 128;
+/// Largest output dimension.
+pub const MAX_COMPONENTS: usize = 256;
+
+/// Errors of fitting, embedding and model validation.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReduceError {
+    #[error("empty data: no training vectors")]
+    EmptyData,
+    #[error("vector dimension must be at least 1")]
+    ZeroDim,
+    #[error("data length {len} is not a multiple of dim {dim}")]
+    RaggedData { len: usize, dim: usize },
+    #[error("input vector has length {got}, model expects {expected}")]
+    DimMismatch { expected: usize, got: usize },
+    #[error("output buffer has length {got}, model gives {expected} components")]
+    OutputLength { expected: usize, got: usize },
+    #[error("non-finite value at row {row}, column {col}")]
+    NonFinite { row: usize, col: usize },
+    #[error("k = {k} neighbours needs more than k training vectors, got {n}")]
+    KTooLarge { k: usize, n: usize },
+    #[error("invalid config: {0}")]
+    Config(String),
+    #[error(
+        "{landmarks} distinct landmarks cannot give {components} components (need components + 1)"
+    )]
+    TooFewLandmarks { landmarks: usize, components: usize },
+    #[error(
+        "landmark MDS has only {positive} positive eigenvalues, {components} components requested \
+         (the data has lower dimension than asked)"
+    )]
+    Degenerate { positive: usize, components: usize },
+    #[error("numerical failure: {0}")]
+    Numerical(String),
+    #[error("invalid model: {0}")]
+    InvalidModel(String),
+}
+
+/// How landmarks are chosen.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum LandmarkSelection {
+    /// m distinct points drawn with the seed; Dijkstra runs in parallel.
+    Random,
+    /// Greedy farthest-point (geodesic) selection from a seeded start; better spread for a
+    /// given m, sequential Dijkstra.
+    #[default]
+    MaxMin,
+}
+
+/// Landmark Isomap settings.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(default)]
+pub struct IsomapConfig {
+    /// Neighbours per point in the kNN graph (also used for out-of-sample points).
+    pub k: usize,
+    /// Output dimension.
+    pub components: usize,
+    /// Number of landmarks m (clamped to the number of training points; m = n is classical
+    /// Isomap).
+    pub landmarks: usize,
+    /// Seed of landmark selection and the PCA row sample.
+    pub seed: u64,
+    pub landmark_selection: LandmarkSelection,
+    /// PCA dimensions of the out-of-sample neighbour search; 0 = exact full-dim search.
+    pub search_dims: usize,
+    /// Candidates kept from the PCA search before exact re-ranking (at least k).
+    pub search_candidates: usize,
+}
+
+impl Default for IsomapConfig {
+    fn default() -> Self {
+        Self {
+            k: 10,
+            components: 32,
+            landmarks: 256,
+            seed: 0,
+            landmark_selection: LandmarkSelection::MaxMin,
+            search_dims: 32,
+            search_candidates: 64,
+        }
+    }
+}
+
+/// A fitted landmark Isomap model (serialisable; call [`LandmarkIsomap::validate`] after
+/// loading one).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LandmarkIsomap {
+    config: IsomapConfig,
+    dim: usize,
+    components: usize,
+    n_train: usize,
+    /// Training-row index of each landmark (m).
+    landmark_indices: Vec<u32>,
+    /// Top eigenvalues of the landmark MDS (components).
+    eigenvalues: Vec<f64>,
+    /// `L#` transposed: m x components, row j = `v_·[j] / sqrt(λ_·)`.
+    pinv_t: Vec<f64>,
+    /// Mean over landmarks of the squared landmark-to-landmark geodesics (m).
+    delta_mean: Vec<f64>,
+    /// Training vectors, n x dim.
+    train: Vec<f32>,
+    /// Geodesic distances of the training points to the landmarks, n x m.
+    train_geo: Vec<f32>,
+    /// Mean of the training vectors (dim).
+    mean: Vec<f32>,
+    /// PCA search basis, p x dim (p = 0: exact search).
+    basis: Vec<f32>,
+    /// `basis · mean` (p), so a query is projected without a centred copy.
+    basis_mean: Vec<f32>,
+    /// Training vectors in the search subspace, n x p.
+    train_proj: Vec<f32>,
+    /// Effective search subspace dimension p and candidate pool.
+    search_dims: usize,
+    candidates: usize,
+    /// Edges added to join a disconnected kNN graph.
+    bridges: usize,
+}
+
+fn check_finite(data: &[f32], dim: usize) -> Result<(), ReduceError> {
+    match data.iter().position(|v| !v.is_finite()) {
+        Some(p) => Err(ReduceError::NonFinite {
+            row: p / dim,
+            col: p % dim,
+        }),
+        None => Ok(()),
+    }
+}
+
+impl LandmarkIsomap {
+    /// Fits the model on `data` (n x dim, row-major) and returns it with the n x components
+    /// embedding of the training vectors (row-major).
+    pub fn fit(
+        data: &[f32],
+        dim: usize,
+        cfg: &IsomapConfig,
+    ) -> Result<(Self, Vec<f32>), ReduceError> {
+        if dim == 0 {
+            return Err(ReduceError::ZeroDim);
+        }
+        if data.is_empty() {
+            return Err(ReduceError::EmptyData);
+        }
+        if data.len() % dim != 0 {
+            return Err(ReduceError::RaggedData {
+                len: data.len(),
+                dim,
+            });
+        }
+        let n = data.len() / dim;
+        if n > u32::MAX as usize {
+            return Err(ReduceError::Config(format!("{n} training vectors exceed u32")));
+        }
+        if cfg.k == 0 || cfg.k > MAX_K {
+            return Err(ReduceError::Config(format!(
+                "k = {} must be in 1..={MAX_K}",
+                cfg.k
+            )));
+        }
+        if cfg.k >= n {
+            return Err(ReduceError::KTooLarge { k: cfg.k, n });
+        }
+        if cfg.components == 0 || cfg.components > MAX_COMPONENTS {
+            return Err(ReduceError::Config(format!(
+                "components = {} must be in 1..={MAX_COMPONENTS}",
+                cfg.components
+            )));
+        }
+        if cfg.search_dims > MAX_SEARCH_DIMS {
+            return Err(ReduceError::Config(format!(
+                "search_dims = {} exceeds {MAX_SEARCH_DIMS}",
+                cfg.search_dims
+            )));
+        }
+        let m = cfg.landmarks.min(n);
+        if m < cfg.components + 1 {
+            return Err(ReduceError::TooFewLandmarks {
+                landmarks: m,
+                components: cfg.components,
+            });
+        }
+        check_finite(data, dim)?;
+
+        let mut mean64 = vec![0f64; dim];
+        for row in data.chunks_exact(dim) {
+            for (a, &x) in mean64.iter_mut().zip(row) {
+                *a += f64::from(x);
+            }
+        }
+        let mean: Vec<f32> = mean64.iter().map(|s| (s / n as f64) as f32).collect();
+        let centred = Centred::new(data, dim, &mean);
+
+        let ng = geodesic::build_graph(&centred, cfg.k);
+        let (landmark_indices, rows) =
+            geodesic::landmarks(&ng.graph, m, cfg.landmark_selection, cfg.seed)?;
+        let m = landmark_indices.len();
+        if m < cfg.components + 1 {
+            return Err(ReduceError::TooFewLandmarks {
+                landmarks: m,
+                components: cfg.components,
+            });
+        }
+
+        // Squared landmark geodesics, symmetrised (Dijkstra sums edges in path order, so
+        // D(a, b) and D(b, a) may differ in the last bits).
+        let delta = Mat::<f64>::from_fn(m, m, |a, b| {
+            let dab = rows[a][landmark_indices[b] as usize];
+            let dba = rows[b][landmark_indices[a] as usize];
+            let d = 0.5 * (dab + dba);
+            d * d
+        });
+        let delta_mean: Vec<f64> = (0..m)
+            .map(|b| (0..m).map(|a| delta[(a, b)]).sum::<f64>() / m as f64)
+            .collect();
+        let grand = delta_mean.iter().sum::<f64>() / m as f64;
+        // B = -½ J Δ J (double centring); Δ is symmetric so row and column means agree.
+        let bmat = Mat::<f64>::from_fn(m, m, |a, b| {
+            -0.5 * (delta[(a, b)] - delta_mean[a] - delta_mean[b] + grand)
+        });
+        let (vals, vecs) = linalg::sym_eig_desc(&bmat)?;
+        let c = cfg.components;
+        let top = vals.first().copied().unwrap_or(0.0);
+        let positive = vals
+            .iter()
+            .take(c)
+            .take_while(|&&v| v > 0.0 && v > 1e-9 * top)
+            .count();
+        if positive < c {
+            return Err(ReduceError::Degenerate {
+                positive,
+                components: c,
+            });
+        }
+        let eigenvalues: Vec<f64> = vals[..c].to_vec();
+        let mut pinv_t = vec![0f64; m * c];
+        for j in 0..m {
+            for i in 0..c {
+                pinv_t[j * c + i] = vecs[(j, i)] / eigenvalues[i].sqrt();
+            }
+        }
+
+        let mut train_geo = vec![0f32; n * m];
+        for (j, row) in rows.iter().enumerate() {
+            for (i, &d) in row.iter().enumerate() {
+                train_geo[i * m + j] = d as f32;
+            }
+        }
+
+        // Out-of-sample search subspace.
+        let want_p = if cfg.search_dims == 0 || dim <= cfg.search_dims {
+            0
+        } else {
+            cfg.search_dims
+        };
+        let basis = if want_p > 0 {
+            linalg::pca_basis(&centred, want_p, cfg.seed)?
+        } else {
+            Vec::new()
+        };
+        let p = basis.len() / dim;
+        let basis_mean: Vec<f32> = basis.chunks_exact(dim).map(|b| dot(b, &mean)).collect();
+        let mut train_proj = vec![0f32; n * p];
+        if p > 0 {
+            let mut proj = Mat::<f32>::zeros(n, p);
+            faer::linalg::matmul::matmul(
+                proj.as_mut(),
+                Accum::Replace,
+                MatRef::from_row_major_slice(&centred.data, n, dim),
+                MatRef::from_row_major_slice(&basis, p, dim).transpose(),
+                1.0f32,
+                Par::Seq,
+            );
+            for i in 0..n {
+                for q in 0..p {
+                    train_proj[i * p + q] = proj[(i, q)];
+                }
+            }
+        }
+        let candidates = if p > 0 {
+            cfg.search_candidates.max(cfg.k).min(n).min(MAX_CANDIDATES)
+        } else {
+            0
+        };
+        drop(centred);
+
+        let model = Self {
+            config: cfg.clone(),
+            dim,
+            components: c,
+            n_train: n,
+            landmark_indices,
+            eigenvalues,
+            pinv_t,
+            delta_mean,
+            train: data.to_vec(),
+            train_geo,
+            mean,
+            basis,
+            basis_mean,
+            train_proj,
+            search_dims: p,
+            candidates,
+            bridges: ng.bridges,
+        };
+        let mut emb = vec![0f32; n * c];
+        emb.par_chunks_mut(c).enumerate().for_each(|(i, out)| {
+            let g = &model.train_geo[i * m..(i + 1) * m];
+            model.triangulate(|j| g[j], out);
+        });
+        Ok((model, emb))
+    }
+
+    /// `out = ½ L# (δ_mean − δ)` with `δ_j = geo(j)²`.
+    #[inline]
+    fn triangulate(&self, geo: impl Fn(usize) -> f32, out: &mut [f32]) {
+        let c = self.components;
+        let mut acc = [0f64; MAX_COMPONENTS];
+        let acc = &mut acc[..c];
+        for (j, (w, dm)) in self.pinv_t.chunks_exact(c).zip(&self.delta_mean).enumerate() {
+            let g = f64::from(geo(j));
+            let diff = dm - g * g;
+            for (a, wi) in acc.iter_mut().zip(w) {
+                *a += wi * diff;
+            }
+        }
+        for (o, a) in out.iter_mut().zip(acc.iter()) {
+            *o = (0.5 * a) as f32;
+        }
+    }
+
+    /// Embeds one vector (length dim) into `components` dimensions.
+    pub fn transform(&self, x: &[f32]) -> Result<Vec<f32>, ReduceError> {
+        let mut out = vec![0f32; self.components];
+        self.transform_into(x, &mut out)?;
+        Ok(out)
+    }
+
+    /// Embeds many vectors (n x dim, row-major) in parallel; returns n x components.
+    pub fn transform_batch(&self, data: &[f32]) -> Result<Vec<f32>, ReduceError> {
+        if data.len() % self.dim != 0 {
+            return Err(ReduceError::RaggedData {
+                len: data.len(),
+                dim: self.dim,
+            });
+        }
+        let mut out = vec![0f32; data.len() / self.dim * self.components];
+        out.par_chunks_mut(self.components)
+            .zip(data.par_chunks(self.dim))
+            .try_for_each(|(o, x)| self.transform_into(x, o))?;
+        Ok(out)
+    }
+
+    /// Embeds one vector into `out` (length components) without heap allocation: the
+    /// search buffers live on the stack (bounded by [`MAX_K`], [`MAX_CANDIDATES`],
+    /// [`MAX_SEARCH_DIMS`], [`MAX_COMPONENTS`]).
+    pub fn transform_into(&self, x: &[f32], out: &mut [f32]) -> Result<(), ReduceError> {
+        if x.len() != self.dim {
+            return Err(ReduceError::DimMismatch {
+                expected: self.dim,
+                got: x.len(),
+            });
+        }
+        if out.len() != self.components {
+            return Err(ReduceError::OutputLength {
+                expected: self.components,
+                got: out.len(),
+            });
+        }
+        check_finite(x, self.dim)?;
+        let (dim, k, m) = (self.dim, self.config.k, self.landmark_indices.len());
+        let mut nb_buf = [(0f32, 0u32); MAX_K];
+        let mut nb = TopK::new(&mut nb_buf[..k]);
+        let p = self.search_dims;
+        if p > 0 {
+            let mut z = [0f32; MAX_SEARCH_DIMS];
+            let z = &mut z[..p];
+            for ((zq, b), bm) in z.iter_mut().zip(self.basis.chunks_exact(dim)).zip(&self.basis_mean)
+            {
+                *zq = dot(b, x) - bm;
+            }
+            let mut cand_buf = [(0f32, 0u32); MAX_CANDIDATES];
+            let mut cand = TopK::new(&mut cand_buf[..self.candidates]);
+            for (i, t) in self.train_proj.chunks_exact(p).enumerate() {
+                let d = sq_dist(z, t);
+                if d <= cand.bound() {
+                    cand.push(d, i as u32);
+                }
+            }
+            for &(_, i) in cand.as_slice() {
+                let i = i as usize;
+                nb.push(sq_dist(x, &self.train[i * dim..(i + 1) * dim]), i as u32);
+            }
+        } else {
+            for (i, t) in self.train.chunks_exact(dim).enumerate() {
+                let d = sq_dist(x, t);
+                if d <= nb.bound() {
+                    nb.push(d, i as u32);
+                }
+            }
+        }
+        let mut links = [(0f32, 0usize); MAX_K];
+        let links = &mut links[..nb.as_slice().len()];
+        for (l, &(d2, i)) in links.iter_mut().zip(nb.as_slice()) {
+            *l = (d2.sqrt(), i as usize * m);
+        }
+        let geo = &self.train_geo;
+        self.triangulate(
+            |j| {
+                links
+                    .iter()
+                    .map(|&(d, off)| d + geo[off + j])
+                    .fold(f32::INFINITY, f32::min)
+            },
+            out,
+        );
+        Ok(())
+    }
+
+    /// Input vector dimension.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Output dimension.
+    pub fn components(&self) -> usize {
+        self.components
+    }
+
+    /// The configuration the model was fitted with.
+    pub fn config(&self) -> &IsomapConfig {
+        &self.config
+    }
+
+    /// Number of training vectors.
+    pub fn n_train(&self) -> usize {
+        self.n_train
+    }
+
+    /// Training-row indices of the landmarks.
+    pub fn landmark_indices(&self) -> &[u32] {
+        &self.landmark_indices
+    }
+
+    /// Largest eigenvalues of the landmark MDS, one per component.
+    pub fn eigenvalues(&self) -> &[f64] {
+        &self.eigenvalues
+    }
+
+    /// Edges added to join a disconnected neighbourhood graph (0 if it was connected).
+    pub fn bridges(&self) -> usize {
+        self.bridges
+    }
+
+    /// Effective PCA search dimension (0 = exact search).
+    pub fn search_dims(&self) -> usize {
+        self.search_dims
+    }
+
+    /// Checks that all arrays have consistent sizes and finite values (for loaded models).
+    pub fn validate(&self) -> Result<(), ReduceError> {
+        let bad = |s: String| Err(ReduceError::InvalidModel(s));
+        let (n, dim, c, p) = (self.n_train, self.dim, self.components, self.search_dims);
+        let m = self.landmark_indices.len();
+        if dim == 0 {
+            return bad("dim is 0".into());
+        }
+        if c == 0 || c > MAX_COMPONENTS {
+            return bad(format!("components {c} not in 1..={MAX_COMPONENTS}"));
+        }
+        let k = self.config.k;
+        if k == 0 || k > MAX_K || k > n {
+            return bad(format!("k {k} invalid for {n} training vectors"));
+        }
+        if m < c + 1 || m > n {
+            return bad(format!("{m} landmarks invalid for {c} components, {n} vectors"));
+        }
+        if p > MAX_SEARCH_DIMS || (p > 0 && (self.candidates < k || self.candidates > n))
+            || self.candidates > MAX_CANDIDATES
+        {
+            return bad(format!(
+                "search dims {p} / candidates {} invalid",
+                self.candidates
+            ));
+        }
+        let sizes: [(&str, usize, usize); 8] = [
+            ("eigenvalues", self.eigenvalues.len(), c),
+            ("pinv_t", self.pinv_t.len(), m * c),
+            ("delta_mean", self.delta_mean.len(), m),
+            ("train", self.train.len(), n * dim),
+            ("train_geo", self.train_geo.len(), n * m),
+            ("mean", self.mean.len(), dim),
+            ("basis", self.basis.len(), p * dim),
+            ("train_proj", self.train_proj.len(), n * p),
+        ];
+        for (name, got, want) in sizes {
+            if got != want {
+                return bad(format!("{name} has {got} values, expected {want}"));
+            }
+        }
+        if self.basis_mean.len() != p {
+            return bad(format!("basis_mean has {} values, expected {p}", self.basis_mean.len()));
+        }
+        if let Some(i) = self.landmark_indices.iter().find(|&&i| i as usize >= n) {
+            return bad(format!("landmark index {i} out of range {n}"));
+        }
+        let f64s = [("eigenvalues", &self.eigenvalues), ("pinv_t", &self.pinv_t), ("delta_mean", &self.delta_mean)];
+        for (name, v) in f64s {
+            if v.iter().any(|x| !x.is_finite()) {
+                return bad(format!("{name} has non-finite values"));
+            }
+        }
+        let f32s = [
+            ("train", &self.train),
+            ("train_geo", &self.train_geo),
+            ("mean", &self.mean),
+            ("basis", &self.basis),
+            ("basis_mean", &self.basis_mean),
+            ("train_proj", &self.train_proj),
+        ];
+        for (name, v) in f32s {
+            if v.iter().any(|x| !x.is_finite()) {
+                return bad(format!("{name} has non-finite values"));
+            }
+        }
+        if self.eigenvalues.iter().any(|&v| v <= 0.0) {
+            return bad("non-positive eigenvalue".into());
+        }
+        Ok(())
+    }
+}

@@ -1,1 +1,203 @@
-//! depthflow segment stage library.
+//! depthflow segment stage library (paper section 3.2: Rafique, Jalal, Kim 2020).
+//!
+//! Planes (floor, table, walls) are peeled off a downsampled point cloud with a modified
+//! MLESAC ([`PlaneMethod::Mmlesac`], the paper's Algorithm 1; MLESAC and RANSAC are there
+//! for comparison, see `PLANES.md`), then the remaining full-resolution pixels are cut into
+//! objects by image-grid connected components with a depth-continuity test. Each object is
+//! given the plane it rests on.
+//!
+//! [`Segmenter::segment`] is the one entry point of both the live stage and the offline
+//! tool: it is deterministic (the RNG is reseeded from [`SegmentConfig::seed`] every frame,
+//! no threads).
+
+mod cloud;
+mod plane;
+mod segmenter;
+
+pub use cloud::{Cloud, CloudParams, kinect_sigma, threshold_at};
+pub use plane::{
+    FitParams, PlaneFit, fit_least_squares, fit_plane, iteration_bound, normal_angle_deg, orient,
+};
+pub use segmenter::{SegmentStats, Segmenter};
+
+use depthflow_contract::ContractError;
+
+/// Errors of the segment stage.
+#[derive(Debug, thiserror::Error)]
+pub enum SegmentError {
+    #[error("frame `{stem}` (sequence {sequence}): {source}")]
+    Frame {
+        stem: String,
+        sequence: u64,
+        source: ContractError,
+    },
+    #[error("label buffer has {found} elements, the frame has {expected} pixels")]
+    LabelLength { found: usize, expected: usize },
+    #[error("too few points to fit a plane: {0} (need 3)")]
+    TooFewPoints(usize),
+    #[error("no plane hypothesis among {points} points: {samples} samples were degenerate")]
+    Degenerate { points: usize, samples: usize },
+    #[error("invalid segment config: {0}")]
+    Config(String),
+}
+
+/// Which robust estimator fits the planes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlaneMethod {
+    /// The paper's modified MLESAC (Algorithm 1).
+    #[default]
+    Mmlesac,
+    /// Torr & Zisserman's MLESAC.
+    Mlesac,
+    /// Fischler & Bolles' RANSAC (inlier count).
+    Ransac,
+}
+
+impl std::str::FromStr for PlaneMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "mmlesac" => Ok(PlaneMethod::Mmlesac),
+            "mlesac" => Ok(PlaneMethod::Mlesac),
+            "ransac" => Ok(PlaneMethod::Ransac),
+            o => Err(format!(
+                "unknown plane method `{o}` (mmlesac|mlesac|ransac)"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for PlaneMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            PlaneMethod::Mmlesac => "mmlesac",
+            PlaneMethod::Mlesac => "mlesac",
+            PlaneMethod::Ransac => "ransac",
+        })
+    }
+}
+
+/// Downsampling kernel of the paper's eq. 3.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Kernel {
+    /// Mean of the block's valid depths.
+    #[default]
+    Box,
+    /// The block's centre pixel.
+    Nearest,
+}
+
+/// Configuration of the segment stage. Distances in metres; thresholds follow the Kinect v1
+/// noise model ([`kinect_sigma`]) so they hold at any range, not just for one dataset.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct SegmentConfig {
+    pub method: PlaneMethod,
+    /// The RNG is reseeded from this at the start of every frame.
+    pub seed: u64,
+    /// Plane inlier threshold floor (m); the threshold at range `z` is
+    /// `max(threshold_m, noise_sigmas * kinect_sigma(z))`.
+    pub threshold_m: f64,
+    /// Multiple of the depth noise sigma used as threshold (0: constant `threshold_m`).
+    pub noise_sigmas: f64,
+    /// Block size of the cloud the planes are fitted on (labels stay full resolution).
+    pub downsample: usize,
+    pub downsample_kernel: Kernel,
+    /// Most planes extracted per frame.
+    pub max_planes: usize,
+    /// A plane needs at least this fraction of the in-range cloud...
+    pub min_plane_fraction: f64,
+    /// ...and at least this many (downsampled) points...
+    pub min_plane_points: usize,
+    /// ...and at least this area (m^2), so object faces are not taken for planes.
+    pub min_plane_area_m2: f64,
+    /// Points beyond this range are background.
+    pub max_range_m: f64,
+    /// Smaller connected components are dropped.
+    pub min_cluster_pixels: usize,
+    /// Neighbouring pixels are connected if their depths differ by less than
+    /// `depth_continuity_m * max(z, 0.5)^2` (quantisation of a Kinect grows with `z^2`).
+    pub depth_continuity_m: f64,
+    /// An object rests on a plane if its lowest point is within this height above it.
+    pub support_gap_m: f64,
+    /// Turntable mode: keep only the object resting on a plane nearest the image centre.
+    pub single_object: bool,
+    pub max_iterations: usize,
+    pub confidence: f64,
+    /// Hypotheses are scored on this many random points (see [`FitParams::score_points`]).
+    pub score_points: usize,
+}
+
+impl Default for SegmentConfig {
+    fn default() -> Self {
+        SegmentConfig {
+            method: PlaneMethod::Mmlesac,
+            seed: 0x5e6_2020,
+            threshold_m: 0.005,
+            noise_sigmas: 3.0,
+            downsample: 4,
+            downsample_kernel: Kernel::Box,
+            max_planes: 6,
+            min_plane_fraction: 0.02,
+            min_plane_points: 100,
+            min_plane_area_m2: 0.05,
+            max_range_m: 4.0,
+            min_cluster_pixels: 150,
+            depth_continuity_m: 0.02,
+            support_gap_m: 0.03,
+            single_object: false,
+            max_iterations: 500,
+            confidence: 0.99,
+            score_points: 2048,
+        }
+    }
+}
+
+impl SegmentConfig {
+    /// The per-plane fit parameters this config implies.
+    pub fn fit_params(&self) -> FitParams {
+        FitParams {
+            threshold_m: self.threshold_m,
+            max_iterations: self.max_iterations,
+            confidence: self.confidence,
+            score_points: self.score_points,
+            ..FitParams::default()
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), SegmentError> {
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        let bad = |m: String| Err(SegmentError::Config(m));
+        if !pos(self.threshold_m) {
+            return bad(format!("threshold_m {} must be > 0", self.threshold_m));
+        }
+        if !(self.noise_sigmas.is_finite() && self.noise_sigmas >= 0.0) {
+            return bad(format!("noise_sigmas {} must be >= 0", self.noise_sigmas));
+        }
+        if self.downsample == 0 || self.downsample > 64 {
+            return bad(format!("downsample {} must be 1..=64", self.downsample));
+        }
+        if !pos(self.max_range_m) {
+            return bad(format!("max_range_m {} must be > 0", self.max_range_m));
+        }
+        if !(self.confidence > 0.0 && self.confidence < 1.0) {
+            return bad(format!("confidence {} must be in (0, 1)", self.confidence));
+        }
+        if self.max_iterations == 0 {
+            return bad("max_iterations must be >= 1".into());
+        }
+        for (name, v) in [
+            ("min_plane_fraction", self.min_plane_fraction),
+            ("min_plane_area_m2", self.min_plane_area_m2),
+            ("depth_continuity_m", self.depth_continuity_m),
+            ("support_gap_m", self.support_gap_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("{name} {v} must be >= 0"));
+            }
+        }
+        Ok(())
+    }
+}

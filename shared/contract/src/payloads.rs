@@ -92,6 +92,15 @@ impl Default for SegmentsHeader {
 }
 
 impl SegmentsHeader {
+    /// Stores the table (rows beyond [`MAX_SEGMENTS`] are left out; the segment stage keeps
+    /// the largest ones first).
+    pub fn set_segments(&mut self, rows: &[SegmentRecord]) {
+        let n = rows.len().min(MAX_SEGMENTS);
+        self.segments[..n].copy_from_slice(&rows[..n]);
+        self.segments[n..].fill(SegmentRecord::default());
+        self.count = n as u32;
+    }
+
     /// The valid rows (after [`EdgeHeader::validate`]; clamped regardless).
     pub fn segments(&self) -> &[SegmentRecord] {
         &self.segments[..(self.count as usize).min(MAX_SEGMENTS)]
@@ -211,6 +220,19 @@ impl Default for VectorsHeader {
 }
 
 impl VectorsHeader {
+    /// Stores the rows' segment references, the vector dimension and the family layout.
+    pub fn set_records(&mut self, records: &[SegmentRef], dim: usize, layout: &[FamilyRange]) {
+        let n = records.len().min(MAX_SEGMENTS);
+        self.records[..n].copy_from_slice(&records[..n]);
+        self.records[n..].fill(SegmentRef::default());
+        self.count = n as u32;
+        self.dim = dim as u32;
+        let f = layout.len().min(MAX_FAMILIES);
+        self.layout[..f].copy_from_slice(&layout[..f]);
+        self.layout[f..].fill(FamilyRange::default());
+        self.family_count = f as u32;
+    }
+
     pub fn records(&self) -> &[SegmentRef] {
         &self.records[..(self.count as usize).min(MAX_SEGMENTS)]
     }

@@ -1,1 +1,60 @@
-//! depthflow stage runtime.
+//! The depthflow stage runtime: what every stage process shares.
+//!
+//! A stage's `main.rs` reads like a line of the dataflow diagram:
+//!
+//! ```ignore
+//! let args = StageArgs::parse();
+//! let mut stage = Stage::new(StageId::Preprocess, &args)?;
+//! let input = stage.input::<u16, FrameHeader>(Edge::RawDepth)?;
+//! let output = stage.output::<u16, FrameHeader>(Edge::CleanDepth)?;
+//! stage.run(&[input.listener()], |stage| {
+//!     while let Some(frame) = input.receive(stage)? {
+//!         output.send_with(stage, &frame, frame.header().pixel_count(), |h, out| { .. })?;
+//!     }
+//!     Ok(())
+//! })
+//! ```
+//!
+//! What the runtime takes care of:
+//! * **Event-driven loop**: a WaitSet wakes the stage on its inputs' event services and on
+//!   the 1 Hz stats timer; nothing polls, so an idle stage uses ~0 % CPU.
+//! * **QoS per edge**: `lossless` (no safe overflow, the publisher retries until every
+//!   subscriber has room: backpressure) or `latest` (safe overflow: the newest sample replaces
+//!   the oldest; the loss shows as sequence gaps, counted as `dropped`).
+//! * **Replicas**: replica `i` of `n` takes the frames with `sequence % n == i` and skips the
+//!   rest (a skipped sample is released at once, nothing is copied), so downstream sees every
+//!   frame once.
+//! * **Hop stamps and stats**: every output carries its input's header plus this stage's
+//!   `(stage, replica, received, sent)` stamp; processing, queueing and end-to-end latency go
+//!   into HDR histograms published with the counters, CPU time and RSS once a second.
+//! * **Shutdown and recovery**: SIGINT/SIGTERM end the loop after the frame in hand (exit 0);
+//!   at start the stage removes the resources of dead nodes (a peer killed with SIGKILL) and
+//!   retries opening services while a dead peer still holds their slots.
+
+mod args;
+mod clock;
+mod edge;
+pub mod manifest;
+mod pacing;
+mod stage;
+mod stats;
+
+pub use args::StageArgs;
+pub use clock::{mono_ns, wall_ns};
+pub use edge::{EdgeSizing, Input, Output, Received, Tap, open_stats_subscriber, tool_node};
+pub use pacing::Pacer;
+pub use stage::{Stage, termination_requested};
+pub use stats::{LatencyHistogram, process_cpu_ns, process_rss_bytes};
+
+/// Starts `tracing` output on stderr, filtered by `DEPTHFLOW_LOG` (default `info`).
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("DEPTHFLOW_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+    // iceoryx2 logs through its own logger; keep it to warnings unless asked.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+}

@@ -1,0 +1,542 @@
+//! The offline commands and `demo`.
+
+use crate::launch::{self, UpOptions};
+use crate::learn::{self, MaskMode, Sample, Timings, TrainConfig};
+use crate::pipeline::{Offline, frame_header, write_outputs};
+use anyhow::{Context, anyhow, bail};
+use depthflow_classify::{ClassifierKind, DepthflowModel, TrainingInfo};
+use depthflow_contract::StageId;
+use depthflow_descriptor::{DescriptorModel, Extractor};
+use serde_json::json;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+fn classifier_kind(name: &str) -> anyhow::Result<ClassifierKind> {
+    match name {
+        "ksp" => Ok(ClassifierKind::Ksp),
+        "svm" => Ok(ClassifierKind::Svm),
+        "rf" => Ok(ClassifierKind::Rf),
+        "mlp" => Ok(ClassifierKind::Mlp),
+        o => bail!("unknown classifier `{o}` (ksp, svm, rf, mlp)"),
+    }
+}
+
+fn train_config(path: Option<&Path>, classifier: &str) -> anyhow::Result<TrainConfig> {
+    let mut cfg: TrainConfig = match path {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("read {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("parse {}", p.display()))?
+        }
+        None => TrainConfig::default(),
+    };
+    cfg.classifier.kind = classifier_kind(classifier)?;
+    Ok(cfg)
+}
+
+fn load_model(path: &Path) -> anyhow::Result<DepthflowModel> {
+    DepthflowModel::load(path).with_context(|| format!("load model {}", path.display()))
+}
+
+pub fn process(
+    source: &str,
+    until: StageId,
+    out: &Path,
+    model: Option<PathBuf>,
+    frames: Option<u64>,
+    manifest: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let manifest = match manifest {
+        Some(p) => depthflow_runtime::manifest::Manifest::load(&p)?,
+        None => launch::default_manifest()?,
+    };
+    let model = model.map(|p| load_model(&p)).transpose()?;
+    let mut offline = Offline::new(&manifest, model)?;
+    std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
+    let mut src = depthflow_ingest::open(source, &Default::default())?;
+    let (mut seq, mut failed) = (0u64, 0u64);
+    let t0 = Instant::now();
+    while let Some(frame) = src.next_frame() {
+        if frames.is_some_and(|n| seq >= n) {
+            break;
+        }
+        let frame = match frame {
+            Ok(f) => f,
+            Err(e) => {
+                eprintln!("skipped: {e}");
+                failed += 1;
+                continue;
+            }
+        };
+        let h = frame_header(&frame, seq);
+        seq += 1;
+        match offline.run(&h, &frame.depth, until) {
+            Ok(o) => write_outputs(out, &h, until, &o)?,
+            Err(e) => {
+                eprintln!("frame {}: {e:#}", h.stem());
+                failed += 1;
+            }
+        }
+    }
+    eprintln!(
+        "{seq} frames through {} in {:.2} s, {failed} skipped; outputs in {}",
+        until.name(),
+        t0.elapsed().as_secs_f64(),
+        out.display()
+    );
+    Ok(())
+}
+
+pub fn features(
+    datasets: &[String],
+    model: Option<PathBuf>,
+    out: &Path,
+    mask: MaskMode,
+    classes: Option<Vec<String>>,
+) -> anyhow::Result<()> {
+    let manifest = launch::default_manifest()?;
+    let samples = learn::collect(datasets, classes.as_deref(), mask, &manifest)?;
+    if samples.is_empty() {
+        bail!("no labelled objects found in {datasets:?}");
+    }
+    let refs: Vec<&Sample> = samples.iter().collect();
+    let dm: DescriptorModel = match model {
+        Some(p) => load_model(&p)?.descriptor,
+        None => {
+            eprintln!("learning codebooks from the dataset (no --model)");
+            learn::learn_descriptor(&TrainConfig::default(), &refs)?
+        }
+    };
+    let ex = Extractor::new(dm)?;
+    let x = learn::pool_all(&ex, &refs)?;
+    let dim = ex.model().dim();
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(out).with_context(|| format!("create {}", out.display()))?,
+    );
+    write!(f, "category,instance,video,frame,segment")?;
+    for i in 0..dim {
+        write!(f, ",f{i}")?;
+    }
+    writeln!(f)?;
+    for (s, row) in samples.iter().zip(x.chunks(dim.max(1))) {
+        write!(f, "{},{},{},{},{}", s.class, s.instance, s.video, s.frame, s.segment)?;
+        for v in row {
+            write!(f, ",{v}")?;
+        }
+        writeln!(f)?;
+    }
+    f.flush()?;
+    eprintln!("{} rows of {dim} values to {}", samples.len(), out.display());
+    Ok(())
+}
+
+fn filter_classes(samples: Vec<Sample>, classes: &Option<Vec<String>>) -> Vec<Sample> {
+    match classes {
+        Some(cs) => samples.into_iter().filter(|s| cs.contains(&s.class)).collect(),
+        None => samples,
+    }
+}
+
+/// Trains and saves a model; returns it.
+pub fn train_model(
+    datasets: &[String],
+    classes: Option<Vec<String>>,
+    cfg: &TrainConfig,
+    mask: MaskMode,
+) -> anyhow::Result<DepthflowModel> {
+    let manifest = launch::default_manifest()?;
+    let t0 = Instant::now();
+    let samples = filter_classes(learn::collect(datasets, classes.as_deref(), mask, &manifest)?, &classes);
+    let names = learn::class_names(&samples);
+    if names.len() < 2 {
+        bail!("need objects of at least two classes, found {names:?}");
+    }
+    let counts: Vec<u64> = names
+        .iter()
+        .map(|c| samples.iter().filter(|s| &s.class == c).count() as u64)
+        .collect();
+    eprintln!(
+        "{} objects of {} classes in {:.1} s: {}",
+        samples.len(),
+        names.len(),
+        t0.elapsed().as_secs_f64(),
+        names
+            .iter()
+            .zip(&counts)
+            .map(|(n, c)| format!("{n} {c}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let refs: Vec<&Sample> = samples.iter().collect();
+    let info = TrainingInfo {
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+        config: toml::to_string(cfg).unwrap_or_default(),
+        datasets: datasets.to_vec(),
+        class_counts: counts,
+        n_samples: samples.len() as u64,
+        seed: cfg.seed,
+        created_unix: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0),
+        notes: vec![],
+    };
+    let mut t = Timings::default();
+    let model = learn::fit(cfg, &refs, &names, info, &mut t)?;
+    eprintln!(
+        "codebooks {:.1} s, descriptors {:.1} s, isomap {:.1} s, classifier {:.1} s",
+        t.codebook_s, t.descriptor_s, t.isomap_s, t.classifier_s
+    );
+    Ok(model)
+}
+
+pub fn train(
+    datasets: &[String],
+    classes: Option<Vec<String>>,
+    out: &Path,
+    classifier: &str,
+    config: Option<PathBuf>,
+    mask: MaskMode,
+) -> anyhow::Result<()> {
+    let cfg = train_config(config.as_deref(), classifier)?;
+    let model = train_model(datasets, classes, &cfg, mask)?;
+    model.save(out).with_context(|| format!("save {}", out.display()))?;
+    eprintln!("model with classes {:?} saved to {}", model.class_names, out.display());
+    Ok(())
+}
+
+pub struct EvalArgs {
+    pub datasets: Vec<String>,
+    pub model: Option<PathBuf>,
+    pub folds: Option<usize>,
+    pub leave_instance_out: bool,
+    pub leave_video_out: bool,
+    pub classifier: String,
+    pub classes: Option<Vec<String>>,
+    pub sweep: Vec<String>,
+    pub config: Option<PathBuf>,
+    pub report: PathBuf,
+}
+
+fn accuracy_of(truth: &[usize], preds: &[i32]) -> f64 {
+    depthflow_classify::accuracy(truth, preds)
+}
+
+pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&a.report).with_context(|| format!("create {}", a.report.display()))?;
+    let cfg = train_config(a.config.as_deref(), &a.classifier)?;
+    let manifest = launch::default_manifest()?;
+    let mut report = serde_json::Map::new();
+    let t0 = Instant::now();
+
+    if let Some(path) = &a.model {
+        let model = load_model(path)?;
+        let scenes = a.datasets.iter().any(|d| d.starts_with("washington-scenes:"));
+        if scenes {
+            let scene = scene_eval(&model, &a.datasets, &manifest)?;
+            report.extend(scene);
+        }
+        // Classification of the labelled objects (masks or matched segments).
+        let samples = filter_classes(
+            learn::collect(&a.datasets, a.classes.as_deref(), MaskMode::Dataset, &manifest)?,
+            &a.classes,
+        );
+        let known: Vec<&Sample> = samples
+            .iter()
+            .filter(|s| model.class_names.contains(&s.class))
+            .collect();
+        if !known.is_empty() {
+            let mut t = Timings::default();
+            let preds = learn::predict(&model, &known, &mut t)?;
+            let truth: Vec<usize> = known
+                .iter()
+                .map(|s| model.class_names.iter().position(|c| *c == s.class).unwrap_or(0))
+                .collect();
+            add_classification(&mut report, &model.class_names, &truth, &preds, &t, &a.report)?;
+        } else if !scenes {
+            bail!("no objects of the model's classes {:?} in the dataset", model.class_names);
+        }
+    } else {
+        let samples = filter_classes(
+            learn::collect(&a.datasets, a.classes.as_deref(), MaskMode::Dataset, &manifest)?,
+            &a.classes,
+        );
+        let names = learn::class_names(&samples);
+        if names.len() < 2 {
+            bail!("need objects of at least two classes, found {names:?}");
+        }
+        let splits = learn::splits(&samples, a.folds, a.leave_instance_out, a.leave_video_out, cfg.seed)?;
+        report.insert(
+            "protocol".into(),
+            json!(if a.leave_instance_out {
+                "leave-instance-out".to_string()
+            } else if a.leave_video_out {
+                "leave-video-out".to_string()
+            } else {
+                format!("{}-fold", a.folds.unwrap_or(10))
+            }),
+        );
+        if a.sweep.is_empty() {
+            let (truth, preds, t) = learn::cross_validate(&cfg, &samples, &names, &splits)?;
+            add_classification(&mut report, &names, &truth, &preds, &t, &a.report)?;
+        } else {
+            let sweep = run_sweep(&cfg, &samples, &names, &splits, &a.sweep)?;
+            report.insert("sweep".into(), sweep);
+        }
+    }
+    report.insert("wall_s".into(), json!(t0.elapsed().as_secs_f64()));
+    let path = a.report.join("report.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("write {}", path.display()))?;
+    eprintln!("report: {}", path.display());
+    Ok(())
+}
+
+fn add_classification(
+    report: &mut serde_json::Map<String, serde_json::Value>,
+    names: &[String],
+    truth: &[usize],
+    preds: &[i32],
+    t: &Timings,
+    dir: &Path,
+) -> anyhow::Result<()> {
+    let confusion = learn::confusion(truth, preds, names.len());
+    let acc = accuracy_of(truth, preds);
+    println!("{}", learn::confusion_table(names, &confusion));
+    println!("mean accuracy: {:.2} % over {} objects", 100.0 * acc, truth.len());
+    report.insert("accuracy".into(), json!(acc));
+    report.insert("samples".into(), json!(truth.len()));
+    report.insert("classes".into(), json!(names));
+    report.insert("confusion".into(), json!(confusion));
+    report.insert("per_class".into(), learn::per_class(names, &confusion));
+    report.insert("timings".into(), serde_json::to_value(t)?);
+    let svg = dir.join("confusion.svg");
+    std::fs::write(&svg, learn::confusion_svg(names, &confusion))
+        .with_context(|| format!("write {}", svg.display()))?;
+    Ok(())
+}
+
+/// The paper's Tables 4-6: accuracy and time per (number of kernels, iterations).
+fn run_sweep(
+    base: &TrainConfig,
+    samples: &[Sample],
+    names: &[String],
+    splits: &[(String, Vec<usize>, Vec<usize>)],
+    sweep: &[String],
+) -> anyhow::Result<serde_json::Value> {
+    let mut kernels = vec![5usize];
+    let mut iterations = vec![base.classifier.ksp.epochs];
+    for s in sweep {
+        for part in s.split_whitespace() {
+            let (k, v) = part
+                .split_once('=')
+                .ok_or_else(|| anyhow!("--sweep `{part}`: expected name=v1,v2"))?;
+            let vals: Vec<usize> = v
+                .split(',')
+                .map(|x| x.parse().map_err(|_| anyhow!("--sweep {k}: `{x}` is not a number")))
+                .collect::<Result<_, _>>()?;
+            match k {
+                "kernels" => kernels = vals,
+                "iterations" => iterations = vals,
+                o => bail!("--sweep: unknown parameter `{o}` (kernels, iterations)"),
+            }
+        }
+    }
+    let mut cells = Vec::new();
+    println!("{:>8} {:>10} {:>10} {:>9}", "kernels", "iterations", "accuracy", "time s");
+    for &k in &kernels {
+        if !(1..=5).contains(&k) {
+            bail!("kernels must be 1..=5 (descriptor families), got {k}");
+        }
+        for &it in &iterations {
+            let mut cfg = base.clone();
+            // Families in the order the paper adds them: gradient, LBP, shape, size, KPCA.
+            let f = &mut cfg.descriptor.families;
+            f.gradient = k >= 1;
+            f.lbp = k >= 2;
+            f.shape = k >= 3;
+            f.size = k >= 4;
+            f.kpca = k >= 5;
+            cfg.classifier.ksp.epochs = it;
+            let t0 = Instant::now();
+            let (truth, preds, _) = learn::cross_validate(&cfg, samples, names, splits)?;
+            let acc = accuracy_of(&truth, &preds);
+            let secs = t0.elapsed().as_secs_f64();
+            println!("{k:>8} {it:>10} {:>9.2}% {secs:>9.1}", 100.0 * acc);
+            cells.push(json!({"kernels": k, "iterations": it, "accuracy": acc, "time_s": secs}));
+        }
+    }
+    Ok(json!(cells))
+}
+
+/// The paper's multi-object experiment: segment every frame with the graph's code, classify,
+/// match detections to the labelled boxes.
+fn scene_eval(
+    model: &DepthflowModel,
+    datasets: &[String],
+    manifest: &depthflow_runtime::manifest::Manifest,
+) -> anyhow::Result<serde_json::Map<String, serde_json::Value>> {
+    let mut offline = Offline::new(manifest, Some(model.clone()))?;
+    let (mut known, mut found, mut named) = (0u64, 0u64, 0u64);
+    let (mut unknown, mut unknown_found, mut unknown_rejected) = (0u64, 0u64, 0u64);
+    let mut frames = 0u64;
+    let t0 = Instant::now();
+    for spec in datasets.iter().filter(|d| d.starts_with("washington-scenes:")) {
+        let mut src = depthflow_ingest::open(spec, &Default::default())?;
+        let mut seq = 0;
+        while let Some(frame) = src.next_frame() {
+            let Ok(frame) = frame.map_err(|e| eprintln!("skipped: {e}")) else {
+                continue;
+            };
+            let h = frame_header(&frame, seq);
+            seq += 1;
+            let Some(truth) = &frame.truth else { continue };
+            if truth.objects.is_empty() {
+                continue;
+            }
+            let out = match offline.run(&h, &frame.depth, StageId::Classify) {
+                Ok(o) => o,
+                Err(e) => {
+                    eprintln!("frame {}: {e:#}", h.stem());
+                    continue;
+                }
+            };
+            frames += 1;
+            let dets = out.detections.map(|(_, d)| d).unwrap_or_default();
+            let mut used = vec![false; dets.len()];
+            for o in &truth.objects {
+                let is_known = model.class_names.contains(&o.class_name);
+                let best = dets
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| !used[*i])
+                    .map(|(i, d)| (d.bbox.iou(&o.bbox), i))
+                    .max_by(|a, b| a.0.total_cmp(&b.0));
+                let hit = best.filter(|(iou, _)| *iou >= 0.5).map(|(_, i)| i);
+                if let Some(i) = hit {
+                    used[i] = true;
+                }
+                if is_known {
+                    known += 1;
+                    if let Some(i) = hit {
+                        found += 1;
+                        if dets[i].class_name() == o.class_name && dets[i].class_id >= 0 {
+                            named += 1;
+                        }
+                    }
+                } else {
+                    unknown += 1;
+                    if let Some(i) = hit {
+                        unknown_found += 1;
+                        if dets[i].class_id < 0 {
+                            unknown_rejected += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let frac = |a: u64, b: u64| if b > 0 { a as f64 / b as f64 } else { 0.0 };
+    println!(
+        "scenes: {frames} frames, {known} labelled objects of known classes: found {:.3}, named {:.3}; {unknown} of unseen classes: found {unknown_found}, called unknown {unknown_rejected}",
+        frac(found, known),
+        frac(named, found)
+    );
+    let mut m = serde_json::Map::new();
+    m.insert("found".into(), json!(frac(found, known)));
+    m.insert("named".into(), json!(frac(named, found)));
+    m.insert(
+        "scene_objects".into(),
+        json!({"frames": frames, "known": known, "found": found, "named": named,
+               "unseen_class_objects": unknown, "unseen_found": unknown_found,
+               "unseen_called_unknown": unknown_rejected,
+               "seconds": t0.elapsed().as_secs_f64()}),
+    );
+    Ok(m)
+}
+
+pub fn dataset_synth(seed: u64, frames: usize, out: &Path, layout: &str) -> anyhow::Result<()> {
+    let layout = match layout {
+        "washington-object" => depthflow_synth::Layout::WashingtonObject,
+        _ => depthflow_synth::Layout::WashingtonScenes,
+    };
+    let s = depthflow_synth::write_dataset(
+        seed,
+        frames,
+        out,
+        layout,
+        &depthflow_synth::SceneConfig::default(),
+    )?;
+    eprintln!(
+        "{} frames, {} objects, {} files in {}",
+        s.frames,
+        s.objects,
+        s.files.len(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// Synthetic scenes the default model is trained on (a different stream from the demo's).
+const DEFAULT_MODEL_SOURCE: &str = "synthetic:1000?frames=400";
+
+/// The default model: cached under `$XDG_CACHE_HOME/depthflow` (or `~/.cache/depthflow`),
+/// trained once on synthetic scenes when missing.
+pub fn default_model() -> anyhow::Result<PathBuf> {
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+        .unwrap_or_else(|| PathBuf::from("target"));
+    let dir = base.join("depthflow");
+    let path = dir.join(format!(
+        "default-{}-v{}.dfm",
+        env!("CARGO_PKG_VERSION"),
+        depthflow_classify::FORMAT_VERSION
+    ));
+    if path.exists() && DepthflowModel::load(&path).is_ok() {
+        return Ok(path);
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
+    eprintln!(
+        "training the default model once on synthetic scenes ({DEFAULT_MODEL_SOURCE}); cached at {}",
+        path.display()
+    );
+    let model = train_model(
+        &[DEFAULT_MODEL_SOURCE.to_string()],
+        None,
+        &TrainConfig::default(),
+        MaskMode::Dataset,
+    )?;
+    model.save(&path)?;
+    Ok(path)
+}
+
+pub fn demo(
+    frames: Option<u64>,
+    summary_json: Option<PathBuf>,
+    metrics: Option<std::net::SocketAddr>,
+    model: Option<PathBuf>,
+    rate: String,
+    prefix: Option<String>,
+) -> anyhow::Result<()> {
+    let model = match model {
+        Some(m) => m,
+        None => default_model()?,
+    };
+    let manifest = launch::default_manifest()?;
+    let opts = UpOptions {
+        source: Some("synthetic:1?frames=1000".into()),
+        frames,
+        summary_json,
+        looping: true,
+        rate: Some(rate),
+        prefix,
+        print_detections: true,
+        model: Some(model),
+        metrics,
+        ..Default::default()
+    };
+    let summary = launch::up(manifest, &opts)?;
+    summary.print();
+    Ok(())
+}

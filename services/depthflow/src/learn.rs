@@ -1,0 +1,472 @@
+//! `features`, `train` and `eval`: samples from datasets through the same preprocess,
+//! segment and descriptor code as the live graph, then codebooks, Isomap and the classifier.
+
+use crate::pipeline::{Offline, frame_header, objects};
+use anyhow::{Context, anyhow, bail};
+use depthflow_classify::{
+    Classifier, ClassifierConfig, DepthflowModel, Model, TrainingInfo, confusion_matrix,
+};
+use depthflow_contract::{PixelBox, StageId};
+use depthflow_descriptor::{
+    DescriptorConfig, DescriptorModel, Extractor, Mask, ObjectView, PatchFeatures, learn,
+};
+use depthflow_reduce::{IsomapConfig, LandmarkIsomap};
+use depthflow_runtime::manifest::Manifest;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeSet;
+use std::time::Instant;
+
+/// Where a sample's object mask comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MaskMode {
+    /// The dataset's own masks (Washington crops, synthetic ground truth); boxes-only data
+    /// (Scenes) falls back to the segment matching each box.
+    Dataset,
+    /// The segment stage's objects (matched to the dataset's boxes or masks for the label).
+    Segment,
+}
+
+/// One object: its names and its patch-level features.
+pub struct Sample {
+    pub class: String,
+    pub instance: String,
+    pub video: String,
+    pub frame: String,
+    pub segment: u32,
+    pub pf: PatchFeatures,
+}
+
+/// Settings of a training run (stored in the model).
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    pub descriptor: DescriptorConfig,
+    pub isomap: IsomapConfig,
+    pub classifier: ClassifierConfig,
+    /// Most samples used to learn the codebooks.
+    pub codebook_samples: Option<usize>,
+    pub seed: u64,
+}
+
+pub fn progress(len: u64, what: &str) -> ProgressBar {
+    let pb = if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        ProgressBar::new(len)
+    } else {
+        ProgressBar::hidden()
+    };
+    pb.set_style(
+        ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} {elapsed}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}
+
+fn iou_mask(a: &[bool], b: &[bool]) -> f64 {
+    let (mut i, mut u) = (0u64, 0u64);
+    for (&x, &y) in a.iter().zip(b) {
+        i += (x && y) as u64;
+        u += (x || y) as u64;
+    }
+    if u == 0 { 0.0 } else { i as f64 / u as f64 }
+}
+
+/// Collects object samples from every dataset. Frames that fail are reported and skipped.
+pub fn collect(
+    specs: &[String],
+    classes: Option<&[String]>,
+    mask: MaskMode,
+    manifest: &Manifest,
+) -> anyhow::Result<Vec<Sample>> {
+    let untrained = Extractor::new(DescriptorModel::untrained(DescriptorConfig::default()))?;
+    let mut offline = Offline::new(manifest, None)?;
+    let mut samples = Vec::new();
+    for spec in specs {
+        let mut source = depthflow_ingest::open(spec, &Default::default())
+            .with_context(|| format!("open {spec}"))?;
+        let pb = progress(source.len_hint().unwrap_or(0) as u64, "reading");
+        let mut seq = 0u64;
+        let mut skipped = 0usize;
+        while let Some(frame) = source.next_frame() {
+            pb.inc(1);
+            let frame = match frame {
+                Ok(f) => f,
+                Err(e) => {
+                    tracing::warn!("skipped: {e}");
+                    skipped += 1;
+                    continue;
+                }
+            };
+            let h = frame_header(&frame, seq);
+            seq += 1;
+            let Some(truth) = frame.truth.as_ref() else {
+                continue;
+            };
+            let want = |c: &str| classes.is_none_or(|cs| cs.iter().any(|x| x == c));
+            let until = if mask == MaskMode::Dataset && truth.instance.is_some() {
+                StageId::Preprocess
+            } else {
+                StageId::Segment
+            };
+            let out = match offline.run(&h, &frame.depth, until) {
+                Ok(o) => o,
+                Err(e) => {
+                    tracing::warn!("skipped: {e:#}");
+                    skipped += 1;
+                    continue;
+                }
+            };
+            // (view mask, bbox, class, segment label)
+            let mut jobs: Vec<(Vec<u8>, PixelBox, String, u32)> = Vec::new();
+            let npix = h.pixel_count();
+            match (&out.segments, &truth.instance) {
+                (None, Some(inst)) => {
+                    for o in truth.objects.iter().filter(|o| want(&o.class_name)) {
+                        let m: Vec<u8> = inst.iter().map(|&v| (v == o.instance) as u8).collect();
+                        jobs.push((m, o.bbox, o.class_name.clone(), o.instance as u32));
+                    }
+                }
+                (Some((sh, labels)), inst) => {
+                    for o in truth.objects.iter().filter(|o| want(&o.class_name)) {
+                        // The object segment that best matches the labelled object.
+                        let gt: Option<Vec<bool>> = inst
+                            .as_ref()
+                            .map(|i| i.iter().map(|&v| v == o.instance && v > 0).collect());
+                        let best = objects(sh)
+                            .map(|(i, s)| {
+                                let score = match &gt {
+                                    Some(g) => {
+                                        let m: Vec<bool> =
+                                            labels.iter().map(|&l| l as usize == i + 1).collect();
+                                        iou_mask(&m, g)
+                                    }
+                                    None => s.bbox.iou(&o.bbox),
+                                };
+                                (score, i)
+                            })
+                            .max_by(|a, b| a.0.total_cmp(&b.0));
+                        if let Some((score, i)) = best
+                            && score >= 0.5
+                        {
+                            let m: Vec<u8> =
+                                labels.iter().map(|&l| (l as usize == i + 1) as u8).collect();
+                            jobs.push((m, sh.segments()[i].bbox, o.class_name.clone(), i as u32 + 1));
+                        }
+                    }
+                }
+                (None, None) => {}
+            }
+            let clean = &out.clean;
+            let feats: Vec<_> = jobs
+                .par_iter()
+                .map(|(m, bbox, _, _)| {
+                    debug_assert_eq!(m.len(), npix);
+                    untrained.patch_features(&ObjectView {
+                        width: h.width,
+                        height: h.height,
+                        depth: clean,
+                        depth_unit_m: h.depth_unit_m,
+                        intrinsics: h.intrinsics(),
+                        mask: Mask::Bytes(m),
+                        bbox: *bbox,
+                    })
+                })
+                .collect();
+            for ((_, _, class, seg), pf) in jobs.into_iter().zip(feats) {
+                match pf {
+                    Ok(pf) => samples.push(Sample {
+                        class,
+                        instance: frame.meta.instance.clone().unwrap_or_default(),
+                        video: frame
+                            .meta
+                            .video
+                            .map(|v| v.to_string())
+                            .unwrap_or_default(),
+                        frame: frame.meta.frame.map(|v| v.to_string()).unwrap_or_else(|| h.stem()),
+                        segment: seg,
+                        pf,
+                    }),
+                    Err(e) => tracing::debug!("{}: object left out: {e}", h.stem()),
+                }
+            }
+        }
+        pb.finish_and_clear();
+        if skipped > 0 {
+            eprintln!("{spec}: {skipped} frame(s) skipped (see warnings)");
+        }
+    }
+    Ok(samples)
+}
+
+/// Codebooks from (a subset of) the samples; deterministic.
+pub fn learn_descriptor(
+    cfg: &TrainConfig,
+    samples: &[&Sample],
+) -> anyhow::Result<DescriptorModel> {
+    let limit = cfg.codebook_samples.unwrap_or(1500).max(1);
+    let step = samples.len().div_ceil(limit).max(1);
+    let pfs: Vec<PatchFeatures> = samples.iter().step_by(step).map(|s| s.pf.clone()).collect();
+    Ok(learn(cfg.descriptor.clone(), &pfs, cfg.seed)?)
+}
+
+/// Pooled descriptors of the samples, row-major.
+pub fn pool_all(ex: &Extractor, samples: &[&Sample]) -> anyhow::Result<Vec<f32>> {
+    let rows: Vec<_> = samples.par_iter().map(|s| ex.pool(&s.pf)).collect();
+    let mut x = Vec::with_capacity(rows.len() * ex.model().dim());
+    for (r, s) in rows.into_iter().zip(samples) {
+        x.extend(r.with_context(|| format!("pool {} {}", s.class, s.frame))?);
+    }
+    Ok(x)
+}
+
+/// Timings of the steps of one fit or evaluation, seconds.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Timings {
+    pub codebook_s: f64,
+    pub descriptor_s: f64,
+    pub isomap_s: f64,
+    pub classifier_s: f64,
+    pub predict_s: f64,
+}
+
+/// Fits descriptor codebooks, Isomap and the classifier on `train`.
+pub fn fit(
+    cfg: &TrainConfig,
+    train: &[&Sample],
+    class_names: &[String],
+    info: TrainingInfo,
+    t: &mut Timings,
+) -> anyhow::Result<DepthflowModel> {
+    let t0 = Instant::now();
+    let dm = learn_descriptor(cfg, train)?;
+    t.codebook_s += t0.elapsed().as_secs_f64();
+    let ex = Extractor::new(dm.clone())?;
+    let t0 = Instant::now();
+    let x = pool_all(&ex, train)?;
+    t.descriptor_s += t0.elapsed().as_secs_f64();
+    let dim = ex.model().dim();
+    let t0 = Instant::now();
+    let (isomap, emb) = LandmarkIsomap::fit(&x, dim, &cfg.isomap)?;
+    t.isomap_s += t0.elapsed().as_secs_f64();
+    let y: Vec<usize> = train
+        .iter()
+        .map(|s| class_names.iter().position(|c| *c == s.class).unwrap_or(0))
+        .collect();
+    let t0 = Instant::now();
+    let pb = progress(0, "classifier");
+    let classifier = Classifier::train(
+        &emb,
+        isomap.components(),
+        &y,
+        class_names.len(),
+        &cfg.classifier,
+        &mut |done, total| {
+            pb.set_length(total as u64);
+            pb.set_position(done as u64);
+        },
+    )?;
+    pb.finish_and_clear();
+    t.classifier_s += t0.elapsed().as_secs_f64();
+    let layout = dm.layout().iter().map(|f| (f.family, f.start, f.len)).collect();
+    Ok(Model {
+        created_by: format!("depthflow {}", env!("CARGO_PKG_VERSION")),
+        training: info,
+        class_names: class_names.to_vec(),
+        layout,
+        descriptor: dm,
+        isomap,
+        classifier,
+        classifier_config: cfg.classifier.clone(),
+    })
+}
+
+/// Predicted class index (-1 unknown) of each sample.
+pub fn predict(model: &DepthflowModel, samples: &[&Sample], t: &mut Timings) -> anyhow::Result<Vec<i32>> {
+    let ex = Extractor::new(model.descriptor.clone())?;
+    let t0 = Instant::now();
+    let x = pool_all(&ex, samples)?;
+    t.descriptor_s += t0.elapsed().as_secs_f64();
+    let dim = ex.model().dim();
+    let t0 = Instant::now();
+    let preds: Vec<_> = x
+        .par_chunks(dim.max(1))
+        .map(|row| -> anyhow::Result<i32> {
+            let e = model.isomap.transform(row)?;
+            Ok(model.classifier.predict(&e)?.class)
+        })
+        .collect();
+    t.predict_s += t0.elapsed().as_secs_f64();
+    preds.into_iter().collect()
+}
+
+pub fn class_names(samples: &[Sample]) -> Vec<String> {
+    samples
+        .iter()
+        .map(|s| s.class.clone())
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect()
+}
+
+/// The confusion matrix in the form of the paper's Table 1 (rows: true class; columns:
+/// predicted, %; last column: unknown).
+pub fn confusion_table(classes: &[String], confusion: &[Vec<u64>]) -> String {
+    let w = classes.iter().map(|c| c.len()).max().unwrap_or(5).max(7);
+    let mut s = format!("{:>w$}", "");
+    for c in classes {
+        s.push_str(&format!(" {:>w$}", c));
+    }
+    s.push_str(&format!(" {:>w$}\n", "unknown"));
+    for (i, row) in confusion.iter().enumerate() {
+        let total: u64 = row.iter().sum();
+        s.push_str(&format!("{:>w$}", classes.get(i).map(String::as_str).unwrap_or("?")));
+        for v in row {
+            let pct = if total > 0 { 100.0 * *v as f64 / total as f64 } else { 0.0 };
+            s.push_str(&format!(" {:>w$.1}", pct));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// A confusion matrix picture (SVG).
+pub fn confusion_svg(classes: &[String], confusion: &[Vec<u64>]) -> String {
+    let n = classes.len();
+    let cell = 48.0;
+    let left = 120.0;
+    let top = 120.0;
+    let size_w = left + cell * (n as f64 + 1.0) + 20.0;
+    let size_h = top + cell * n as f64 + 20.0;
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{size_w}\" height=\"{size_h}\" font-family=\"sans-serif\" font-size=\"11\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
+    );
+    let mut cols: Vec<String> = classes.to_vec();
+    cols.push("unknown".into());
+    for (j, c) in cols.iter().enumerate() {
+        let x = left + cell * j as f64 + cell / 2.0;
+        s.push_str(&format!(
+            "<text x=\"{x}\" y=\"{}\" transform=\"rotate(-45 {x} {})\">{c}</text>\n",
+            top - 6.0,
+            top - 6.0
+        ));
+    }
+    for (i, row) in confusion.iter().enumerate() {
+        let total: u64 = row.iter().sum::<u64>().max(1);
+        let y = top + cell * i as f64;
+        s.push_str(&format!(
+            "<text x=\"{}\" y=\"{}\" text-anchor=\"end\">{}</text>\n",
+            left - 6.0,
+            y + cell / 2.0 + 4.0,
+            classes.get(i).map(String::as_str).unwrap_or("?")
+        ));
+        for (j, v) in row.iter().enumerate() {
+            let f = *v as f64 / total as f64;
+            let shade = (255.0 * (1.0 - f)) as u8;
+            let x = left + cell * j as f64;
+            s.push_str(&format!(
+                "<rect x=\"{x}\" y=\"{y}\" width=\"{cell}\" height=\"{cell}\" fill=\"rgb({shade},{shade},255)\" stroke=\"#999\"/>\n<text x=\"{}\" y=\"{}\" text-anchor=\"middle\" fill=\"{}\">{:.0}</text>\n",
+                x + cell / 2.0,
+                y + cell / 2.0 + 4.0,
+                if f > 0.5 { "white" } else { "black" },
+                100.0 * f
+            ));
+        }
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+/// Accuracy per class (recall) from a confusion matrix.
+pub fn per_class(classes: &[String], confusion: &[Vec<u64>]) -> serde_json::Value {
+    let mut m = serde_json::Map::new();
+    for (i, c) in classes.iter().enumerate() {
+        let row = &confusion[i];
+        let total: u64 = row.iter().sum();
+        let acc = if total > 0 { row[i] as f64 / total as f64 } else { 0.0 };
+        m.insert(
+            c.clone(),
+            serde_json::json!({"accuracy": acc, "samples": total}),
+        );
+    }
+    serde_json::Value::Object(m)
+}
+
+/// Folds: (name, train indices, test indices).
+pub fn splits(
+    samples: &[Sample],
+    folds: Option<usize>,
+    leave_instance_out: bool,
+    leave_video_out: bool,
+    seed: u64,
+) -> anyhow::Result<Vec<(String, Vec<usize>, Vec<usize>)>> {
+    if leave_instance_out || leave_video_out {
+        let groups: Vec<String> = samples
+            .iter()
+            .map(|s| {
+                if leave_video_out {
+                    format!("{}/{}", s.instance, s.video)
+                } else {
+                    s.instance.clone()
+                }
+            })
+            .collect();
+        let g = depthflow_classify::leave_group_out(&groups);
+        if g.len() < 2 {
+            bail!("need at least two groups to leave out (found {})", g.len());
+        }
+        return Ok(g);
+    }
+    let k = folds.unwrap_or(10);
+    let f = depthflow_classify::kfold(samples.len(), k, seed);
+    if f.is_empty() {
+        bail!("not enough samples for {k} folds");
+    }
+    Ok(f
+        .into_iter()
+        .enumerate()
+        .map(|(i, (a, b))| (format!("fold {}", i + 1), a, b))
+        .collect())
+}
+
+/// Evaluates by cross-validation; returns (truth, predictions, timings).
+pub fn cross_validate(
+    cfg: &TrainConfig,
+    samples: &[Sample],
+    class_names: &[String],
+    splits: &[(String, Vec<usize>, Vec<usize>)],
+) -> anyhow::Result<(Vec<usize>, Vec<i32>, Timings)> {
+    let mut truth = Vec::new();
+    let mut preds = Vec::new();
+    let mut t = Timings::default();
+    for (name, train, test) in splits {
+        let tr: Vec<&Sample> = train.iter().filter_map(|&i| samples.get(i)).collect();
+        let te: Vec<&Sample> = test.iter().filter_map(|&i| samples.get(i)).collect();
+        let classes_in_train: BTreeSet<&str> = tr.iter().map(|s| s.class.as_str()).collect();
+        if classes_in_train.len() < 2 {
+            tracing::warn!("{name}: fewer than two classes in training; skipped");
+            continue;
+        }
+        let model = fit(cfg, &tr, class_names, TrainingInfo::default(), &mut t)?;
+        let p = predict(&model, &te, &mut t)?;
+        let acc = p
+            .iter()
+            .zip(&te)
+            .filter(|(p, s)| usize::try_from(**p).ok().and_then(|c| class_names.get(c)) == Some(&s.class))
+            .count() as f64
+            / te.len().max(1) as f64;
+        eprintln!("{name}: {} test samples, accuracy {:.2} %", te.len(), 100.0 * acc);
+        truth.extend(te.iter().map(|s| class_names.iter().position(|c| *c == s.class).unwrap_or(0)));
+        preds.extend(p);
+    }
+    if truth.is_empty() {
+        return Err(anyhow!("no fold could be evaluated"));
+    }
+    Ok((truth, preds, t))
+}
+
+pub fn confusion(truth: &[usize], preds: &[i32], n: usize) -> Vec<Vec<u64>> {
+    confusion_matrix(truth, preds, n)
+}

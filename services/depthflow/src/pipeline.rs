@@ -1,0 +1,179 @@
+//! The graph run in one process, frame by frame, calling exactly the library functions the
+//! stage processes call (`depthflow process`, `features`, `train`, `eval`). Live and offline
+//! results are therefore the same bytes.
+
+use crate::outputs;
+use anyhow::{Context, anyhow};
+use depthflow_classify::{DepthflowModel, classify_into};
+use depthflow_contract::{
+    Detection, DetectionsHeader, Edge, FrameHeader, SegmentRecord, SegmentsHeader, StageId,
+    VectorsHeader,
+};
+use depthflow_descriptor::{Extractor, describe_frame};
+use depthflow_ingest::Frame;
+use depthflow_preprocess::{PreprocessConfig, Preprocessor};
+use depthflow_reduce::embed_into;
+use depthflow_runtime::StageArgs;
+use depthflow_runtime::manifest::Manifest;
+use depthflow_segment::{SegmentConfig, Segmenter, segment_into};
+use std::path::Path;
+
+/// A stage's `[stage.config]` table parsed exactly as the stage process parses it.
+pub fn stage_config<T: serde::de::DeserializeOwned>(
+    manifest: &Manifest,
+    stage: StageId,
+) -> anyhow::Result<T> {
+    let table = manifest
+        .stages
+        .iter()
+        .find(|s| s.name == stage.name())
+        .map(|s| s.config.clone())
+        .unwrap_or_default();
+    StageArgs {
+        config: toml::to_string(&table)?,
+        ..Default::default()
+    }
+    .stage_config()
+    .with_context(|| format!("{} config", stage.name()))
+}
+
+/// Outputs of one frame, as far as the graph was run.
+#[derive(Default)]
+pub struct FrameOutputs {
+    pub clean: Vec<u16>,
+    pub segments: Option<(SegmentsHeader, Vec<u16>)>,
+    pub descriptors: Option<(VectorsHeader, Vec<f32>)>,
+    pub embeddings: Option<(VectorsHeader, Vec<f32>)>,
+    pub detections: Option<(DetectionsHeader, Vec<Detection>)>,
+}
+
+pub struct Offline {
+    pub preprocessor: Preprocessor,
+    pub segmenter: Segmenter,
+    pub extractor: Option<Extractor>,
+    pub model: Option<DepthflowModel>,
+}
+
+impl Offline {
+    pub fn new(manifest: &Manifest, model: Option<DepthflowModel>) -> anyhow::Result<Offline> {
+        let pre: PreprocessConfig = stage_config(manifest, StageId::Preprocess)?;
+        let seg: SegmentConfig = stage_config(manifest, StageId::Segment)?;
+        let extractor = match &model {
+            Some(m) => Some(Extractor::new(m.descriptor.clone())?),
+            None => None,
+        };
+        Ok(Offline {
+            preprocessor: Preprocessor::new(pre),
+            segmenter: Segmenter::new(seg),
+            extractor,
+            model,
+        })
+    }
+
+    /// Runs one frame up to `until`. Errors name the frame; the caller counts and goes on.
+    pub fn run(&mut self, header: &FrameHeader, depth: &[u16], until: StageId) -> anyhow::Result<FrameOutputs> {
+        let stem = header.stem();
+        let mut out = FrameOutputs::default();
+        if until == StageId::Ingest {
+            out.clean = depth.to_vec();
+            return Ok(out);
+        }
+        out.clean = vec![0u16; header.pixel_count()];
+        self.preprocessor
+            .process(header.width, header.height, depth, &mut out.clean)
+            .map_err(|e| anyhow!("{stem}: preprocess: {e}"))?;
+        if until == StageId::Preprocess {
+            return Ok(out);
+        }
+        let mut sh = SegmentsHeader {
+            frame: *header,
+            ..Default::default()
+        };
+        let mut labels = vec![0u16; header.pixel_count()];
+        segment_into(&mut self.segmenter, header, &out.clean, &mut sh, &mut labels)
+            .map_err(|e| anyhow!("{stem}: segment: {e}"))?;
+        out.segments = Some((sh, labels));
+        if until == StageId::Segment {
+            return Ok(out);
+        }
+        let ex = self
+            .extractor
+            .as_ref()
+            .ok_or_else(|| anyhow!("the descriptor stage needs a model (--model FILE)"))?;
+        let (sh, labels) = out.segments.as_ref().ok_or_else(|| anyhow!("no segments"))?;
+        let (refs, vectors) = describe_frame(ex, header, &out.clean, labels, sh.segments());
+        let mut vh = VectorsHeader {
+            frame: *header,
+            ..Default::default()
+        };
+        vh.set_records(&refs, ex.model().dim(), &ex.model().layout());
+        out.descriptors = Some((vh, vectors));
+        if until == StageId::Descriptor {
+            return Ok(out);
+        }
+        let model = self.model.as_ref().ok_or_else(|| anyhow!("no model"))?;
+        let (vh, vectors) = out.descriptors.as_ref().ok_or_else(|| anyhow!("no descriptors"))?;
+        let mut eh = VectorsHeader {
+            frame: *header,
+            ..Default::default()
+        };
+        let mut emb = vec![0f32; vh.count as usize * model.isomap.components()];
+        embed_into(&model.isomap, vh, vectors, &mut eh, &mut emb)
+            .map_err(|e| anyhow!("{stem}: reduce: {e}"))?;
+        out.embeddings = Some((eh, emb));
+        if until == StageId::Reduce {
+            return Ok(out);
+        }
+        let (eh, emb) = out.embeddings.as_ref().ok_or_else(|| anyhow!("no embeddings"))?;
+        let mut dh = DetectionsHeader {
+            frame: *header,
+            ..Default::default()
+        };
+        let mut dets = vec![Detection::default(); eh.count as usize];
+        classify_into(model, eh, emb, &mut dh, &mut dets)
+            .map_err(|e| anyhow!("{stem}: classify: {e}"))?;
+        dets.truncate(dh.count as usize);
+        out.detections = Some((dh, dets));
+        Ok(out)
+    }
+}
+
+/// Writes the outputs of the last stage run, in the files `up --out` writes.
+pub fn write_outputs(dir: &Path, header: &FrameHeader, until: StageId, o: &FrameOutputs) -> anyhow::Result<()> {
+    match until {
+        StageId::Ingest => outputs::write_depth(dir, Edge::RawDepth, header, &o.clean),
+        StageId::Preprocess => outputs::write_depth(dir, Edge::CleanDepth, header, &o.clean),
+        StageId::Segment => {
+            let (h, l) = o.segments.as_ref().ok_or_else(|| anyhow!("no segments"))?;
+            outputs::write_segments(dir, h, l)
+        }
+        StageId::Descriptor => {
+            let (h, v) = o.descriptors.as_ref().ok_or_else(|| anyhow!("no descriptors"))?;
+            outputs::write_vectors(dir, Edge::Descriptors, h, v)
+        }
+        StageId::Reduce => {
+            let (h, v) = o.embeddings.as_ref().ok_or_else(|| anyhow!("no embeddings"))?;
+            outputs::write_vectors(dir, Edge::Embeddings, h, v)
+        }
+        StageId::Classify | StageId::External => {
+            let (h, d) = o.detections.as_ref().ok_or_else(|| anyhow!("no detections"))?;
+            outputs::write_detections(dir, h, d)
+        }
+    }
+}
+
+/// The header a frame gets on the raw depth edge (sequence = position among the frames the
+/// source delivered, as ingest assigns it).
+pub fn frame_header(frame: &Frame, sequence: u64) -> FrameHeader {
+    let mut h = frame.header;
+    h.sequence = sequence;
+    h
+}
+
+/// Object segments of a frame (planes left out).
+pub fn objects(h: &SegmentsHeader) -> impl Iterator<Item = (usize, &SegmentRecord)> {
+    h.segments()
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.kind == depthflow_contract::SEGMENT_OBJECT)
+}

@@ -1,0 +1,366 @@
+//! Per-segment preparation: crop to the box, metres, 3-D points, gradients, LBP codes, normals.
+
+use crate::kernels::angle_bin;
+use crate::{DescriptorError, Mask, ObjectView};
+
+/// Depth readings beyond this are treated as invalid (no indoor sensor measures them).
+const MAX_DEPTH_M: f32 = 20.0;
+/// Derivative-of-Gaussian σ (KDES 2.0 `sigma_edge`).
+const GRAD_SIGMA: f64 = 0.8;
+/// Passes of neighbour-average filling outside the object: covers the 3-pixel filter radius,
+/// so the object's own surface, not its silhouette jump to the background, sets the gradients
+/// of its border pixels.
+const FILL_PASSES: usize = 4;
+/// Half-width of the normal-estimation window (11x11).
+const NORMAL_HALF: usize = 5;
+/// Fewest valid points in a normal window.
+const NORMAL_MIN_POINTS: f64 = 6.0;
+
+pub(crate) struct Prepared {
+    pub w: usize,
+    pub h: usize,
+    /// Object pixel with a valid depth.
+    pub obj: Vec<bool>,
+    /// Depth in metres, filled a few pixels beyond the object.
+    pub z: Vec<f32>,
+    /// Camera-frame points in metres (meaningful where `obj`).
+    pub pts: Vec<[f32; 3]>,
+    pub valid: Vec<u32>,
+    pub fx: f32,
+    pub fy: f32,
+    /// Gradient magnitude, scaled to "depth metres per lateral metre at 1 m" (× fx), and bin.
+    pub gmag: Vec<f32>,
+    pub gbin: Vec<u16>,
+    /// LBP code and 3x3 standard deviation (× fx).
+    pub lbp: Vec<u8>,
+    pub lstd: Vec<f32>,
+}
+
+pub(crate) fn prepare(v: &ObjectView, min_valid: usize) -> Result<Prepared, DescriptorError> {
+    let (fw, fh) = (v.width as usize, v.height as usize);
+    let n = fw
+        .checked_mul(fh)
+        .ok_or_else(|| DescriptorError::View("frame size overflows".into()))?;
+    if n == 0 {
+        return Err(DescriptorError::View(format!("frame is {fw}x{fh}")));
+    }
+    if v.depth.len() != n {
+        return Err(DescriptorError::View(format!(
+            "depth has {} values, frame {fw}x{fh} needs {n}",
+            v.depth.len()
+        )));
+    }
+    let mask_len = match v.mask {
+        Mask::Labels { labels, .. } => labels.len(),
+        Mask::Bytes(b) => b.len(),
+    };
+    if mask_len != n {
+        return Err(DescriptorError::View(format!("mask has {mask_len} values, frame needs {n}")));
+    }
+    if !(v.depth_unit_m.is_finite() && v.depth_unit_m > 0.0) {
+        return Err(DescriptorError::View(format!("depth unit {} m", v.depth_unit_m)));
+    }
+    let k = v.intrinsics;
+    if ![k.fx, k.fy, k.cx, k.cy].iter().all(|x| x.is_finite()) || k.fx <= 0.0 || k.fy <= 0.0 {
+        return Err(DescriptorError::View(format!("intrinsics {k:?} are not usable")));
+    }
+    let b = v.bbox;
+    if b.x0 >= b.x1 || b.y0 >= b.y1 || b.x1 as usize > fw || b.y1 as usize > fh {
+        return Err(DescriptorError::View(format!("box {b:?} is empty or outside {fw}x{fh}")));
+    }
+    let (w, h) = (b.width() as usize, b.height() as usize);
+    let mut obj = vec![false; w * h];
+    let mut z = vec![0f32; w * h];
+    let mut pts = vec![[0f32; 3]; w * h];
+    let mut valid = Vec::new();
+    let unit = v.depth_unit_m as f32;
+    let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
+    for r in 0..h {
+        let fr = b.y0 as usize + r;
+        for c in 0..w {
+            let fc = b.x0 as usize + c;
+            let fi = fr * fw + fc;
+            let inside = match v.mask {
+                Mask::Labels { labels, label } => labels[fi] == label,
+                Mask::Bytes(m) => m[fi] != 0,
+            };
+            let d = v.depth[fi] as f32 * unit;
+            if inside && d > 0.0 && d <= MAX_DEPTH_M {
+                let i = r * w + c;
+                obj[i] = true;
+                z[i] = d;
+                pts[i] = [(fc as f32 - cx) * d / fx, (fr as f32 - cy) * d / fy, d];
+                valid.push(i as u32);
+            }
+        }
+    }
+    if valid.len() < min_valid {
+        return Err(DescriptorError::TooFewPixels {
+            found: valid.len(),
+            min: min_valid,
+        });
+    }
+    fill_outside(&mut z, &obj, w, h, &valid);
+    let (gx, gy) = gradients(&z, w, h);
+    let mut gmag = vec![0f32; w * h];
+    let mut gbin = vec![0u16; w * h];
+    for i in 0..w * h {
+        let (a, b) = (gx[i] * fx, gy[i] * fx);
+        gmag[i] = (a * a + b * b).sqrt();
+        gbin[i] = angle_bin(b.atan2(a));
+    }
+    let (lbp, mut lstd) = lbp_codes(&z, w, h);
+    lstd.iter_mut().for_each(|s| *s *= fx);
+    Ok(Prepared {
+        w,
+        h,
+        obj,
+        z,
+        pts,
+        valid,
+        fx,
+        fy,
+        gmag,
+        gbin,
+        lbp,
+        lstd,
+    })
+}
+
+/// Extends the object's depth outwards by neighbour averaging; far pixels get the mean depth.
+fn fill_outside(z: &mut [f32], obj: &[bool], w: usize, h: usize, valid: &[u32]) {
+    let mean = valid.iter().map(|&i| z[i as usize] as f64).sum::<f64>() / valid.len().max(1) as f64;
+    let mut known = obj.to_vec();
+    for _ in 0..FILL_PASSES {
+        let (zs, ks) = (z.to_vec(), known.clone());
+        for r in 0..h {
+            for c in 0..w {
+                let i = r * w + c;
+                if ks[i] {
+                    continue;
+                }
+                let (mut s, mut n) = (0f32, 0u32);
+                let mut add = |j: usize| {
+                    if ks[j] {
+                        s += zs[j];
+                        n += 1;
+                    }
+                };
+                if c > 0 {
+                    add(i - 1);
+                }
+                if c + 1 < w {
+                    add(i + 1);
+                }
+                if r > 0 {
+                    add(i - w);
+                }
+                if r + 1 < h {
+                    add(i + w);
+                }
+                if n > 0 {
+                    z[i] = s / n as f32;
+                    known[i] = true;
+                }
+            }
+        }
+    }
+    for (zi, k) in z.iter_mut().zip(&known) {
+        if !k {
+            *zi = mean as f32;
+        }
+    }
+}
+
+/// Derivative-of-Gaussian kernels of σ = 0.8, radius 3: smoothing `g` sums to 1, derivative
+/// `d` is scaled so a unit ramp gives exactly 1 (depth metres per pixel). KDES 2.0 normalises
+/// its 2-D filter by `2 / Σ|G|` instead; the unit-ramp scaling keeps gradients metric.
+pub(crate) fn dog_kernels() -> ([f32; 7], [f32; 7]) {
+    let mut g = [0f64; 7];
+    for (i, v) in g.iter_mut().enumerate() {
+        let x = i as f64 - 3.0;
+        *v = (-x * x / (2.0 * GRAD_SIGMA * GRAD_SIGMA)).exp();
+    }
+    let gs: f64 = g.iter().sum();
+    let ds: f64 = g.iter().enumerate().map(|(i, v)| (i as f64 - 3.0).powi(2) * v).sum();
+    let mut gf = [0f32; 7];
+    let mut df = [0f32; 7];
+    for i in 0..7 {
+        gf[i] = (g[i] / gs) as f32;
+        df[i] = ((i as f64 - 3.0) * g[i] / ds) as f32;
+    }
+    (gf, df)
+}
+
+/// Separable correlation with clamped borders: `(∂z/∂x, ∂z/∂y)` per pixel.
+pub(crate) fn gradients(z: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
+    let (g, d) = dog_kernels();
+    let corr_x = |k: &[f32; 7], src: &[f32]| {
+        let mut out = vec![0f32; w * h];
+        for r in 0..h {
+            let row = &src[r * w..(r + 1) * w];
+            for c in 0..w {
+                let mut s = 0f32;
+                for (t, kv) in k.iter().enumerate() {
+                    let cc = (c as isize + t as isize - 3).clamp(0, w as isize - 1) as usize;
+                    s += kv * row[cc];
+                }
+                out[r * w + c] = s;
+            }
+        }
+        out
+    };
+    let corr_y = |k: &[f32; 7], src: &[f32]| {
+        let mut out = vec![0f32; w * h];
+        for r in 0..h {
+            for (t, kv) in k.iter().enumerate() {
+                let rr = (r as isize + t as isize - 3).clamp(0, h as isize - 1) as usize;
+                let (o, s) = (&mut out[r * w..(r + 1) * w], &src[rr * w..(rr + 1) * w]);
+                for (ov, sv) in o.iter_mut().zip(s) {
+                    *ov += kv * sv;
+                }
+            }
+        }
+        out
+    };
+    let gx = corr_y(&g, &corr_x(&d, z));
+    let gy = corr_y(&d, &corr_x(&g, z));
+    (gx, gy)
+}
+
+/// 3x3 local binary patterns (bit `i` set when neighbour `i` is deeper than the centre,
+/// neighbours clockwise from the top-left) and the 3x3 standard deviation, clamped borders.
+pub(crate) fn lbp_codes(z: &[f32], w: usize, h: usize) -> (Vec<u8>, Vec<f32>) {
+    const OFF: [(isize, isize); 8] = [(-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1)];
+    let mut codes = vec![0u8; w * h];
+    let mut stds = vec![0f32; w * h];
+    for r in 0..h {
+        for c in 0..w {
+            let centre = z[r * w + c];
+            let (mut code, mut s, mut s2) = (0u8, centre as f64, (centre as f64).powi(2));
+            for (bit, (dr, dc)) in OFF.iter().enumerate() {
+                let rr = (r as isize + dr).clamp(0, h as isize - 1) as usize;
+                let cc = (c as isize + dc).clamp(0, w as isize - 1) as usize;
+                let v = z[rr * w + cc];
+                if v > centre {
+                    code |= 1 << bit;
+                }
+                // Offsets relative to the centre keep the variance exact for large depths.
+                let d = (v - centre) as f64;
+                s += d;
+                s2 += d * d;
+            }
+            // Variance of the 9 offsets (the centre's own offset is 0).
+            let mean = (s - centre as f64) / 9.0;
+            let var = ((s2 - (centre as f64).powi(2)) / 9.0 - mean * mean).max(0.0);
+            codes[r * w + c] = code;
+            stds[r * w + c] = var.sqrt() as f32;
+        }
+    }
+    (codes, stds)
+}
+
+/// Summed-area tables of the object's points, for O(1) window covariances.
+pub(crate) struct Integral {
+    w1: usize,
+    /// count, x, y, z, xx, xy, xz, yy, yz, zz per (w+1)(h+1) corner.
+    s: Vec<[f64; 10]>,
+}
+
+impl Integral {
+    pub fn new(p: &Prepared) -> Self {
+        let (w, h) = (p.w, p.h);
+        let w1 = w + 1;
+        let mut s = vec![[0f64; 10]; w1 * (h + 1)];
+        for r in 0..h {
+            let mut row = [0f64; 10];
+            for c in 0..w {
+                let i = r * w + c;
+                if p.obj[i] {
+                    let [x, y, z] = p.pts[i].map(|v| v as f64);
+                    let v = [1.0, x, y, z, x * x, x * y, x * z, y * y, y * z, z * z];
+                    for k in 0..10 {
+                        row[k] += v[k];
+                    }
+                }
+                let above = s[r * w1 + c + 1];
+                let cell = &mut s[(r + 1) * w1 + c + 1];
+                for k in 0..10 {
+                    cell[k] = above[k] + row[k];
+                }
+            }
+        }
+        Self { w1, s }
+    }
+
+    /// Unit normal (towards the camera) of the points in the 11x11 window around `(r, c)`.
+    pub fn normal(&self, p: &Prepared, r: usize, c: usize) -> Option<[f32; 3]> {
+        let r0 = r.saturating_sub(NORMAL_HALF);
+        let c0 = c.saturating_sub(NORMAL_HALF);
+        let r1 = (r + NORMAL_HALF + 1).min(p.h);
+        let c1 = (c + NORMAL_HALF + 1).min(p.w);
+        let at = |rr: usize, cc: usize| &self.s[rr * self.w1 + cc];
+        let mut t = [0f64; 10];
+        for k in 0..10 {
+            t[k] = at(r1, c1)[k] - at(r0, c1)[k] - at(r1, c0)[k] + at(r0, c0)[k];
+        }
+        let n = t[0];
+        if n < NORMAL_MIN_POINTS {
+            return None;
+        }
+        let m = [t[1] / n, t[2] / n, t[3] / n];
+        let cov = [
+            [t[4] / n - m[0] * m[0], t[5] / n - m[0] * m[1], t[6] / n - m[0] * m[2]],
+            [t[5] / n - m[0] * m[1], t[7] / n - m[1] * m[1], t[8] / n - m[1] * m[2]],
+            [t[6] / n - m[0] * m[2], t[8] / n - m[1] * m[2], t[9] / n - m[2] * m[2]],
+        ];
+        let mut nv = smallest_eigvec(&cov)?;
+        let pt = p.pts[r * p.w + c];
+        let dot = nv[0] * pt[0] as f64 + nv[1] * pt[1] as f64 + nv[2] * pt[2] as f64;
+        if dot > 0.0 {
+            nv = nv.map(|v| -v);
+        }
+        Some(nv.map(|v| v as f32))
+    }
+}
+
+/// Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix (closed-form
+/// eigenvalue, then the largest cross product of two rows of `C - λI`).
+pub(crate) fn smallest_eigvec(a: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
+    let p1 = a[0][1].powi(2) + a[0][2].powi(2) + a[1][2].powi(2);
+    let q = (a[0][0] + a[1][1] + a[2][2]) / 3.0;
+    let p2 = (a[0][0] - q).powi(2) + (a[1][1] - q).powi(2) + (a[2][2] - q).powi(2) + 2.0 * p1;
+    let p = (p2 / 6.0).sqrt();
+    if !(p.is_finite()) || p <= 0.0 {
+        return None;
+    }
+    let mut bm = [[0f64; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            bm[i][j] = (a[i][j] - if i == j { q } else { 0.0 }) / p;
+        }
+    }
+    let det = bm[0][0] * (bm[1][1] * bm[2][2] - bm[1][2] * bm[2][1])
+        - bm[0][1] * (bm[1][0] * bm[2][2] - bm[1][2] * bm[2][0])
+        + bm[0][2] * (bm[1][0] * bm[2][1] - bm[1][1] * bm[2][0]);
+    let phi = (det / 2.0).clamp(-1.0, 1.0).acos() / 3.0;
+    let lmin = q + 2.0 * p * (phi + 2.0 * std::f64::consts::PI / 3.0).cos();
+    let rows: Vec<[f64; 3]> = (0..3)
+        .map(|i| {
+            let mut r = a[i];
+            r[i] -= lmin;
+            r
+        })
+        .collect();
+    let cross = |u: &[f64; 3], v: &[f64; 3]| {
+        [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+    };
+    let cands = [cross(&rows[0], &rows[1]), cross(&rows[0], &rows[2]), cross(&rows[1], &rows[2])];
+    let norm = |v: &[f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let best = cands.iter().max_by(|x, y| norm(x).total_cmp(&norm(y)))?;
+    let nb = norm(best);
+    if !(nb.is_finite()) || nb <= 0.0 {
+        return None;
+    }
+    Some(best.map(|v| v / nb))
+}

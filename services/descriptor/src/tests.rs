@@ -1,0 +1,491 @@
+//! Unit tests: fast paths against the literal kernel formulas, invariances, errors.
+
+use super::*;
+use crate::basis::{KronProjection, dot, gauss};
+use crate::extract::dense_family;
+use crate::kernels::{self as kn, Kernels};
+
+/// A `w x h` frame with a smooth bump (metres-scale shape) on a tilted plane, mm units.
+fn synth_depth(w: usize, h: usize, base_mm: f64, seed: u64) -> Vec<u16> {
+    let mut out = vec![0u16; w * h];
+    let s = seed as f64;
+    for r in 0..h {
+        for c in 0..w {
+            let (x, y) = (c as f64 - w as f64 / 2.0, r as f64 - h as f64 / 2.0);
+            let bump = 40.0 * (-(x * x + y * y) / (2.0 * (w as f64 / 4.0).powi(2))).exp();
+            let ripple = 3.0 * ((x * 0.3 + s).sin() * (y * 0.2 - s).cos());
+            out[r * w + c] = (base_mm - bump + 0.2 * x + 0.1 * y + ripple).round() as u16;
+        }
+    }
+    out
+}
+
+fn view<'a>(w: usize, h: usize, depth: &'a [u16], mask: &'a [u8]) -> ObjectView<'a> {
+    ObjectView {
+        width: w as u32,
+        height: h as u32,
+        depth,
+        depth_unit_m: 0.001,
+        intrinsics: Intrinsics {
+            fx: 570.3,
+            fy: 570.3,
+            cx: w as f64 / 2.0,
+            cy: h as f64 / 2.0,
+        },
+        mask: Mask::Bytes(mask),
+        bbox: PixelBox {
+            x0: 0,
+            y0: 0,
+            x1: w as u32,
+            y1: h as u32,
+        },
+    }
+}
+
+fn rel_err(a: f64, b: f64) -> f64 {
+    (a - b).abs() / a.abs().max(b.abs()).max(1e-12)
+}
+
+/// The literal descriptor through the full joint basis: `F_k = Σ_z w_z G_k · (φ_A(x_z) ⊗ φ_B(y_z))`.
+fn literal_desc(kp: &KronProjection, items: &[(Vec<f64>, Vec<f64>, f64)]) -> Vec<f64> {
+    let rows: Vec<Vec<f64>> = (0..kp.dim()).map(|k| kp.joint_row(k)).collect();
+    let mut f = vec![0f64; kp.dim()];
+    for (x, y, w) in items {
+        let pa = kp.a.phi(x);
+        let pb = kp.b.phi(y);
+        let joint: Vec<f64> = pa.iter().flat_map(|a| pb.iter().map(move |b| a * b)).collect();
+        for (k, row) in rows.iter().enumerate() {
+            f[k] += w * dot(row, &joint);
+        }
+    }
+    f
+}
+
+/// The exact match kernel `Σ_z Σ_z' w w' k_A k_B` (what the projection approximates).
+fn exact_kernel(kp: &KronProjection, p: &[(Vec<f64>, Vec<f64>, f64)], q: &[(Vec<f64>, Vec<f64>, f64)]) -> f64 {
+    let mut s = 0.0;
+    for (x, y, w) in p {
+        for (x2, y2, w2) in q {
+            s += w * w2 * gauss(kp.a.gamma, x, x2) * gauss(kp.b.gamma, y, y2);
+        }
+    }
+    s
+}
+
+#[test]
+fn kronecker_pairs_are_eigenpairs_of_the_joint_matrix() {
+    let k = Kernels::new(16).unwrap();
+    for kp in [&k.grad, &k.spin] {
+        let (na, nb) = (kp.a.len(), kp.b.len());
+        let joint_pts: Vec<(usize, usize)> = (0..na).flat_map(|i| (0..nb).map(move |j| (i, j))).collect();
+        let kij = |p: (usize, usize), q: (usize, usize)| {
+            gauss(kp.a.gamma, &kp.a.points[p.0], &kp.a.points[q.0]) * gauss(kp.b.gamma, &kp.b.points[p.1], &kp.b.points[q.1])
+        };
+        for &kk in &[0usize, 1, 50, kp.dim() - 1] {
+            let (i, j, c) = kp.pairs[kk];
+            let lam = kp.a.eig.vals[i] * kp.b.eig.vals[j];
+            assert!((c - 1.0 / lam.sqrt()).abs() < 1e-9 * c.abs().max(1.0));
+            let v = kp.joint_row(kk).iter().map(|x| x / c).collect::<Vec<_>>();
+            let mut err = 0f64;
+            for (r, &p) in joint_pts.iter().enumerate() {
+                let kv: f64 = joint_pts.iter().zip(&v).map(|(&q, x)| kij(p, q) * x).sum();
+                err = err.max((kv - lam * v[r]).abs());
+            }
+            assert!(err < 1e-9 * kp.a.eig.vals[0] * kp.b.eig.vals[0], "pair {kk}: residual {err}");
+        }
+        // Kept eigenvalues are the largest of the joint spectrum: the last kept one is no
+        // smaller than any product left out.
+        let kept: Vec<f64> = kp.pairs.iter().map(|&(i, j, _)| kp.a.eig.vals[i] * kp.b.eig.vals[j]).collect();
+        let min_kept = kept.iter().cloned().fold(f64::INFINITY, f64::min);
+        let mut left = 0f64;
+        for (i, a) in kp.a.eig.vals.iter().enumerate() {
+            for (j, b) in kp.b.eig.vals.iter().enumerate() {
+                if !kp.pairs.iter().any(|&(x, y, _)| x == i && y == j) {
+                    left = left.max(a * b);
+                }
+            }
+        }
+        assert!(left <= min_kept + 1e-15);
+    }
+}
+
+/// Items of a 16x16 all-valid patch: exact attributes of each pixel (gradient angle from the
+/// unbinned gradient, or the LBP pattern) and KDES-normalised weights.
+fn gradient_items(seed: u64, offset_mm: f64) -> (Vec<(Vec<f64>, Vec<f64>, f64)>, Vec<f32>, Vec<(Vec<f64>, Vec<f64>, f64)>, Vec<f32>) {
+    let (w, h) = (16, 16);
+    let d = synth_depth(w, h, 900.0 + offset_mm, seed);
+    let m = vec![1u8; w * h];
+    let p = prep::prepare(&view(w, h, &d, &m), 3).unwrap();
+    let k = Kernels::new(16).unwrap();
+    let (gx, gy) = prep::gradients(&p.z, w, h);
+    let norm = p.gmag.iter().map(|v| (v * v) as f64).sum::<f64>().sqrt().max(kn::GRAD_CONTRAST as f64);
+    let gitems: Vec<_> = (0..w * h)
+        .map(|i| {
+            let t = (gy[i] as f64).atan2(gx[i] as f64);
+            (vec![t.cos(), t.sin()], kn::position(16, i / 16, i % 16), p.gmag[i] as f64 / norm)
+        })
+        .collect();
+    let gfast = dense_family(&p, 16, 8, &p.gmag, |i| p.gbin[i] as usize, &k.grad_angle, &k.grad_pos, kn::GRAD_CONTRAST);
+    let lnorm = p.lstd.iter().map(|v| (v * v) as f64).sum::<f64>().sqrt().max(kn::LBP_CONTRAST as f64);
+    let litems: Vec<_> = (0..w * h)
+        .map(|i| (kn::pattern_bits(p.lbp[i] as usize), kn::position(16, i / 16, i % 16), p.lstd[i] as f64 / lnorm))
+        .collect();
+    let lfast = dense_family(&p, 16, 8, &p.lstd, |i| p.lbp[i] as usize, &k.lbp_pattern, &k.lbp_pos, kn::LBP_CONTRAST);
+    assert_eq!(gfast.len(), 1);
+    assert_eq!(lfast.len(), 1);
+    (gitems, gfast.values, litems, lfast.values)
+}
+
+#[test]
+fn gradient_and_lbp_fast_paths_match_the_literal_double_sum() {
+    let k = Kernels::new(16).unwrap();
+    let (gp, gfp, lp, lfp) = gradient_items(1, 0.0);
+    let (gq, gfq, lq, lfq) = gradient_items(7, 30.0);
+    for (name, kp, p, fp, q, fq, tol) in [
+        ("gradient", &k.grad, &gp, &gfp, &gq, &gfq, 2e-3),
+        ("lbp", &k.lbp, &lp, &lfp, &lq, &lfq, 1e-4),
+    ] {
+        let lit_p = literal_desc(kp, p);
+        let lit_q = literal_desc(kp, q);
+        // Descriptor entries: fast (tables, f32) vs literal (2,500- or 6,400-vector, f64).
+        let scale = lit_p.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let max_diff = lit_p.iter().zip(fp).map(|(a, b)| (a - *b as f64).abs()).fold(0.0, f64::max);
+        assert!(max_diff / scale < tol, "{name}: max entry diff {max_diff} (scale {scale})");
+        // Inner products: fast vs the literal formula of the approximation.
+        let fast_pq: f64 = fp.iter().zip(fq).map(|(a, b)| *a as f64 * *b as f64).sum();
+        let lit_pq = dot(&lit_p, &lit_q);
+        let lit_pp = dot(&lit_p, &lit_p);
+        assert!(rel_err(fast_pq, lit_pq) < tol, "{name}: fast {fast_pq} vs literal {lit_pq}");
+        // Approximation error of the 200-dim KPCA projection against the exact match kernel.
+        let exact_pq = exact_kernel(kp, p, q);
+        let exact_pp = exact_kernel(kp, p, p);
+        println!(
+            "{name}: K(P,Q) exact {exact_pq:.5} projected {lit_pq:.5} (rel err {:.2e}); K(P,P) exact {exact_pp:.5} projected {lit_pp:.5} (rel err {:.2e})",
+            rel_err(exact_pq, lit_pq),
+            rel_err(exact_pp, lit_pp)
+        );
+        assert!(rel_err(exact_pq, lit_pq) < 0.05, "{name}: projection error too large");
+    }
+}
+
+#[test]
+fn orientation_table_error() {
+    // Nearest-bin orientation lookup against the exact row, over many angles.
+    let k = Kernels::new(16).unwrap();
+    let mut worst = 0f64;
+    for i in 0..2000 {
+        let t = -3.14159 + i as f64 * 6.2831 / 2000.0;
+        let exact = k.grad.a_row(&[t.cos(), t.sin()]);
+        let tab = k.grad_angle.row(kn::angle_bin(t as f32) as usize);
+        let n = exact.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+        let d = exact.iter().zip(tab).map(|(a, b)| ((a - b) as f64).powi(2)).sum::<f64>().sqrt();
+        worst = worst.max(d / n);
+    }
+    println!("orientation table: worst relative row error {worst:.2e}");
+    assert!(worst < 1e-3);
+}
+
+#[test]
+fn spin_and_size_tables_match_the_literal_formula() {
+    let k = Kernels::new(16).unwrap();
+    // Spin: per-point feature from the tables vs the literal joint-basis projection.
+    let (_, nb) = kn::spin_bins();
+    let pts: Vec<(f64, f64, f64)> = (0..40)
+        .map(|i| {
+            let f = i as f64 / 40.0;
+            (0.055 * f, -0.05 + 0.1 * ((f * 7.3) % 1.0), -1.0 + 2.0 * ((f * 3.1) % 1.0))
+        })
+        .collect();
+    let items: Vec<_> = pts.iter().map(|&(a, b, c)| (kn::normal_feature(c), vec![a, b], 1.0 / 40.0)).collect();
+    let lit = literal_desc(&k.spin, &items);
+    let mut fast = vec![0f32; k.spin.dim()];
+    for &(a, b, c) in &pts {
+        let ia = (a / kn::SPIN_BIN_M).round() as usize;
+        let ib = ((b + kn::SPIN_SUPPORT_M) / kn::SPIN_BIN_M).round() as usize;
+        basis::accumulate(&mut fast, k.spin_normal.row(kn::normal_bin(c as f32)), k.spin_coord.row(ia * nb + ib), 1.0 / 40.0);
+    }
+    let scale = lit.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let diff = lit.iter().zip(&fast).map(|(a, b)| (a - *b as f64).powi(2)).sum::<f64>().sqrt();
+    println!("spin: table vs literal relative error {:.2e}", diff / scale);
+    assert!(diff / scale < 0.03);
+    let exact = exact_kernel(&k.spin, &items, &items);
+    println!("spin: K(P,P) exact {exact:.5} projected {:.5}", dot(&lit, &lit));
+    // Size: one-attribute family.
+    let ds: Vec<f64> = (0..60).map(|i| i as f64 * 0.0137).collect();
+    let sitems: Vec<_> = ds.iter().map(|&d| (vec![d], vec![0.0], 1.0 / 60.0)).collect();
+    let slit = literal_desc(&k.size, &sitems);
+    let mut sfast = vec![0f32; k.size.dim()];
+    for &d in &ds {
+        let bin = (d / kn::SIZE_BIN_M).round() as usize;
+        for (o, a) in sfast.iter_mut().zip(k.size_dist.row(bin)) {
+            *o += a / 60.0;
+        }
+    }
+    let scale = slit.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let diff = slit.iter().zip(&sfast).map(|(a, b)| (a - *b as f64).powi(2)).sum::<f64>().sqrt();
+    assert!(diff / scale < 1e-3, "size table error {}", diff / scale);
+    let exact = exact_kernel(&k.size, &sitems, &sitems);
+    println!("size: K(P,P) exact {exact:.5} projected {:.5} (rel err {:.2e})", dot(&slit, &slit), rel_err(exact, dot(&slit, &slit)));
+    assert!(rel_err(exact, dot(&slit, &slit)) < 0.01);
+}
+
+#[test]
+fn constant_depth_offset_leaves_gradient_and_lbp_unchanged() {
+    let (w, h) = (40, 40);
+    let d = synth_depth(w, h, 900.0, 3);
+    let d2: Vec<u16> = d.iter().map(|v| v + 700).collect();
+    let m = vec![1u8; w * h];
+    let ex = Extractor::new(DescriptorModel::untrained(DescriptorConfig::default())).unwrap();
+    let a = ex.patch_features(&view(w, h, &d, &m)).unwrap();
+    let b = ex.patch_features(&view(w, h, &d2, &m)).unwrap();
+    for (x, y) in [(&a.gradient, &b.gradient), (&a.lbp, &b.lbp)] {
+        assert_eq!(x.len(), y.len());
+        assert!(!x.is_empty());
+        let worst = x.values.iter().zip(&y.values).map(|(p, q)| (p - q).abs()).fold(0f32, f32::max);
+        assert!(worst < 1e-4, "offset changed a descriptor entry by {worst}");
+    }
+}
+
+#[test]
+fn rotating_by_180_degrees_flips_orientations() {
+    let (w, h) = (31, 27);
+    let d = synth_depth(w, h, 1000.0, 5);
+    let rot: Vec<u16> = (0..w * h).map(|i| d[w * h - 1 - i]).collect();
+    let m = vec![1u8; w * h];
+    let p = prep::prepare(&view(w, h, &d, &m), 3).unwrap();
+    let q = prep::prepare(&view(w, h, &rot, &m), 3).unwrap();
+    let half = kn::ANGLE_BINS / 2;
+    for i in 0..w * h {
+        let j = w * h - 1 - i;
+        assert!((p.gmag[i] - q.gmag[j]).abs() < 1e-3 * p.gmag[i].max(1.0));
+        if p.gmag[i] > 1e-3 {
+            let expect = (p.gbin[i] as usize + half) % kn::ANGLE_BINS;
+            let got = q.gbin[j] as usize;
+            let diff = expect.abs_diff(got).min(kn::ANGLE_BINS - expect.abs_diff(got));
+            assert!(diff <= 1, "pixel {i}: bin {} rotated to {got}, expected {expect}", p.gbin[i]);
+        }
+    }
+    // The orientation kernel then sees the negated (cos, sin): rows of opposite bins are the
+    // rows of the point-mirrored basis, which the symmetric 10x10 grid maps onto itself, so the
+    // kernel between two patches is unchanged when both are rotated.
+    let k = Kernels::new(16).unwrap();
+    let a = k.grad.a_row(&[0.6, 0.8]);
+    let b = k.grad.a_row(&[-0.6, -0.8]);
+    let c = k.grad.a_row(&[0.28, 0.96]);
+    let e = k.grad.a_row(&[-0.28, -0.96]);
+    let ip = |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(p, q)| (p * q) as f64).sum::<f64>();
+    assert!(rel_err(ip(&a, &c), ip(&b, &e)) < 1e-4);
+}
+
+fn synth_objects() -> Vec<(Vec<u16>, Vec<u8>, usize, usize)> {
+    (0..6)
+        .map(|s| {
+            let (w, h) = (70 + 10 * s, 64 + 6 * s);
+            let d = synth_depth(w, h, 800.0 + 50.0 * s as f64, s as u64);
+            let mut m = vec![0u8; w * h];
+            for r in 0..h {
+                for c in 0..w {
+                    let (x, y) = ((c as f64 - w as f64 / 2.0) / (w as f64 / 2.2), (r as f64 - h as f64 / 2.0) / (h as f64 / 2.2));
+                    if x * x + y * y < 1.0 || s % 2 == 0 {
+                        m[r * w + c] = 1;
+                    }
+                }
+            }
+            (d, m, w, h)
+        })
+        .collect()
+}
+
+fn small_config() -> DescriptorConfig {
+    DescriptorConfig {
+        codebook_size: 8,
+        kmeans_iterations: 5,
+        ..Default::default()
+    }
+}
+
+fn trained() -> (Extractor, Vec<(Vec<u16>, Vec<u8>, usize, usize)>) {
+    let objs = synth_objects();
+    let ex0 = Extractor::new(DescriptorModel::untrained(small_config())).unwrap();
+    let pf: Vec<_> = objs.iter().map(|(d, m, w, h)| ex0.patch_features(&view(*w, *h, d, m)).unwrap()).collect();
+    let model = learn(small_config(), &pf, 42).unwrap();
+    (Extractor::new(model).unwrap(), objs)
+}
+
+#[test]
+fn describe_is_deterministic_and_matches_the_layout() {
+    let (ex, objs) = trained();
+    let model2 = learn(small_config(), &{
+        let ex0 = Extractor::new(DescriptorModel::untrained(small_config())).unwrap();
+        objs.iter().map(|(d, m, w, h)| ex0.patch_features(&view(*w, *h, d, m)).unwrap()).collect::<Vec<_>>()
+    }, 42)
+    .unwrap();
+    assert_eq!(model2.codebooks, ex.model().codebooks);
+    let layout = ex.model().layout();
+    assert_eq!(layout.iter().map(|r| r.family).collect::<Vec<_>>(), vec![FAMILY_GRADIENT, FAMILY_LBP, FAMILY_SHAPE, FAMILY_SIZE, FAMILY_KPCA]);
+    for pair in layout.windows(2) {
+        assert_eq!(pair[0].start + pair[0].len, pair[1].start);
+    }
+    for (d, m, w, h) in &objs {
+        let a = ex.describe(&view(*w, *h, d, m)).unwrap();
+        let b = ex.describe(&view(*w, *h, d, m)).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a.len(), ex.model().dim());
+        assert!(a.iter().all(|v| v.is_finite()));
+        // Each pooled block is unit-length.
+        let r = layout[0];
+        let n: f32 = a[r.start as usize..(r.start + r.len) as usize].iter().map(|v| v * v).sum();
+        assert!((n - 1.0).abs() < 1e-4, "gradient block norm² {n}");
+    }
+    // Serde round trip of the model.
+    let json = serde_json::to_string(ex.model()).unwrap();
+    let back: DescriptorModel = serde_json::from_str(&json).unwrap();
+    assert_eq!(back.codebooks, ex.model().codebooks);
+    assert_eq!(back.config, ex.model().config);
+}
+
+#[test]
+fn families_switch_off_and_layout_follows() {
+    let cfg = DescriptorConfig {
+        families: Families {
+            gradient: false,
+            lbp: true,
+            shape: false,
+            size: true,
+            kpca: false,
+        },
+        ..small_config()
+    };
+    let objs = synth_objects();
+    let ex0 = Extractor::new(DescriptorModel::untrained(cfg.clone())).unwrap();
+    let pf: Vec<_> = objs.iter().map(|(d, m, w, h)| ex0.patch_features(&view(*w, *h, d, m)).unwrap()).collect();
+    assert!(pf[0].gradient.is_empty() && pf[0].shape.is_empty() && pf[0].kpca.is_empty());
+    let model = learn(cfg, &pf, 1).unwrap();
+    assert_eq!(model.codebooks.len(), 2);
+    let layout = model.layout();
+    assert_eq!(layout.iter().map(|r| r.family).collect::<Vec<_>>(), vec![FAMILY_LBP, FAMILY_SIZE]);
+    let ex = Extractor::new(model).unwrap();
+    let (d, m, w, h) = &objs[1];
+    assert_eq!(ex.describe(&view(*w, *h, d, m)).unwrap().len(), ex.model().dim());
+}
+
+#[test]
+fn describe_segments_keeps_order_and_skips_planes() {
+    let (ex, _) = trained();
+    let (w, h) = (160, 120);
+    let depth = synth_depth(w, h, 900.0, 2);
+    let mut labels = vec![0u16; w * h];
+    let boxes = [(5usize, 5usize, 60usize, 50usize), (70, 10, 150, 80), (20, 60, 90, 115)];
+    let mut segs = Vec::new();
+    for (k, &(x0, y0, x1, y1)) in boxes.iter().enumerate() {
+        for r in y0..y1 {
+            for c in x0..x1 {
+                labels[r * w + c] = k as u16 + 1;
+            }
+        }
+        segs.push(SegmentRecord {
+            kind: if k == 1 { depthflow_contract::SEGMENT_PLANE } else { SEGMENT_OBJECT },
+            pixel_count: ((x1 - x0) * (y1 - y0)) as u32,
+            bbox: PixelBox { x0: x0 as u32, y0: y0 as u32, x1: x1 as u32, y1: y1 as u32 },
+            ..Default::default()
+        });
+    }
+    let frame = FrameHeader {
+        width: w as u32,
+        height: h as u32,
+        fx: 570.3,
+        fy: 570.3,
+        cx: 80.0,
+        cy: 60.0,
+        ..Default::default()
+    };
+    let out = describe_segments(&ex, &frame, &depth, &labels, &segs);
+    assert_eq!(out.iter().map(|(r, _)| r.label).collect::<Vec<_>>(), vec![1, 3]);
+    for (r, v) in &out {
+        let idx = r.label as usize - 1;
+        let single = ex
+            .describe(&ObjectView {
+                width: w as u32,
+                height: h as u32,
+                depth: &depth,
+                depth_unit_m: 0.001,
+                intrinsics: Intrinsics { fx: 570.3, fy: 570.3, cx: 80.0, cy: 60.0 },
+                mask: Mask::Labels { labels: &labels, label: r.label as u16 },
+                bbox: segs[idx].bbox,
+            })
+            .unwrap();
+        assert_eq!(v.as_ref().unwrap(), &single);
+    }
+}
+
+#[test]
+fn degenerate_segments_give_errors_not_panics() {
+    let (ex, _) = trained();
+    let (w, h) = (20, 20);
+    let d = synth_depth(w, h, 900.0, 1);
+    let mut one = vec![0u8; w * h];
+    one[210] = 1;
+    assert!(matches!(ex.describe(&view(w, h, &d, &one)), Err(DescriptorError::TooFewPixels { found: 1, .. })));
+    let zeros = vec![0u16; w * h];
+    let all = vec![1u8; w * h];
+    assert!(matches!(ex.describe(&view(w, h, &zeros, &all)), Err(DescriptorError::TooFewPixels { found: 0, .. })));
+    // A 1-pixel box.
+    let mut v = view(w, h, &d, &all);
+    v.bbox = PixelBox { x0: 3, y0: 3, x1: 4, y1: 4 };
+    assert!(matches!(ex.describe(&v), Err(DescriptorError::TooFewPixels { .. })));
+    // Bad shapes and boxes.
+    assert!(matches!(ex.describe(&view(w, h, &d[..10], &all)), Err(DescriptorError::View(_))));
+    let mut v = view(w, h, &d, &all);
+    v.bbox = PixelBox { x0: 0, y0: 0, x1: 21, y1: 5 };
+    assert!(matches!(ex.describe(&v), Err(DescriptorError::View(_))));
+    let mut v = view(w, h, &d, &all);
+    v.intrinsics.fx = f64::NAN;
+    assert!(matches!(ex.describe(&v), Err(DescriptorError::View(_))));
+    // A flat, tiny but valid segment still gives a finite vector.
+    let flat = vec![1000u16; w * h];
+    let out = ex.describe(&view(w, h, &flat, &all)).unwrap();
+    assert!(out.iter().all(|x| x.is_finite()));
+    // Untrained model.
+    let ex0 = Extractor::new(DescriptorModel::untrained(small_config())).unwrap();
+    assert!(matches!(ex0.describe(&view(w, h, &d, &all)), Err(DescriptorError::Model(_))));
+    // Too few patches to learn.
+    assert!(matches!(learn(small_config(), &[], 1), Err(DescriptorError::Learn(_))));
+    // A model whose codebook does not fit its config.
+    let mut m = ex.model().clone();
+    m.codebooks[0].words.pop();
+    assert!(matches!(m.validate(), Err(DescriptorError::Model(_))));
+}
+
+#[test]
+fn compactness_of_simple_masks() {
+    let check = |w: usize, h: usize, f: &dyn Fn(usize, usize) -> bool| {
+        let d = vec![1000u16; w * h];
+        let m: Vec<u8> = (0..w * h).map(|i| f(i % w, i / w) as u8).collect();
+        let p = prep::prepare(&view(w, h, &d, &m), 3).unwrap();
+        extract::compactness(&p)
+    };
+    let rect = check(30, 20, &|_, _| true);
+    assert!((rect - 1.0).abs() < 1e-6, "{rect}");
+    let disk = check(61, 61, &|x, y| (x as f64 - 30.0).powi(2) + (y as f64 - 30.0).powi(2) <= 900.0);
+    assert!((disk as f64 - std::f64::consts::FRAC_PI_4).abs() < 0.03, "{disk}");
+    // A 45°-rotated square fills its minimum-area (rotated) rectangle.
+    let diamond = check(61, 61, &|x, y| (x as i64 - 30).abs() + (y as i64 - 30).abs() <= 30);
+    assert!(diamond > 0.9, "{diamond}");
+}
+
+#[test]
+fn extents_are_metric_and_sorted() {
+    // Points of a 0.3 x 0.1 x 0.02 m box, rotated.
+    let mut pts = Vec::new();
+    for i in 0..30 {
+        for j in 0..10 {
+            for k in 0..3 {
+                let (x, y, z) = (i as f32 * 0.01, j as f32 * 0.01, k as f32 * 0.01);
+                pts.push([0.6 * x - 0.8 * y, 0.8 * x + 0.6 * y, z + 1.0]);
+            }
+        }
+    }
+    let e = extract::extents(&pts).unwrap();
+    assert!(e[0] > e[1] && e[1] > e[2]);
+    assert!((e[0] - 0.26).abs() < 0.02 && (e[1] - 0.08).abs() < 0.02, "{e:?}");
+}

@@ -1,0 +1,143 @@
+//! The ingest process: reads a source and publishes raw depth frames (and, for synthetic
+//! sources, their ground truth on the side service).
+
+use anyhow::Context;
+use clap::Parser;
+use depthflow_contract::{Edge, FrameHeader, GroundTruthHeader, StageId};
+use depthflow_contract::{GroundTruthObject, MAX_GT_PLANES, MAX_SEGMENTS};
+use depthflow_ingest::{GroundTruth, SourceOptions};
+use depthflow_runtime::{Pacer, Stage, StageArgs, init_tracing, mono_ns, wall_ns};
+
+#[derive(Parser)]
+#[command(name = "depthflow-ingest", about = "depthflow ingest stage")]
+struct Args {
+    #[command(flatten)]
+    stage: StageArgs,
+    /// Source spec FORMAT:PATH[?k=v&...]
+    #[arg(long)]
+    source: String,
+    /// Publish this many frames, then finish.
+    #[arg(long)]
+    frames: Option<u64>,
+    /// Start the source again at its end.
+    #[arg(long = "loop")]
+    looping: bool,
+    /// `max` (as fast as downstream takes) or frames per second.
+    #[arg(long)]
+    rate: Option<String>,
+    /// Pace by the recording's own time stamps.
+    #[arg(long)]
+    realtime: bool,
+    /// Metres per count for `images:` sources.
+    #[arg(long)]
+    depth_scale: Option<f64>,
+}
+
+fn main() -> anyhow::Result<()> {
+    init_tracing();
+    let args = Args::parse();
+    let mut stage = Stage::new(StageId::Ingest, &args.stage)?;
+    let opts = SourceOptions {
+        depth_scale: args.depth_scale,
+    };
+    let mut source = depthflow_ingest::open(&args.source, &opts)
+        .with_context(|| format!("open source {}", args.source))?;
+    let output = stage.output::<u16, FrameHeader>(Edge::RawDepth, 640 * 480)?;
+    let truth = stage.output::<u16, GroundTruthHeader>(Edge::GroundTruth, 640 * 480)?;
+    let mut pacer = Pacer::new(args.rate.as_deref(), args.realtime)?;
+    let mut sequence = 0u64;
+    let mut in_pass = 0u64;
+    stage.run_source(|stage| {
+        if args.frames.is_some_and(|n| sequence >= n) {
+            return Ok(false);
+        }
+        let t0 = mono_ns();
+        let frame = match source.next_frame() {
+            None => {
+                if args.looping && in_pass > 0 && source.rewind() {
+                    in_pass = 0;
+                    pacer.restart();
+                    return Ok(true);
+                }
+                return Ok(false);
+            }
+            Some(Err(e)) => {
+                tracing::warn!("skipped: {e}");
+                stage.stats_mut().rejected += 1;
+                return Ok(true);
+            }
+            Some(Ok(f)) => f,
+        };
+        in_pass += 1;
+        let mut header = frame.header;
+        if let Err(e) = header.validate_depth(frame.depth.len()) {
+            tracing::warn!("skipped {}: {e}", header.stem());
+            stage.stats_mut().rejected += 1;
+            return Ok(true);
+        }
+        if !pacer.wait(stage, frame.meta.timestamp_ns) {
+            return Ok(false);
+        }
+        header.sequence = sequence;
+        header.capture_mono_ns = t0;
+        if header.capture_wall_ns == 0 {
+            header.capture_wall_ns = wall_ns();
+        }
+        if let Some(gt) = &frame.truth {
+            header.flags |= depthflow_contract::FLAG_HAS_GROUND_TRUTH;
+            if let Some(instance) = &gt.instance {
+                let gh = ground_truth_header(&header, gt);
+                // A side service, not a frame of the stream: not counted in the stats.
+                truth.send_untracked(&header, instance.len(), |h, out| {
+                    let frame = h.frame;
+                    *h = gh;
+                    h.frame = frame;
+                    out.copy_from_slice(instance);
+                })?;
+            }
+        }
+        output.send_with(stage, &header, t0, frame.depth.len(), |_, out| {
+            out.copy_from_slice(&frame.depth);
+            Ok::<(), std::convert::Infallible>(())
+        })?;
+        sequence += 1;
+        Ok(true)
+    })
+}
+
+/// The contract's fixed-size form of a frame's ground truth (objects beyond
+/// [`MAX_SEGMENTS`] and planes beyond [`MAX_GT_PLANES`] are left out).
+fn ground_truth_header(frame: &FrameHeader, gt: &GroundTruth) -> GroundTruthHeader {
+    let mut h = GroundTruthHeader {
+        frame: *frame,
+        ..Default::default()
+    };
+    for (slot, o) in h
+        .objects
+        .iter_mut()
+        .zip(gt.objects.iter().take(MAX_SEGMENTS))
+    {
+        let mut g = GroundTruthObject {
+            instance: o.instance as u32,
+            class_id: depthflow_synth::class_id(&o.class_name).unwrap_or(-1),
+            bbox: o.bbox,
+            center: o.center.unwrap_or_default(),
+            size: o.size.unwrap_or_default(),
+            yaw: o.yaw.unwrap_or_default(),
+            ..Default::default()
+        };
+        depthflow_contract::write_fixed_str(&mut g.class_name, &o.class_name);
+        *slot = g;
+        h.object_count += 1;
+    }
+    for (i, p) in gt.planes.iter().take(MAX_GT_PLANES).enumerate() {
+        h.planes[i] = p.coeffs.map(|c| c as f32);
+        h.plane_kinds[i] = match p.kind.as_str() {
+            "floor" => 0,
+            "table" => 1,
+            _ => 2,
+        };
+        h.plane_count += 1;
+    }
+    h
+}

@@ -1,0 +1,309 @@
+//! `synthetic:SEED[?frames=N&classes=a,b&objects=MIN-MAX&width=&height=&noise=0|1]`: rendered
+//! tabletop scenes from `depthflow-synth`, with full ground truth. Finite (`frames` per pass,
+//! default 1000) so that it behaves like a dataset; `--loop` rewinds to index 0, and the same
+//! seed and index always give the same frame.
+
+use crate::util::{check_options, class_list, parse_option, spec_err};
+use crate::{
+    Frame, FrameMeta, GroundTruth, Source, SourceError, SourceOptions, SourceSpec, TruthObject,
+    TruthPlane,
+};
+use depthflow_contract::{FrameHeader, MAX_DIMENSION};
+use depthflow_synth::{CLASSES, SceneConfig, SynthFrame, render};
+
+/// Frames per pass unless `?frames=` says otherwise.
+pub const DEFAULT_FRAMES: u64 = 1000;
+
+pub struct SyntheticSource {
+    seed: u64,
+    cfg: SceneConfig,
+    frames: u64,
+    index: u64,
+}
+
+pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceError> {
+    check_options(
+        spec,
+        &["frames", "classes", "objects", "width", "height", "noise"],
+    )?;
+    if opts.depth_scale.is_some() {
+        tracing::warn!("synthetic: --depth-scale ignored (the renderer sets its unit)");
+    }
+    let seed: u64 = spec
+        .path
+        .trim()
+        .parse()
+        .map_err(|_| spec_err(spec, "SEED must be an unsigned integer"))?;
+    let frames = parse_option::<u64>(spec, "frames")?.unwrap_or(DEFAULT_FRAMES);
+    if frames == 0 {
+        return Err(spec_err(spec, "frames must be at least 1"));
+    }
+    let mut cfg = SceneConfig::default();
+    let classes = class_list(spec);
+    if let Some(bad) = classes.iter().find(|c| !CLASSES.contains(&c.as_str())) {
+        return Err(spec_err(
+            spec,
+            format!("unknown class `{bad}` (known: {})", CLASSES.join(",")),
+        ));
+    }
+    cfg.classes = classes;
+    if let Some(v) = spec.option("objects") {
+        let range = v.split_once('-').and_then(|(a, b)| {
+            Some((
+                a.trim().parse::<usize>().ok()?,
+                b.trim().parse::<usize>().ok()?,
+            ))
+        });
+        match range {
+            Some((a, b)) => {
+                cfg.min_objects = a;
+                cfg.max_objects = b;
+            }
+            None => {
+                return Err(spec_err(spec, format!("objects=`{v}` must be MIN-MAX")));
+            }
+        }
+    }
+    for (key, slot) in [("width", &mut cfg.width), ("height", &mut cfg.height)] {
+        if let Some(v) = parse_option::<u32>(spec, key)? {
+            if v == 0 || v > MAX_DIMENSION {
+                return Err(spec_err(
+                    spec,
+                    format!("{key}={v} out of range (1..={MAX_DIMENSION})"),
+                ));
+            }
+            *slot = v;
+        }
+    }
+    match spec.option("noise") {
+        None => {}
+        Some("0") => cfg.noise = false,
+        Some("1") => cfg.noise = true,
+        Some(v) => return Err(spec_err(spec, format!("noise=`{v}` must be 0 or 1"))),
+    }
+    cfg.validate().map_err(|e| spec_err(spec, e.to_string()))?;
+    Ok(Box::new(SyntheticSource {
+        seed,
+        cfg,
+        frames,
+        index: 0,
+    }))
+}
+
+/// The stem of synthetic frame `index` of `seed`.
+pub fn synthetic_stem(seed: u64, index: u64) -> String {
+    format!("synthetic_{seed}_{index:06}")
+}
+
+/// Turns one rendered frame into a [`Frame`], checking the renderer kept its own sizes.
+pub fn frame_from_synth(seed: u64, index: u64, s: SynthFrame) -> Result<Frame, SourceError> {
+    let n = s.width as usize * s.height as usize;
+    if s.depth.len() != n || s.instance.len() != n {
+        return Err(SourceError::Other(format!(
+            "synthetic {seed}/{index}: {}x{} frame with {} depth and {} instance values",
+            s.width,
+            s.height,
+            s.depth.len(),
+            s.instance.len()
+        )));
+    }
+    let mut header = FrameHeader {
+        width: s.width,
+        height: s.height,
+        depth_unit_m: s.depth_unit_m,
+        ..FrameHeader::default()
+    };
+    header.set_intrinsics(s.intrinsics);
+    header.set_stem(&synthetic_stem(seed, index));
+    let objects: Vec<TruthObject> = s
+        .objects
+        .iter()
+        .map(|o| TruthObject {
+            instance: o.instance,
+            class_name: o.class_name.clone(),
+            instance_name: None,
+            bbox: o.bbox,
+            center: Some(o.center),
+            size: Some(o.size),
+            yaw: Some(o.yaw),
+        })
+        .collect();
+    let planes = s
+        .planes
+        .iter()
+        .map(|p| TruthPlane {
+            kind: p.kind.name().to_string(),
+            coeffs: p.coeffs,
+        })
+        .collect();
+    let category = match objects.as_slice() {
+        [one] => Some(one.class_name.clone()),
+        _ => None,
+    };
+    Ok(Frame {
+        header,
+        depth: s.depth,
+        meta: FrameMeta {
+            category,
+            video: Some(s.camera.video as u32),
+            frame: u32::try_from(index).ok(),
+            ..FrameMeta::default()
+        },
+        truth: Some(GroundTruth {
+            instance: Some(s.instance),
+            objects,
+            planes,
+        }),
+    })
+}
+
+impl Source for SyntheticSource {
+    fn next_frame(&mut self) -> Option<Result<Frame, SourceError>> {
+        if self.index >= self.frames {
+            return None;
+        }
+        let i = self.index;
+        self.index += 1;
+        Some(frame_from_synth(
+            self.seed,
+            i,
+            render(self.seed, i, &self.cfg),
+        ))
+    }
+    fn len_hint(&self) -> Option<usize> {
+        usize::try_from(self.frames).ok()
+    }
+    fn rewind(&mut self) -> bool {
+        self.index = 0;
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::open as open_spec;
+
+    #[test]
+    fn synthetic_frames_are_deterministic_and_finite() {
+        let o = SourceOptions::default();
+        let mut s = open_spec("synthetic:7?frames=3&objects=2-3&width=160&height=120", &o).unwrap();
+        assert_eq!(s.len_hint(), Some(3));
+        let frames: Vec<Frame> = std::iter::from_fn(|| s.next_frame())
+            .map(|f| f.unwrap())
+            .collect();
+        assert_eq!(frames.len(), 3);
+        assert_eq!(frames[1].header.stem(), "synthetic_7_000001");
+        for f in &frames {
+            assert_eq!((f.header.width, f.header.height), (160, 120));
+            assert_eq!(f.depth.len(), 160 * 120);
+            let t = f.truth.as_ref().unwrap();
+            // the renderer drops objects that end up nearly hidden, so fewer than 2 may remain
+            assert!(t.objects.len() <= 3, "{}", t.objects.len());
+            let inst = t.instance.as_ref().unwrap();
+            for o in &t.objects {
+                let n = inst.iter().filter(|&&v| v == o.instance).count();
+                assert!(n > 0, "object {} has no pixels", o.instance);
+            }
+            assert!(!t.planes.is_empty());
+            f.header.validate_depth(f.depth.len()).unwrap();
+        }
+        assert!(s.rewind());
+        let again = s.next_frame().unwrap().unwrap();
+        assert_eq!(again.depth, frames[0].depth);
+        assert_eq!(again.truth, frames[0].truth);
+
+        let mut s = open_spec("synthetic:7?frames=2&classes=bowl&noise=0", &o).unwrap();
+        while let Some(f) = s.next_frame() {
+            for obj in f.unwrap().truth.unwrap().objects {
+                assert_eq!(obj.class_name, "bowl");
+            }
+        }
+        for bad in [
+            "synthetic:x",
+            "synthetic:1?frames=0",
+            "synthetic:1?classes=unicorn",
+            "synthetic:1?objects=3-2",
+            "synthetic:1?noise=2",
+            "synthetic:1?width=0",
+            "synthetic:1?colour=1",
+        ] {
+            assert!(open_spec(bad, &o).is_err(), "{bad}");
+        }
+    }
+
+    /// Datasets written by `depthflow-synth` in the Washington layouts read back through the
+    /// real-data readers with the renderer's boxes, exactly.
+    #[test]
+    fn synth_written_datasets_read_back() {
+        use depthflow_contract::PixelBox;
+        use depthflow_synth::{Layout, write_dataset};
+        let cfg = SceneConfig {
+            min_objects: 2,
+            max_objects: 3,
+            ..SceneConfig::default()
+        };
+        let frames = 3u64;
+        let mut want: Vec<(String, PixelBox)> = Vec::new();
+        let mut per_frame: Vec<Vec<(String, PixelBox)>> = Vec::new();
+        for i in 0..frames {
+            let f = render(5, i, &cfg);
+            let v: Vec<_> = f
+                .objects
+                .iter()
+                .filter(|o| o.pixel_count > 0)
+                .map(|o| (o.class_name.clone(), o.bbox))
+                .collect();
+            want.extend(v.iter().cloned());
+            per_frame.push(v);
+        }
+        want.sort_by(|a, b| (&a.0, a.1.x0, a.1.y0).cmp(&(&b.0, b.1.x0, b.1.y0)));
+        let o = SourceOptions::default();
+
+        let dir = tempfile::tempdir().unwrap();
+        write_dataset(
+            5,
+            frames as usize,
+            dir.path(),
+            Layout::WashingtonScenes,
+            &cfg,
+        )
+        .unwrap();
+        let mut s = open_spec(&format!("washington-scenes:{}", dir.path().display()), &o).unwrap();
+        let mut k = 0;
+        while let Some(f) = s.next_frame() {
+            let got: Vec<_> = f
+                .unwrap()
+                .truth
+                .unwrap()
+                .objects
+                .into_iter()
+                .map(|t| (t.class_name, t.bbox))
+                .collect();
+            assert_eq!(got, per_frame[k], "frame {k}");
+            k += 1;
+        }
+        assert_eq!(k as u64, frames);
+
+        let dir = tempfile::tempdir().unwrap();
+        write_dataset(
+            5,
+            frames as usize,
+            dir.path(),
+            Layout::WashingtonObject,
+            &cfg,
+        )
+        .unwrap();
+        let mut s = open_spec(&format!("washington-object:{}", dir.path().display()), &o).unwrap();
+        let mut got: Vec<(String, PixelBox)> = Vec::new();
+        while let Some(f) = s.next_frame() {
+            let t = f.unwrap().truth.unwrap();
+            assert_eq!(t.objects.len(), 1);
+            let ob = &t.objects[0];
+            got.push((ob.class_name.clone(), ob.bbox));
+        }
+        got.sort_by(|a, b| (&a.0, a.1.x0, a.1.y0).cmp(&(&b.0, b.1.x0, b.1.y0)));
+        println!("synthetic crops read back: {} objects", got.len());
+        assert_eq!(got, want);
+    }
+}

@@ -1,0 +1,579 @@
+//! Robust plane fitting: MMLESAC (the paper's Algorithm 1), MLESAC and RANSAC.
+//!
+//! All three share one frame: minimal 3-point hypotheses are scored on a random subset of
+//! `score_points` points (preemptive scoring: plane fitting is bandwidth-bound, and a few
+//! thousand points rank hypotheses as well as a VGA cloud does), the winner is classified
+//! on every point and refit by least squares (PCA of the consensus set).
+//!
+//! Residuals are measured in units of the point's own threshold (`r = (n.p + d) w / T`,
+//! see [`Cloud::w`]), so an inlier is `r^2 < 1` and a range-dependent noise model costs one
+//! multiply per point.
+
+use crate::{Cloud, PlaneMethod, SegmentError};
+use rand::Rng;
+use rand::seq::index;
+
+/// Parameters of one plane fit.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct FitParams {
+    /// Inlier threshold `T` (m) for points with `w = 1`.
+    pub threshold_m: f64,
+    /// Upper bound of hypotheses.
+    pub max_iterations: usize,
+    /// Lower bound of hypotheses (guards the adaptive bound against a lucky early sample).
+    pub min_iterations: usize,
+    /// Probability that at least one all-inlier sample is drawn (adaptive bound).
+    pub confidence: f64,
+    /// Hypotheses are scored on this many random points (all if the cloud is smaller).
+    pub score_points: usize,
+    /// Least-squares refits of the consensus set on all points.
+    pub refit_rounds: usize,
+    /// EM iterations for the MLESAC mixing weight.
+    pub em_iterations: usize,
+    /// Run exactly `max_iterations` hypotheses (benchmarks, comparisons).
+    pub fixed_iterations: bool,
+}
+
+impl Default for FitParams {
+    fn default() -> Self {
+        FitParams {
+            threshold_m: 0.005,
+            max_iterations: 500,
+            min_iterations: 20,
+            confidence: 0.99,
+            score_points: 2048,
+            refit_rounds: 2,
+            em_iterations: 3,
+            fixed_iterations: false,
+        }
+    }
+}
+
+/// A fitted plane.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlaneFit {
+    /// `n.p + d = 0`, unit `n`, oriented so the camera (origin) is on the positive side.
+    pub coeffs: [f64; 4],
+    /// Indices (into the cloud) of the final consensus set.
+    pub inliers: Vec<u32>,
+    /// Hypotheses drawn.
+    pub iterations: usize,
+    /// The adaptive bound when the search stopped.
+    pub bound: usize,
+    /// RMS point-to-plane distance of the inliers (m).
+    pub rms_m: f64,
+}
+
+impl PlaneFit {
+    pub fn inlier_count(&self) -> usize {
+        self.inliers.len()
+    }
+}
+
+/// Standard adaptive bound `log(1-p) / log(1-(1-f)^3)` with `f` the outlier fraction.
+///
+/// The paper's eq. 11 calls `f` a fraction of the consensus; eq. 12 as printed,
+/// `log(1-p)/log(1-(1-f)^k)`, is the standard RANSAC bound only if `f` is the OUTLIER
+/// fraction (`(1-f)^k` is then the chance that all `k = 3` sampled points are inliers). With
+/// `f` the inlier fraction the bound would grow as the consensus improves, which defeats
+/// its purpose, so we read `f` as the outlier fraction `1 - |inliers| / n`.
+pub fn iteration_bound(outlier_fraction: f64, confidence: f64, k: i32) -> f64 {
+    let good = (1.0 - outlier_fraction).clamp(0.0, 1.0).powi(k);
+    if good >= 1.0 {
+        return 0.0;
+    }
+    if good <= 0.0 {
+        return f64::INFINITY;
+    }
+    let p = confidence.clamp(0.0, 1.0 - 1e-12);
+    ((1.0 - p).ln() / (1.0 - good).ln()).max(0.0)
+}
+
+/// The plane through three points, `None` if they are (nearly) collinear.
+fn plane_from(p: [[f64; 3]; 3]) -> Option<[f64; 4]> {
+    let a = sub(p[1], p[0]);
+    let b = sub(p[2], p[0]);
+    let n = cross(a, b);
+    let len = dot(n, n).sqrt();
+    // Collinear when the triangle's area is tiny relative to its edges.
+    let scale = dot(a, a).max(dot(b, b));
+    if !(len > 1e-6 * scale) || !len.is_finite() {
+        return None;
+    }
+    let n = [n[0] / len, n[1] / len, n[2] / len];
+    Some([n[0], n[1], n[2], -dot(n, p[0])])
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// Orients `n` towards the camera (`d > 0`: the origin is on the positive side).
+pub fn orient(c: [f64; 4]) -> [f64; 4] {
+    if c[3] < 0.0 {
+        [-c[0], -c[1], -c[2], -c[3]]
+    } else {
+        c
+    }
+}
+
+/// Angle between two planes' normals in degrees, ignoring orientation.
+pub fn normal_angle_deg(a: [f64; 4], b: [f64; 4]) -> f64 {
+    let na = dot([a[0], a[1], a[2]], [a[0], a[1], a[2]]).sqrt();
+    let nb = dot([b[0], b[1], b[2]], [b[0], b[1], b[2]]).sqrt();
+    let c = (dot([a[0], a[1], a[2]], [b[0], b[1], b[2]]) / (na * nb)).abs();
+    c.min(1.0).acos().to_degrees()
+}
+
+/// Least-squares plane (PCA) of the points `idx` of `cloud`: the normal is the eigenvector
+/// of the smallest eigenvalue of the scatter matrix. `None` for fewer than 3 points or a
+/// degenerate (collinear) set.
+pub fn fit_least_squares(cloud: &Cloud, idx: &[u32]) -> Option<[f64; 4]> {
+    if idx.len() < 3 {
+        return None;
+    }
+    let mut m = [0.0f64; 3];
+    for &i in idx {
+        let i = i as usize;
+        m[0] += cloud.x[i] as f64;
+        m[1] += cloud.y[i] as f64;
+        m[2] += cloud.z[i] as f64;
+    }
+    let n = idx.len() as f64;
+    let m = [m[0] / n, m[1] / n, m[2] / n];
+    let mut c = [[0.0f64; 3]; 3];
+    for &i in idx {
+        let i = i as usize;
+        let d = [
+            cloud.x[i] as f64 - m[0],
+            cloud.y[i] as f64 - m[1],
+            cloud.z[i] as f64 - m[2],
+        ];
+        for r in 0..3 {
+            for k in r..3 {
+                c[r][k] += d[r] * d[k];
+            }
+        }
+    }
+    c[1][0] = c[0][1];
+    c[2][0] = c[0][2];
+    c[2][1] = c[1][2];
+    let (vals, vecs) = jacobi_eigen(c);
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| vals[a].total_cmp(&vals[b]));
+    // Degenerate (a line): the two smallest eigenvalues are both ~0.
+    if vals[order[1]] <= 1e-12 * vals[order[2]].max(1e-300) {
+        return None;
+    }
+    let k = order[0];
+    let nrm = [vecs[0][k], vecs[1][k], vecs[2][k]];
+    let len = dot(nrm, nrm).sqrt();
+    if !(len > 0.0) {
+        return None;
+    }
+    let nrm = [nrm[0] / len, nrm[1] / len, nrm[2] / len];
+    Some(orient([nrm[0], nrm[1], nrm[2], -dot(nrm, m)]))
+}
+
+/// Eigen-decomposition of a symmetric 3x3 matrix by cyclic Jacobi rotations; eigenvectors
+/// are the columns of the second result. Deterministic and exact enough for a normal.
+fn jacobi_eigen(mut a: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
+    let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    for _sweep in 0..32 {
+        let off = a[0][1].abs() + a[0][2].abs() + a[1][2].abs();
+        if off < 1e-30 {
+            break;
+        }
+        for (p, q) in [(0usize, 1usize), (0, 2), (1, 2)] {
+            if a[p][q].abs() < 1e-300 {
+                continue;
+            }
+            let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+            let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+            let t = if theta == 0.0 { 1.0 } else { t };
+            let c = 1.0 / (t * t + 1.0).sqrt();
+            let s = t * c;
+            for k in 0..3 {
+                let akp = a[k][p];
+                let akq = a[k][q];
+                a[k][p] = c * akp - s * akq;
+                a[k][q] = s * akp + c * akq;
+            }
+            for k in 0..3 {
+                let apk = a[p][k];
+                let aqk = a[q][k];
+                a[p][k] = c * apk - s * aqk;
+                a[q][k] = s * apk + c * aqk;
+            }
+            for row in v.iter_mut() {
+                let vkp = row[p];
+                let vkq = row[q];
+                row[p] = c * vkp - s * vkq;
+                row[q] = s * vkp + c * vkq;
+            }
+        }
+    }
+    ([a[0][0], a[1][1], a[2][2]], v)
+}
+
+/// Squared normalised residuals `r^2 = ((n.p + d) w / T)^2` of `h` on the SoA arrays.
+fn residuals2(
+    h: [f64; 4],
+    inv_t: f64,
+    x: &[f32],
+    y: &[f32],
+    z: &[f32],
+    w: &[f32],
+    out: &mut [f32],
+) {
+    let a = (h[0] * inv_t) as f32;
+    let b = (h[1] * inv_t) as f32;
+    let c = (h[2] * inv_t) as f32;
+    let d = (h[3] * inv_t) as f32;
+    let n = out.len();
+    let (x, y, z, w) = (&x[..n], &y[..n], &z[..n], &w[..n]);
+    for i in 0..n {
+        let r = (a * x[i] + b * y[i] + c * z[i] + d) * w[i];
+        out[i] = r * r;
+    }
+}
+
+/// Inliers (`r^2 < 1`) among `r2`.
+fn count_inliers(r2: &[f32]) -> usize {
+    r2.iter().map(|&r| (r < 1.0) as usize).sum()
+}
+
+/// Beyond this `r^2` (3 thresholds = 6 sigma) a point's inlier density is negligible
+/// (`exp(-18)`), so mixture scores only pay `exp`/`ln` for the near points.
+const NEAR_R2: f32 = 9.0;
+
+/// The subset the hypotheses are scored on.
+struct Subset {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    w: Vec<f32>,
+}
+
+impl Subset {
+    fn draw<R: Rng + ?Sized>(cloud: &Cloud, m: usize, rng: &mut R) -> Subset {
+        let n = cloud.len();
+        let mut idx: Vec<usize> = if m >= n {
+            (0..n).collect()
+        } else {
+            index::sample(rng, n, m).into_vec()
+        };
+        // Memory order: the gather below then streams through the cloud.
+        idx.sort_unstable();
+        Subset {
+            x: idx.iter().map(|&i| cloud.x[i]).collect(),
+            y: idx.iter().map(|&i| cloud.y[i]).collect(),
+            z: idx.iter().map(|&i| cloud.z[i]).collect(),
+            w: idx.iter().map(|&i| cloud.w[i]).collect(),
+        }
+    }
+    fn len(&self) -> usize {
+        self.x.len()
+    }
+    fn point(&self, i: usize) -> [f64; 3] {
+        [self.x[i] as f64, self.y[i] as f64, self.z[i] as f64]
+    }
+    fn r2(&self, h: [f64; 4], inv_t: f64, out: &mut [f32]) {
+        residuals2(h, inv_t, &self.x, &self.y, &self.z, &self.w, out);
+    }
+}
+
+/// Fits one plane to `cloud` with `method`.
+///
+/// * [`PlaneMethod::Ransac`]: maximise the inlier count (`r^2 < 1`), adaptive bound.
+/// * [`PlaneMethod::Mlesac`] (Torr & Zisserman 2000, as PCL's `SampleConsensusMLESAC`):
+///   inliers Gaussian with `sigma = T/2`, outliers uniform over the cloud's bounding-box
+///   diagonal `v`; the mixing weight `gamma` from `em_iterations` EM steps starting at 0.5;
+///   minimise `-sum log(gamma p_in(e_i) + (1-gamma) / v)`.
+/// * [`PlaneMethod::Mmlesac`], the paper's Algorithm 1: every point carries a validity
+///   `P(c_i)`, initially 0.5. Samples are drawn with probability proportional to `P(c_i)`;
+///   the score is eq. 6 with the point's validity as its inlier prior,
+///   `-sum log(P_i p_in(e_i) + (1-P_i) / v)`. Each new best hypothesis classifies the points
+///   at `T` (eq. 7-8) and accumulates `S_i += [inlier]` (eq. 9); once `j >= 0.15 upp_max`
+///   the validities become `P_i = S_i / n_best` (eq. 10, `n_best` = number of
+///   accumulations) and the best score is re-evaluated under them. `upp_max` follows eq.
+///   11-12 (see [`iteration_bound`]). Deviation: `P_i` is clamped to `[0.02, 0.98]` so
+///   that no point becomes unsampleable or a certain inlier (the paper leaves `S_i = 0`
+///   undefined for the log and the sampler).
+///
+/// All methods finish with `refit_rounds` least-squares refits on all points.
+pub fn fit_plane<R: Rng + ?Sized>(
+    cloud: &Cloud,
+    method: PlaneMethod,
+    params: &FitParams,
+    rng: &mut R,
+) -> Result<PlaneFit, SegmentError> {
+    let n = cloud.len();
+    if n < 3 {
+        return Err(SegmentError::TooFewPoints(n));
+    }
+    if !(params.threshold_m.is_finite() && params.threshold_m > 0.0) {
+        return Err(SegmentError::Config(format!(
+            "threshold_m must be > 0, got {}",
+            params.threshold_m
+        )));
+    }
+    let inv_t = 1.0 / params.threshold_m;
+    let sub = Subset::draw(cloud, params.score_points.max(3), rng);
+    let m = sub.len();
+    let mut r2 = vec![0.0f32; m];
+
+    // Outlier density: uniform over the bounding-box diagonal (as PCL's MLESAC).
+    let diag = {
+        let ext = |v: &[f32]| {
+            let (lo, hi) = v
+                .iter()
+                .fold((f32::MAX, f32::MIN), |(l, h), &a| (l.min(a), h.max(a)));
+            (hi - lo) as f64
+        };
+        let d = (ext(&sub.x).powi(2) + ext(&sub.y).powi(2) + ext(&sub.z).powi(2)).sqrt();
+        d.max(params.threshold_m)
+    };
+    // rho_i = p_in / p_out = exp(-(e/sigma)^2/2) / (sqrt(2 pi) sigma_i) * v with
+    // sigma_i = T / (2 w_i), e/sigma = 2 r: rho_i = exp(-2 r^2) * rho0 * w_i.
+    let rho0 = (2.0 * diag / (params.threshold_m * (2.0 * std::f64::consts::PI).sqrt())) as f32;
+
+    // MMLESAC state: validities, q = P/(1-P), accumulation S, sampling weights.
+    let mut validity = vec![0.5f32; m];
+    let mut q = vec![1.0f32; m];
+    let mut acc = vec![0u32; m];
+    let mut n_best = 0u32;
+    let mut cum: Vec<f64> = Vec::new();
+    let guided = method == PlaneMethod::Mmlesac;
+    let rebuild_cum = |validity: &[f32], cum: &mut Vec<f64>| {
+        cum.clear();
+        let mut s = 0.0f64;
+        for &p in validity {
+            s += p as f64;
+            cum.push(s);
+        }
+    };
+    if guided {
+        rebuild_cum(&validity, &mut cum);
+    }
+
+    let mut best: Option<[f64; 4]> = None;
+    let mut best_score = f64::NEG_INFINITY;
+    let mut bound = params.max_iterations as f64;
+    let mut j = 0usize;
+    let mut degenerate = 0usize;
+    let max_iter = params.max_iterations.max(1);
+    while j < max_iter {
+        if !params.fixed_iterations && j >= params.min_iterations && (j as f64) >= bound {
+            break;
+        }
+        // Draw 3 distinct points.
+        let mut s = [0usize; 3];
+        let mut k = 0;
+        let mut tries = 0;
+        while k < 3 && tries < 64 {
+            tries += 1;
+            let i = if guided {
+                let total = cum.last().copied().unwrap_or(0.0);
+                let u = rng.random::<f64>() * total;
+                cum.partition_point(|&c| c <= u).min(m - 1)
+            } else {
+                rng.random_range(0..m)
+            };
+            if !s[..k].contains(&i) {
+                s[k] = i;
+                k += 1;
+            }
+        }
+        j += 1;
+        let h = if k == 3 {
+            plane_from([sub.point(s[0]), sub.point(s[1]), sub.point(s[2])])
+        } else {
+            None
+        };
+        let Some(h) = h else {
+            degenerate += 1;
+            continue;
+        };
+        sub.r2(h, inv_t, &mut r2);
+        let score = match method {
+            PlaneMethod::Ransac => count_inliers(&r2) as f64,
+            PlaneMethod::Mlesac => mlesac_score(&r2, &sub.w, rho0, params.em_iterations),
+            PlaneMethod::Mmlesac => mmlesac_score(&r2, &sub.w, &q, rho0),
+        };
+        if score > best_score {
+            best_score = score;
+            best = Some(h);
+            let inl = count_inliers(&r2);
+            bound = iteration_bound(1.0 - inl as f64 / m as f64, params.confidence, 3);
+            if guided {
+                n_best += 1;
+                for (a, &r) in acc.iter_mut().zip(&r2) {
+                    *a += (r < 1.0) as u32;
+                }
+                if j as f64 >= 0.15 * bound.min(max_iter as f64) {
+                    for i in 0..m {
+                        let p = (acc[i] as f32 / n_best as f32).clamp(0.02, 0.98);
+                        validity[i] = p;
+                        q[i] = p / (1.0 - p);
+                    }
+                    rebuild_cum(&validity, &mut cum);
+                    best_score = mmlesac_score(&r2, &sub.w, &q, rho0);
+                }
+            }
+        }
+    }
+    let Some(mut h) = best else {
+        return Err(SegmentError::Degenerate {
+            points: n,
+            samples: degenerate,
+        });
+    };
+
+    // Consensus on all points, least-squares refits.
+    let mut all_r2 = vec![0.0f32; n];
+    let mut inliers: Vec<u32> = Vec::new();
+    let collect = |h: [f64; 4], all_r2: &mut [f32], inliers: &mut Vec<u32>| {
+        residuals2(h, inv_t, &cloud.x, &cloud.y, &cloud.z, &cloud.w, all_r2);
+        inliers.clear();
+        inliers.extend(
+            all_r2
+                .iter()
+                .enumerate()
+                .filter(|(_, r)| **r < 1.0)
+                .map(|(i, _)| i as u32),
+        );
+    };
+    collect(h, &mut all_r2, &mut inliers);
+    for _ in 0..params.refit_rounds {
+        match fit_least_squares(cloud, &inliers) {
+            Some(refit) => {
+                h = refit;
+                collect(h, &mut all_r2, &mut inliers);
+            }
+            None => break,
+        }
+    }
+    let h = orient(h);
+    let rms_m = if inliers.is_empty() {
+        0.0
+    } else {
+        let s: f64 = inliers
+            .iter()
+            .map(|&i| {
+                let i = i as usize;
+                let e = h[0] * cloud.x[i] as f64
+                    + h[1] * cloud.y[i] as f64
+                    + h[2] * cloud.z[i] as f64
+                    + h[3];
+                e * e
+            })
+            .sum();
+        (s / inliers.len() as f64).sqrt()
+    };
+    Ok(PlaneFit {
+        coeffs: h,
+        inliers,
+        iterations: j,
+        bound: if bound.is_finite() {
+            bound.ceil() as usize
+        } else {
+            usize::MAX
+        },
+        rms_m,
+    })
+}
+
+/// MLESAC log-likelihood (up to a constant; larger is better) with EM for `gamma`:
+/// `n log(1-gamma) + sum_near ln(1 + gamma/(1-gamma) rho_i)`.
+fn mlesac_score(r2: &[f32], w: &[f32], rho0: f32, em_iterations: usize) -> f64 {
+    let mut rho: Vec<f32> = Vec::with_capacity(64);
+    for (&r, &wi) in r2.iter().zip(w) {
+        if r < NEAR_R2 {
+            rho.push((-2.0 * r).exp() * rho0 * wi);
+        }
+    }
+    let n = r2.len() as f64;
+    let mut gamma = 0.5f64;
+    for _ in 0..em_iterations {
+        // Far points have zero inlier posterior.
+        let s: f64 = rho
+            .iter()
+            .map(|&p| {
+                let a = gamma * p as f64;
+                a / (a + (1.0 - gamma))
+            })
+            .sum();
+        gamma = (s / n).clamp(1e-4, 1.0 - 1e-4);
+    }
+    let g = (gamma / (1.0 - gamma)) as f32;
+    let near: f64 = rho.iter().map(|&p| (g * p).ln_1p() as f64).sum();
+    n * (1.0 - gamma).ln() + near
+}
+
+/// MMLESAC log-likelihood with per-point priors, up to the hypothesis-independent
+/// `sum log((1-P_i) p_out)`: `sum_near ln(1 + q_i rho_i)` with `q_i = P_i / (1-P_i)`.
+fn mmlesac_score(r2: &[f32], w: &[f32], q: &[f32], rho0: f32) -> f64 {
+    let mut s = 0.0f64;
+    for ((&r, &wi), &qi) in r2.iter().zip(w).zip(q) {
+        if r < NEAR_R2 {
+            s += (qi * (-2.0 * r).exp() * rho0 * wi).ln_1p() as f64;
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn bound_reads_f_as_outlier_fraction() {
+        // 50% outliers, 99%: the textbook 35 iterations.
+        let b = iteration_bound(0.5, 0.99, 3);
+        assert!((b - 34.5).abs() < 0.5, "{b}");
+        assert_eq!(iteration_bound(0.0, 0.99, 3), 0.0);
+        assert!(iteration_bound(1.0, 0.99, 3).is_infinite());
+    }
+
+    #[test]
+    fn pca_recovers_tilted_plane() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let n = [0.2f64, -0.9, -0.3];
+        let l = dot(n, n).sqrt();
+        let n = [n[0] / l, n[1] / l, n[2] / l];
+        let d = 1.3;
+        let mut pts = Vec::new();
+        for _ in 0..500 {
+            let x: f64 = rng.random_range(-1.0..1.0);
+            let z: f64 = rng.random_range(1.0..3.0);
+            let y = -(n[0] * x + n[2] * z + d) / n[1];
+            pts.push([x as f32, y as f32, z as f32]);
+        }
+        let c = Cloud::from_points(&pts);
+        let idx: Vec<u32> = (0..c.len() as u32).collect();
+        let h = fit_least_squares(&c, &idx).unwrap();
+        assert!(normal_angle_deg(h, [n[0], n[1], n[2], d]) < 0.01);
+        assert!(h[3] > 0.0);
+    }
+
+    #[test]
+    fn collinear_points_are_degenerate() {
+        assert!(plane_from([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [2.0, 0.0, 1.0]]).is_none());
+        let c = Cloud::from_points(&[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [2.0, 0.0, 1.0]]);
+        assert!(fit_least_squares(&c, &[0, 1, 2]).is_none());
+    }
+}

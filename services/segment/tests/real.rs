@@ -1,0 +1,98 @@
+//! Real Kinect frames: Washington RGB-D Object full frames (turntable scenes).
+
+mod common;
+use common::*;
+use depthflow_segment::{SegmentConfig, Segmenter};
+
+fn washington_mean_iou(single_object: bool) -> Option<f64> {
+    let dir = depthflow_contract::data_or_skip("washington-object-full")?;
+    let frames = washington_frames(&dir);
+    assert_eq!(frames.len(), 11, "expected the 11 Washington full frames");
+    let cfg = SegmentConfig {
+        single_object,
+        ..Default::default()
+    };
+    let mut seg = Segmenter::new(cfg);
+    let mut sum = 0.0;
+    for (depth, mask) in &frames {
+        let (w, h, d) = read_u16(depth);
+        let m = read_mask(mask);
+        let f = header(w, h, washington(), 0.001);
+        let mut labels = vec![0u16; d.len()];
+        let segs = seg.segment(&f, &d, &mut labels).unwrap();
+        let iou = best_object_iou(&labels, &segs, &m);
+        if let Some(dir) = std::env::var_os("SEGMENT_DUMP") {
+            // Debug view: planes grey levels, objects coloured, mask outline red.
+            let mut img = image::RgbImage::new(w, h);
+            for (i, px) in img.pixels_mut().enumerate() {
+                let l = labels[i] as usize;
+                let c = match segs.get(l.wrapping_sub(1)) {
+                    None => [0, 0, 0],
+                    Some(s) if s.kind == depthflow_contract::SEGMENT_PLANE => {
+                        let g = (40 + 35 * l) as u8;
+                        [g, g, g]
+                    }
+                    Some(_) => [(l * 67 % 200) as u8 + 55, (l * 131 % 200) as u8 + 55, 255],
+                };
+                px.0 = if m[i] { [255, c[1] / 2, c[2] / 2] } else { c };
+            }
+            let name = depth
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .replace("_depth", &format!("_seg{}", single_object as u8));
+            img.save(std::path::Path::new(&dir).join(name)).unwrap();
+        }
+        println!(
+            "{} single={single_object}: planes {} objects {} best IoU {iou:.3} stats {:?}",
+            depth.file_name().unwrap().to_string_lossy(),
+            seg.stats().planes,
+            seg.stats().objects,
+            seg.stats().plane_iterations
+        );
+        println!(
+            "   plane areas {:.3?} pixels {:?}",
+            seg.stats().plane_areas_m2,
+            segs.iter()
+                .filter(|s| s.kind == 1)
+                .map(|s| s.pixel_count)
+                .collect::<Vec<_>>()
+        );
+        let mut hist = std::collections::BTreeMap::new();
+        for (i, &l) in labels.iter().enumerate() {
+            if m[i] {
+                let kind = if l == 0 { 0 } else { segs[l as usize - 1].kind };
+                *hist.entry((l, kind)).or_insert(0usize) += 1;
+            }
+        }
+        println!("   mask pixels by (label, kind): {hist:?}");
+        sum += iou;
+    }
+    let mean = sum / frames.len() as f64;
+    println!("washington mean best-object IoU (single_object={single_object}): {mean:.3}");
+    Some(mean)
+}
+
+/// Regression bound at the measured level (0.808 mean best-object IoU, default config).
+#[test]
+fn washington_default_mode_iou() {
+    if let Some(mean) = washington_mean_iou(false) {
+        assert!(mean >= 0.78, "mean IoU {mean:.3}");
+    }
+}
+
+#[test]
+#[ignore = "target not reached yet: default mode measures 0.808 (bowl split in 3, thin phone cut by the plane band)"]
+fn washington_default_mode_iou_target() {
+    if let Some(mean) = washington_mean_iou(false) {
+        assert!(mean >= 0.85, "mean IoU {mean:.3}");
+    }
+}
+
+#[test]
+#[ignore = "target not reached yet: single-object mode measures 0.547 (picks the wrong cluster when the turntable top is not extracted as a plane)"]
+fn washington_single_object_iou() {
+    if let Some(mean) = washington_mean_iou(true) {
+        assert!(mean >= 0.85, "mean IoU {mean:.3}");
+    }
+}

@@ -1,0 +1,79 @@
+use depthflow_contract::Qos;
+use std::path::PathBuf;
+
+/// Arguments every stage process takes. The launcher fills them from the manifest; a user can
+/// start a stage by hand with the same flags.
+#[derive(Debug, Clone, clap::Args)]
+pub struct StageArgs {
+    /// Service name prefix: two pipelines with different prefixes share nothing.
+    #[arg(long, env = "DEPTHFLOW_PREFIX", default_value = "depthflow")]
+    pub prefix: String,
+    /// This process's replica index.
+    #[arg(long, default_value_t = 0)]
+    pub replica: u16,
+    /// Number of replicas of this stage.
+    #[arg(long, default_value_t = 1)]
+    pub replicas: u16,
+    /// QoS of the input edge(s).
+    #[arg(long, default_value_t = Qos::Lossless)]
+    pub qos_in: Qos,
+    /// QoS of the output edge.
+    #[arg(long, default_value_t = Qos::Lossless)]
+    pub qos_out: Qos,
+    /// Stage configuration as inline TOML (the manifest's `[stage.config]` table).
+    #[arg(long, default_value = "")]
+    pub config: String,
+    /// Stage configuration file (TOML); `--config` entries override it.
+    #[arg(long)]
+    pub config_file: Option<PathBuf>,
+    /// Stats publication period.
+    #[arg(long, default_value_t = 1000)]
+    pub stats_interval_ms: u64,
+    /// iceoryx2 configuration file (`deploy/iceoryx2.toml`); the built-in defaults otherwise.
+    #[arg(long, env = "DEPTHFLOW_ICEORYX2_CONFIG")]
+    pub iceoryx2_config: Option<PathBuf>,
+    /// Most downstream subscribers per edge (replicas of the next stage plus taps such as
+    /// `echo`, `record` and the launcher).
+    #[arg(long, default_value_t = 8)]
+    pub max_subscribers: usize,
+}
+
+impl Default for StageArgs {
+    fn default() -> Self {
+        Self {
+            prefix: "depthflow".into(),
+            replica: 0,
+            replicas: 1,
+            qos_in: Qos::Lossless,
+            qos_out: Qos::Lossless,
+            config: String::new(),
+            config_file: None,
+            stats_interval_ms: 1000,
+            iceoryx2_config: None,
+            max_subscribers: 8,
+        }
+    }
+}
+
+impl StageArgs {
+    /// The stage's typed configuration: file first, inline TOML on top, serde defaults for the
+    /// rest. Unknown keys are an error, so a typo in a manifest does not pass silently.
+    pub fn stage_config<T: serde::de::DeserializeOwned>(&self) -> anyhow::Result<T> {
+        let mut table = toml::Table::new();
+        if let Some(path) = &self.config_file {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            let t: toml::Table = toml::from_str(&text)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            table.extend(t);
+        }
+        if !self.config.trim().is_empty() {
+            let t: toml::Table = toml::from_str(&self.config)
+                .map_err(|e| anyhow::anyhow!("--config: {e}"))?;
+            table.extend(t);
+        }
+        toml::Value::Table(table)
+            .try_into()
+            .map_err(|e| anyhow::anyhow!("stage configuration: {e}"))
+    }
+}

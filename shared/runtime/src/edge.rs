@@ -1,0 +1,547 @@
+use crate::clock::mono_ns;
+use crate::stage::{Stage, termination_requested};
+use anyhow::{Context, anyhow};
+use depthflow_contract::{Edge, EdgeHeader, FrameHeader, HopStamp, Qos, StageStats};
+use iceoryx2::port::BackpressureAction;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use std::fmt::Debug;
+use std::time::Duration;
+
+type Ipc = ipc::Service;
+
+/// Sizes of an edge's services. Every process opening an edge must use the same values (they
+/// are properties of the iceoryx2 service), so they live here, not in each stage.
+#[derive(Debug, Clone, Copy)]
+pub struct EdgeSizing {
+    /// Replicas of the publishing stage plus restarts that overlap a dying predecessor.
+    pub max_publishers: usize,
+    /// Replicas of the subscribing stage plus taps (`echo`, `record`, the launcher).
+    pub max_subscribers: usize,
+    /// Queue per connection. Lossless: room for a small burst; latest: the subscriber asks
+    /// for 1 (only the newest waits).
+    pub buffer: usize,
+    /// Samples one subscriber may hold at once (the descriptor stage holds a frame while it
+    /// waits for the matching segments).
+    pub borrowed: usize,
+}
+
+impl EdgeSizing {
+    pub fn for_edge(edge: Edge, max_subscribers: usize) -> EdgeSizing {
+        match edge {
+            Edge::Stats => EdgeSizing {
+                max_publishers: 64,
+                max_subscribers: 8,
+                buffer: 8,
+                borrowed: 2,
+            },
+            _ => EdgeSizing {
+                max_publishers: 8,
+                max_subscribers,
+                buffer: 4,
+                borrowed: 4,
+            },
+        }
+    }
+}
+
+/// How long a process keeps retrying to open a service while a dead peer still holds a slot
+/// or another process is creating it.
+const OPEN_RETRY: Duration = Duration::from_secs(10);
+
+fn retry<T, E: Debug>(what: &str, node: &Node<Ipc>, mut f: impl FnMut() -> Result<T, E>) -> anyhow::Result<T> {
+    let start = std::time::Instant::now();
+    let mut delay = Duration::from_millis(5);
+    loop {
+        match f() {
+            Ok(v) => return Ok(v),
+            Err(e) => {
+                if start.elapsed() > OPEN_RETRY || termination_requested() {
+                    return Err(anyhow!("{what}: {e:?}"));
+                }
+                tracing::debug!("{what}: {e:?}; cleaning up dead nodes and retrying");
+                let _ = node.try_cleanup_dead_nodes();
+                std::thread::sleep(delay);
+                delay = (delay * 2).min(Duration::from_millis(200));
+            }
+        }
+    }
+}
+
+fn service_name(prefix: &str, edge: Edge) -> anyhow::Result<ServiceName> {
+    let name = edge.service_name(prefix);
+    name.as_str()
+        .try_into()
+        .map_err(|e| anyhow!("service name `{name}`: {e:?}"))
+}
+
+pub(crate) type PubSub<T, H> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [T], H>;
+
+/// Opens (or creates) the pub-sub service of a frame edge.
+pub(crate) fn open_pubsub<T, H>(
+    node: &Node<Ipc>,
+    prefix: &str,
+    edge: Edge,
+    qos: Qos,
+    sizing: EdgeSizing,
+) -> anyhow::Result<PubSub<T, H>>
+where
+    T: Debug + ZeroCopySend + 'static,
+    H: Debug + ZeroCopySend + Default + 'static,
+{
+    let name = service_name(prefix, edge)?;
+    retry(&format!("open service {}", edge.service_name(prefix)), node, || {
+        node.service_builder(&name)
+            .publish_subscribe::<[T]>()
+            .user_header::<H>()
+            .enable_safe_overflow(qos == Qos::Latest)
+            .history_size(0)
+            .subscriber_max_buffer_size(sizing.buffer)
+            .subscriber_max_borrowed_samples(sizing.borrowed)
+            .max_publishers(sizing.max_publishers)
+            .max_subscribers(sizing.max_subscribers)
+            .max_nodes(sizing.max_publishers + sizing.max_subscribers + 4)
+            .open_or_create()
+    })
+}
+
+pub(crate) fn open_event(
+    node: &Node<Ipc>,
+    prefix: &str,
+    edge: Edge,
+    sizing: EdgeSizing,
+) -> anyhow::Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
+    let name = service_name(prefix, edge)?;
+    retry(&format!("open event {}", edge.service_name(prefix)), node, || {
+        node.service_builder(&name)
+            .event()
+            .max_notifiers(sizing.max_publishers + 2)
+            .max_listeners(sizing.max_subscribers + 2)
+            .max_nodes(sizing.max_publishers + sizing.max_subscribers + 4)
+            .open_or_create()
+    })
+}
+
+/// A validated sample this replica is responsible for, with the time it was taken.
+pub struct Received<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> {
+    pub sample: Sample<Ipc, [T], H>,
+    pub received_ns: u64,
+}
+
+impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> Received<T, H> {
+    pub fn header(&self) -> &H {
+        self.sample.user_header()
+    }
+    pub fn frame(&self) -> &FrameHeader {
+        self.sample.user_header().frame()
+    }
+    pub fn payload(&self) -> &[T] {
+        self.sample.payload()
+    }
+}
+
+/// One input edge: subscriber, listener, replica filter, validation, drop detection.
+pub struct Input<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> {
+    edge: Edge,
+    subscriber: Subscriber<Ipc, [T], H>,
+    listener: Listener<Ipc>,
+    qos: Qos,
+    /// Counted in `frames_in` (false for a side input joined to a primary one).
+    primary: bool,
+    replica: u64,
+    replicas: u64,
+    /// Highest sequence seen (for gap counting on `latest` edges).
+    highest: std::cell::Cell<Option<u64>>,
+}
+
+impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader + Default> Input<T, H> {
+    pub(crate) fn open(stage: &Stage, edge: Edge, primary: bool) -> anyhow::Result<Self> {
+        let args = stage.args();
+        let sizing = EdgeSizing::for_edge(edge, args.max_subscribers);
+        let pubsub = open_pubsub::<T, H>(stage.node(), &args.prefix, edge, args.qos_in, sizing)?;
+        let event = open_event(stage.node(), &args.prefix, edge, sizing)?;
+        let buffer = if args.qos_in == Qos::Latest { 1 } else { sizing.buffer };
+        let subscriber = retry("create subscriber", stage.node(), || {
+            pubsub.subscriber_builder().buffer_size(buffer).create()
+        })?;
+        let listener = retry("create listener", stage.node(), || {
+            event.listener_builder().create()
+        })?;
+        Ok(Self {
+            edge,
+            subscriber,
+            listener,
+            qos: args.qos_in,
+            primary,
+            replica: args.replica as u64,
+            replicas: args.replicas.max(1) as u64,
+            highest: std::cell::Cell::new(None),
+        })
+    }
+}
+
+impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> Input<T, H> {
+    pub fn edge(&self) -> Edge {
+        self.edge
+    }
+
+    /// The listener to attach to the stage's WaitSet.
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+
+    /// Next sample for this replica, validated. Samples of other replicas are released,
+    /// invalid ones are logged, counted as rejected and released; `None` when the queue is
+    /// empty.
+    pub fn receive(&self, stage: &mut Stage) -> anyhow::Result<Option<Received<T, H>>> {
+        loop {
+            let sample = match self.subscriber.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => return Ok(None),
+                Err(e) => return Err(anyhow!("receive on {}: {e:?}", self.edge.name())),
+            };
+            let received_ns = mono_ns();
+            let header = *sample.user_header();
+            let seq = header.frame().sequence;
+            if seq % self.replicas != self.replica {
+                if self.primary {
+                    stage.stats_mut().skipped += 1;
+                }
+                continue;
+            }
+            if self.primary {
+                stage.stats_mut().frames_in += 1;
+                if self.qos == Qos::Latest {
+                    self.count_gap(stage, seq);
+                }
+            }
+            if let Err(e) = header.validate(sample.payload().len()) {
+                tracing::warn!(
+                    edge = self.edge.name(),
+                    sequence = seq,
+                    stem = %header.frame().stem(),
+                    "rejected sample: {e}"
+                );
+                stage.stats_mut().rejected += 1;
+                continue;
+            }
+            if self.primary
+                && let Some(sent) = header.frame().last_sent_ns()
+            {
+                stage.queueing.record(received_ns.saturating_sub(sent));
+            }
+            return Ok(Some(Received {
+                sample,
+                received_ns,
+            }));
+        }
+    }
+
+    /// Sequence gaps on a `latest` edge are frames overwritten before this replica took them;
+    /// a late arrival (replicas upstream reorder) takes back a gap counted too early.
+    fn count_gap(&self, stage: &mut Stage, seq: u64) {
+        let step = self.replicas;
+        match self.highest.get() {
+            None => self.highest.set(Some(seq)),
+            Some(h) if seq > h => {
+                stage.stats_mut().dropped += ((seq - h) / step).saturating_sub(1);
+                self.highest.set(Some(seq));
+            }
+            Some(_) => {
+                let s = stage.stats_mut();
+                s.dropped = s.dropped.saturating_sub(1);
+            }
+        }
+    }
+
+    /// Drains the listener so the next wait blocks until a new notification.
+    pub fn drain_events(&self) {
+        let _ = self.listener.try_wait(|_| {});
+    }
+}
+
+/// One output edge: publisher and the notifier that wakes subscribers.
+pub struct Output<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> {
+    edge: Edge,
+    publisher: Publisher<Ipc, [T], H>,
+    notifier: Notifier<Ipc>,
+}
+
+impl<T, H> Output<T, H>
+where
+    T: Debug + ZeroCopySend + Default + Copy + 'static,
+    H: EdgeHeader + Default,
+{
+    pub(crate) fn open(stage: &Stage, edge: Edge, initial_len: usize) -> anyhow::Result<Self> {
+        let args = stage.args();
+        let sizing = EdgeSizing::for_edge(edge, args.max_subscribers);
+        let qos = args.qos_out;
+        let pubsub = open_pubsub::<T, H>(stage.node(), &args.prefix, edge, qos, sizing)?;
+        let event = open_event(stage.node(), &args.prefix, edge, sizing)?;
+        let publisher = retry("create publisher", stage.node(), || {
+            let b = pubsub
+                .publisher_builder()
+                .initial_max_slice_len(initial_len.max(1))
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .max_loaned_samples(2);
+            match qos {
+                Qos::Latest => b.backpressure_strategy(BackpressureStrategy::DiscardData),
+                Qos::Lossless => b
+                    .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                    .set_backpressure_handler(lossless_backpressure),
+            }
+            .create()
+        })?;
+        let notifier = retry("create notifier", stage.node(), || {
+            event.notifier_builder().create()
+        })?;
+        Ok(Self {
+            edge,
+            publisher,
+            notifier,
+        })
+    }
+
+    pub fn edge(&self) -> Edge {
+        self.edge
+    }
+
+    /// Loans `len` elements, lets `fill` write header and payload in place, stamps the hop
+    /// and sends. The header starts as a copy of `upstream`'s frame header (with this hop
+    /// appended); `fill` may change the rest of `H`. If `fill` fails, nothing is sent and the
+    /// frame is counted as rejected (the error is logged with the frame's name).
+    pub fn send_with<E: std::fmt::Display>(
+        &self,
+        stage: &mut Stage,
+        upstream: &FrameHeader,
+        received_ns: u64,
+        len: usize,
+        fill: impl FnOnce(&mut H, &mut [T]) -> Result<(), E>,
+    ) -> anyhow::Result<bool> {
+        let hop = HopStamp {
+            stage: stage.id() as u16,
+            replica: stage.args().replica,
+            reserved: 0,
+            received_ns,
+            sent_ns: 0,
+        };
+        match self.send_impl(upstream, len, Some(hop), fill)? {
+            Ok(sent_ns) => {
+                stage.record_sent(received_ns, sent_ns, upstream.capture_mono_ns);
+                Ok(true)
+            }
+            Err(e) => {
+                tracing::warn!(
+                    edge = self.edge.name(),
+                    sequence = upstream.sequence,
+                    stem = %upstream.stem(),
+                    "frame not processed: {e}"
+                );
+                stage.stats_mut().rejected += 1;
+                Ok(false)
+            }
+        }
+    }
+
+    /// Sends on a side service (ground truth): no hop stamp, not counted in the stats.
+    pub fn send_untracked(
+        &self,
+        upstream: &FrameHeader,
+        len: usize,
+        fill: impl FnOnce(&mut H, &mut [T]),
+    ) -> anyhow::Result<()> {
+        self.send_impl(upstream, len, None, |h, p| {
+            fill(h, p);
+            Ok::<(), std::convert::Infallible>(())
+        })?
+        .map(|_| ())
+        .map_err(|e| anyhow!("{e}"))
+    }
+
+    fn send_impl<E>(
+        &self,
+        upstream: &FrameHeader,
+        len: usize,
+        hop: Option<HopStamp>,
+        fill: impl FnOnce(&mut H, &mut [T]) -> Result<(), E>,
+    ) -> anyhow::Result<Result<u64, E>> {
+        let mut sample = self
+            .publisher
+            .loan_slice(len)
+            .map_err(|e| anyhow!("loan {} elements on {}: {e:?}", len, self.edge.name()))?;
+        // The header is small and Copy: fill a copy, then store it (the payload is written
+        // in place).
+        let mut header = *sample.user_header();
+        *header.frame_mut() = *upstream;
+        if let Err(e) = fill(&mut header, sample.payload_mut()) {
+            return Ok(Err(e));
+        }
+        let sent_ns = mono_ns();
+        if let Some(mut hop) = hop {
+            hop.sent_ns = sent_ns;
+            header.frame_mut().push_hop(hop);
+        }
+        *sample.user_header_mut() = header;
+        sample
+            .send()
+            .map_err(|e| anyhow!("send on {}: {e:?}", self.edge.name()))?;
+        let _ = self.notifier.notify();
+        Ok(Ok(sent_ns))
+    }
+
+    /// The iceoryx2 publisher (e.g. to look at its connections).
+    pub fn publisher(&self) -> &Publisher<Ipc, [T], H> {
+        &self.publisher
+    }
+}
+
+/// Lossless edges retry until the subscriber has room. While blocked, the handler sleeps
+/// briefly (no busy spin), gives up on SIGINT/SIGTERM, and once a second removes dead nodes:
+/// a subscriber killed with a full queue would otherwise block its publisher forever. After a
+/// cleanup that found a dead node, the sample is discarded for the blocking receiver (the
+/// dead one, or, rarely, a live one that happened to be slow at that moment).
+fn lossless_backpressure(info: &iceoryx2::port::BackpressureInfo) -> BackpressureAction {
+    if termination_requested() {
+        return BackpressureAction::DiscardData;
+    }
+    let blocked = info.elapsed_time;
+    if blocked > Duration::from_secs(1) && info.retries % 50 == 0 && cleanup_dead_nodes() > 0 {
+        tracing::warn!("a peer died while it held a full queue; skipping it");
+        return BackpressureAction::DiscardData;
+    }
+    let pause = if blocked < Duration::from_millis(1) {
+        Duration::from_micros(20)
+    } else {
+        Duration::from_micros(500)
+    };
+    std::thread::sleep(pause);
+    BackpressureAction::Retry
+}
+
+/// Removes the resources of dead nodes; returns how many were removed.
+pub(crate) fn cleanup_dead_nodes() -> usize {
+    let mut removed = 0;
+    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            removed += 1;
+        }
+        CallbackProgression::Continue
+    });
+    removed
+}
+
+type StatsService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, StageStats, ()>;
+
+/// The stats service: latest-only (a stale stats sample is worth nothing), many publishers.
+fn open_stats_service(node: &Node<Ipc>, prefix: &str) -> anyhow::Result<StatsService> {
+    let name = service_name(prefix, Edge::Stats)?;
+    let s = EdgeSizing::for_edge(Edge::Stats, 8);
+    retry("open stats service", node, || {
+        node.service_builder(&name)
+            .publish_subscribe::<StageStats>()
+            .enable_safe_overflow(true)
+            .history_size(0)
+            .subscriber_max_buffer_size(s.buffer)
+            .subscriber_max_borrowed_samples(s.borrowed)
+            .max_publishers(s.max_publishers)
+            .max_subscribers(s.max_subscribers)
+            .max_nodes(s.max_publishers + s.max_subscribers + 4)
+            .open_or_create()
+    })
+}
+
+/// A subscriber to the stats service, for the launcher, `top`, `stats` and tests.
+pub fn open_stats_subscriber(
+    node: &Node<Ipc>,
+    prefix: &str,
+) -> anyhow::Result<Subscriber<Ipc, StageStats, ()>> {
+    let service = open_stats_service(node, prefix)?;
+    retry("create stats subscriber", node, || {
+        service.subscriber_builder().create()
+    })
+    .context("stats subscriber")
+}
+
+pub(crate) fn open_stats_publisher(
+    node: &Node<Ipc>,
+    prefix: &str,
+) -> anyhow::Result<Publisher<Ipc, StageStats, ()>> {
+    let service = open_stats_service(node, prefix)?;
+    retry("create stats publisher", node, || {
+        service
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+    })
+}
+
+/// A subscriber and listener on an edge for a process that is not a stage (the launcher's
+/// sink, `echo`, `record`): same service sizing and QoS as the stages use.
+pub struct Tap<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> {
+    pub edge: Edge,
+    pub subscriber: Subscriber<Ipc, [T], H>,
+    pub listener: Listener<Ipc>,
+}
+
+impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader + Default> Tap<T, H> {
+    pub fn open(
+        node: &Node<Ipc>,
+        prefix: &str,
+        edge: Edge,
+        qos: Qos,
+        max_subscribers: usize,
+    ) -> anyhow::Result<Self> {
+        let sizing = EdgeSizing::for_edge(edge, max_subscribers);
+        let pubsub = open_pubsub::<T, H>(node, prefix, edge, qos, sizing)?;
+        let event = open_event(node, prefix, edge, sizing)?;
+        let buffer = if qos == Qos::Latest { 1 } else { sizing.buffer };
+        let subscriber = retry("create subscriber", node, || {
+            pubsub.subscriber_builder().buffer_size(buffer).create()
+        })?;
+        let listener = retry("create listener", node, || event.listener_builder().create())?;
+        Ok(Self {
+            edge,
+            subscriber,
+            listener,
+        })
+    }
+
+    /// Next sample, validated; invalid ones are returned as errors (the caller counts them).
+    pub fn receive(&self) -> anyhow::Result<Option<Result<Sample<Ipc, [T], H>, String>>> {
+        let _ = self.listener.try_wait(|_| {});
+        match self.subscriber.receive() {
+            Ok(Some(s)) => {
+                let h = *s.user_header();
+                Ok(Some(match h.validate(s.payload().len()) {
+                    Ok(()) => Ok(s),
+                    Err(e) => Err(format!(
+                        "{} sample {} ({}): {e}",
+                        self.edge.name(),
+                        h.frame().sequence,
+                        h.frame().stem()
+                    )),
+                }))
+            }
+            Ok(None) => Ok(None),
+            Err(e) => Err(anyhow!("receive on {}: {e:?}", self.edge.name())),
+        }
+    }
+}
+
+/// Creates a node for a tool process (launcher, echo, record), cleaning up dead nodes.
+pub fn tool_node(name: &str, iceoryx2_config: Option<&std::path::Path>) -> anyhow::Result<Node<Ipc>> {
+    let args = crate::StageArgs {
+        iceoryx2_config: iceoryx2_config.map(|p| p.to_path_buf()),
+        ..Default::default()
+    };
+    let node = crate::stage::create_node(name, &args)?;
+    let _ = node.blocking_cleanup_dead_nodes(Duration::from_millis(500));
+    Ok(node)
+}

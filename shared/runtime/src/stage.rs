@@ -1,0 +1,296 @@
+use crate::args::StageArgs;
+use crate::clock::mono_ns;
+use crate::edge::{Input, Output, open_stats_publisher};
+use crate::stats::{LatencyHistogram, process_cpu_ns, process_rss_bytes};
+use anyhow::{Context, anyhow};
+use depthflow_contract::{
+    Edge, EdgeHeader, FORMAT_VERSION, STATE_FINISHED, STATE_READY, STATE_RUNNING, STATE_STOPPED,
+    StageId, StageStats,
+};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::*;
+use std::fmt::Debug;
+use std::time::Duration;
+
+type Ipc = ipc::Service;
+
+/// SIGINT or SIGTERM has arrived (iceoryx2's node installs the handler).
+pub fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+}
+
+/// One stage process: its node, its counters and histograms, its stats publisher.
+pub struct Stage {
+    id: StageId,
+    name: String,
+    args: StageArgs,
+    node: Node<Ipc>,
+    stats_publisher: Publisher<Ipc, StageStats, ()>,
+    stats: StageStats,
+    started_ns: u64,
+    processing: LatencyHistogram,
+    pub(crate) queueing: LatencyHistogram,
+    end_to_end: LatencyHistogram,
+    state: u32,
+}
+
+impl Stage {
+    /// Creates the node (cleaning up after dead peers first) and the stats publisher.
+    pub fn new(id: StageId, args: &StageArgs) -> anyhow::Result<Stage> {
+        Self::named(id, id.name(), args)
+    }
+
+    /// Like [`Stage::new`] with a custom name in the stats (e.g. a tool or external stage).
+    pub fn named(id: StageId, name: &str, args: &StageArgs) -> anyhow::Result<Stage> {
+        if args.replicas == 0 || args.replica >= args.replicas {
+            return Err(anyhow!(
+                "replica {} of {} is out of range",
+                args.replica,
+                args.replicas
+            ));
+        }
+        let node = create_node(&format!("{name}-{}", args.replica), args)?;
+        let state = node.blocking_cleanup_dead_nodes(Duration::from_millis(500));
+        if state.cleanups > 0 {
+            tracing::info!(
+                "removed the resources of {} dead node(s) left by a killed process",
+                state.cleanups
+            );
+        }
+        let stats_publisher = open_stats_publisher(&node, &args.prefix)?;
+        let mut stats = StageStats {
+            stage: id as u16,
+            replica: args.replica,
+            replicas: args.replicas as u32,
+            pid: std::process::id(),
+            ..Default::default()
+        };
+        stats.set_name(name);
+        Ok(Stage {
+            id,
+            name: name.to_string(),
+            args: args.clone(),
+            node,
+            stats_publisher,
+            stats,
+            started_ns: mono_ns(),
+            processing: LatencyHistogram::new(),
+            queueing: LatencyHistogram::new(),
+            end_to_end: LatencyHistogram::new(),
+            state: STATE_READY,
+        })
+    }
+
+    pub fn id(&self) -> StageId {
+        self.id
+    }
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+    pub fn args(&self) -> &StageArgs {
+        &self.args
+    }
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+    /// The counters (frames in/out, dropped, rejected, skipped).
+    pub fn stats_mut(&mut self) -> &mut StageStats {
+        &mut self.stats
+    }
+    pub fn stats(&self) -> &StageStats {
+        &self.stats
+    }
+
+    /// The stage's typed configuration from `--config-file` / `--config`.
+    pub fn config<T: serde::de::DeserializeOwned>(&self) -> anyhow::Result<T> {
+        self.args.stage_config()
+    }
+
+    /// The primary input: its frames are counted in `frames_in` and split among replicas.
+    pub fn input<T, H>(&self, edge: Edge) -> anyhow::Result<Input<T, H>>
+    where
+        T: Debug + ZeroCopySend + 'static,
+        H: EdgeHeader + Default,
+    {
+        Input::open(self, edge, true).with_context(|| format!("input {}", edge.name()))
+    }
+
+    /// A second input joined to the primary one by sequence (not counted in `frames_in`).
+    pub fn side_input<T, H>(&self, edge: Edge) -> anyhow::Result<Input<T, H>>
+    where
+        T: Debug + ZeroCopySend + 'static,
+        H: EdgeHeader + Default,
+    {
+        Input::open(self, edge, false).with_context(|| format!("input {}", edge.name()))
+    }
+
+    /// The output edge; `initial_len` elements is the expected payload size (it grows by
+    /// powers of two if a frame needs more).
+    pub fn output<T, H>(&self, edge: Edge, initial_len: usize) -> anyhow::Result<Output<T, H>>
+    where
+        T: Debug + ZeroCopySend + Default + Copy + 'static,
+        H: EdgeHeader + Default,
+    {
+        Output::open(self, edge, initial_len).with_context(|| format!("output {}", edge.name()))
+    }
+
+    pub(crate) fn record_sent(&mut self, received_ns: u64, sent_ns: u64, capture_ns: u64) {
+        self.stats.frames_out += 1;
+        self.processing.record(sent_ns.saturating_sub(received_ns));
+        if capture_ns > 0 {
+            self.end_to_end.record(sent_ns.saturating_sub(capture_ns));
+        }
+    }
+
+    /// Records a processed frame that produced no output sample (e.g. a sink).
+    pub fn record_consumed(&mut self, received_ns: u64, capture_ns: u64) {
+        self.record_sent(received_ns, mono_ns(), capture_ns);
+    }
+
+    /// Publishes the current stats sample (also called by the loop once per interval).
+    pub fn publish_stats(&mut self) {
+        let now = mono_ns();
+        self.stats.version = FORMAT_VERSION;
+        self.stats.state = self.state;
+        self.stats.mono_ns = now;
+        self.stats.uptime_ns = now.saturating_sub(self.started_ns);
+        self.stats.processing = self.processing.summary();
+        self.stats.queueing = self.queueing.summary();
+        self.stats.end_to_end = self.end_to_end.summary();
+        self.stats.cpu_ns = process_cpu_ns();
+        self.stats.rss_bytes = process_rss_bytes();
+        if let Err(e) = self.stats_publisher.send_copy(self.stats) {
+            tracing::debug!("stats not sent: {e:?}");
+        }
+    }
+
+    /// Marks a finite source as exhausted (ingest).
+    pub fn set_finished(&mut self) {
+        self.state = STATE_FINISHED;
+        self.publish_stats();
+    }
+
+    fn stats_interval(&self) -> Duration {
+        Duration::from_millis(self.args.stats_interval_ms.max(10))
+    }
+
+    /// The event loop of a stage with inputs: waits on the inputs' listeners and the stats
+    /// timer, calls `on_input` after every wake-up (it should drain its inputs), and returns
+    /// after SIGINT/SIGTERM once the call in progress has finished.
+    pub fn run(
+        &mut self,
+        listeners: &[&Listener<Ipc>],
+        mut on_input: impl FnMut(&mut Stage) -> anyhow::Result<()>,
+    ) -> anyhow::Result<()> {
+        let waitset = WaitSetBuilder::new()
+            .create::<Ipc>()
+            .map_err(|e| anyhow!("waitset: {e:?}"))?;
+        let mut guards = Vec::with_capacity(listeners.len());
+        for l in listeners {
+            guards.push(
+                waitset
+                    .attach_notification(*l)
+                    .map_err(|e| anyhow!("attach listener: {e:?}"))?,
+            );
+        }
+        let tick = waitset
+            .attach_interval(self.stats_interval())
+            .map_err(|e| anyhow!("attach interval: {e:?}"))?;
+        self.state = STATE_RUNNING;
+        self.publish_stats();
+        tracing::info!(stage = %self.name, replica = self.args.replica, "ready");
+        // Samples may have arrived before the listeners were attached.
+        on_input(self)?;
+        let mut failure = None;
+        let result = waitset.wait_and_process(|id| {
+            if id.has_event_from(&tick) {
+                self.publish_stats();
+            }
+            for l in listeners {
+                let _ = l.try_wait(|_| {});
+            }
+            match on_input(self) {
+                Ok(()) => CallbackProgression::Continue,
+                Err(e) => {
+                    failure = Some(e);
+                    CallbackProgression::Stop
+                }
+            }
+        });
+        drop(guards);
+        self.state = STATE_STOPPED;
+        self.publish_stats();
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        result.map_err(|e| anyhow!("waitset: {e:?}"))?;
+        tracing::info!(stage = %self.name, replica = self.args.replica, "stopped");
+        Ok(())
+    }
+
+    /// The loop of a source stage (ingest): `produce` publishes one frame per call and
+    /// returns false when the source is exhausted. Stats go out once per interval. After the
+    /// end the process stays up (reporting `finished`) until SIGINT/SIGTERM, so the frames it
+    /// published stay readable and the launcher sees its final counts.
+    pub fn run_source(
+        &mut self,
+        mut produce: impl FnMut(&mut Stage) -> anyhow::Result<bool>,
+    ) -> anyhow::Result<()> {
+        self.state = STATE_RUNNING;
+        self.publish_stats();
+        tracing::info!(stage = %self.name, "ready");
+        let interval = self.stats_interval();
+        let mut last = std::time::Instant::now();
+        let mut more = true;
+        while more {
+            if termination_requested() || self.node.wait(Duration::ZERO).is_err() {
+                break;
+            }
+            more = produce(self)?;
+            if last.elapsed() >= interval {
+                self.publish_stats();
+                last = std::time::Instant::now();
+            }
+        }
+        if !more {
+            tracing::info!(
+                stage = %self.name,
+                frames = self.stats.frames_out,
+                rejected = self.stats.rejected,
+                "source exhausted"
+            );
+            self.set_finished();
+            while self.node.wait(interval).is_ok() {
+                self.publish_stats();
+            }
+        }
+        self.state = STATE_STOPPED;
+        self.publish_stats();
+        Ok(())
+    }
+
+    /// Sleeps up to `d`, waking early on SIGINT/SIGTERM (returns false then).
+    pub fn sleep(&self, d: Duration) -> bool {
+        self.node.wait(d).is_ok()
+    }
+}
+
+/// A node named after the process, with the iceoryx2 config from `--iceoryx2-config`.
+pub(crate) fn create_node(name: &str, args: &StageArgs) -> anyhow::Result<Node<Ipc>> {
+    let node_name: NodeName = name
+        .try_into()
+        .map_err(|e| anyhow!("node name `{name}`: {e:?}"))?;
+    let mut builder = NodeBuilder::new().name(&node_name);
+    let config;
+    if let Some(path) = &args.iceoryx2_config {
+        let p = path.to_string_lossy();
+        let file = FilePath::new(p.as_bytes())
+            .map_err(|e| anyhow!("iceoryx2 config path {p}: {e:?}"))?;
+        config = Config::from_file(&file).map_err(|e| anyhow!("iceoryx2 config {p}: {e:?}"))?;
+        builder = builder.config(&config);
+    }
+    builder
+        .create::<Ipc>()
+        .map_err(|e| anyhow!("create node {name}: {e:?}"))
+}

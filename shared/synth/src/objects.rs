@@ -1,0 +1,134 @@
+//! The ten object models, built from analytic parts in the object frame: origin at the centre
+//! of the object's footprint on the table, z up along the table normal, x along the object's
+//! length. See the size table in the crate docs.
+
+use crate::geom::{Part, Shape, V3};
+
+/// Nominal size `[x, y, z]` in metres and per-dimension relative variation of each class, in
+/// [`crate::CLASSES`] order. Sizes follow the Washington RGB-D Object categories.
+pub const NOMINAL: [([f64; 3], f64); 10] = [
+    ([0.080, 0.080, 0.075], 0.08), // apple: slightly flattened ellipsoid
+    ([0.180, 0.040, 0.040], 0.08), // banana: arc of three capsules (chord x, thickness)
+    ([0.160, 0.160, 0.065], 0.05), // bowl: spherical shell cap, open top
+    ([0.190, 0.190, 0.095], 0.05), // cap: half-ellipsoid crown (x, y dia, height) + brim
+    ([0.190, 0.070, 0.270], 0.05), // cereal_box: upright box
+    ([0.080, 0.080, 0.095], 0.05), // coffee_mug: hollow cylinder (dia, height) + handle
+    ([0.180, 0.040, 0.008], 0.06), // comb: thin flat box
+    ([0.075, 0.075, 0.110], 0.05), // food_can: cylinder (dia, height)
+    ([0.200, 0.080, 0.010], 0.06), // scissors: two blades + two ring handles
+    ([0.066, 0.066, 0.122], 0.03), // soda_can: cylinder (dia, height)
+];
+
+/// Parts of class `class` with per-dimension scale `s` applied to the nominal size.
+pub fn build(class: usize, s: [f64; 3]) -> Vec<Part> {
+    let (n, _) = NOMINAL[class.min(9)];
+    let [x, y, z] = [n[0] * s[0], n[1] * s[1], n[2] * s[2]];
+    match class {
+        0 => vec![Part::new(Shape::Ellipsoid {
+            c: [0.0, 0.0, z / 2.0],
+            r: [x / 2.0, y / 2.0, z / 2.0],
+        })],
+        1 => {
+            // Three capsules along a circular arc of sagitta 0.17 * chord, lying on the table.
+            let r = y / 2.0;
+            let chord = x - 2.0 * r;
+            let sag = 0.17 * x;
+            let pts: Vec<V3> = (0..4)
+                .map(|i| {
+                    let u = -1.0 + 2.0 * i as f64 / 3.0;
+                    [u * chord / 2.0, sag * (1.0 - u * u) - sag / 2.0, r]
+                })
+                .collect();
+            (0..3)
+                .map(|i| {
+                    Part::new(Shape::Capsule {
+                        a: pts[i],
+                        b: pts[i + 1],
+                        r,
+                    })
+                })
+                .collect()
+        }
+        2 => {
+            // Sphere through the rim circle (radius x/2 at height z) and the base, cut flat
+            // 3 mm above its bottom so it stands; the cavity is the same sphere 6 mm smaller.
+            let rim = x / 2.0;
+            let foot = 0.003;
+            let h = z + foot;
+            let rad = (rim * rim + h * h) / (2.0 * h);
+            let c = [0.0, 0.0, rad - foot];
+            let wall = 0.006;
+            vec![
+                Part::new(Shape::Ellipsoid { c, r: [rad; 3] })
+                    .minus(Shape::Ellipsoid {
+                        c,
+                        r: [rad - wall; 3],
+                    })
+                    .zclip(0.0, z),
+            ]
+        }
+        3 => {
+            let r = [x / 2.0, y / 2.0, z];
+            let brim = 0.07 * s[0];
+            vec![
+                Part::new(Shape::Ellipsoid { c: [0.0; 3], r }).zclip(0.0, z),
+                Part::new(Shape::Ellipsoid {
+                    c: [x / 2.0 - 0.01, 0.0, 0.0],
+                    r: [brim + 0.01, y * 0.42, 0.008],
+                })
+                .zclip(0.0, 0.008),
+            ]
+        }
+        4 | 6 => vec![Part::new(Shape::cuboid([0.0, 0.0, z / 2.0], [x / 2.0, y / 2.0, z / 2.0], 0.0))],
+        5 => {
+            let r = x / 2.0;
+            let wall = 0.004;
+            let hr = 0.006; // handle tube radius
+            let hx = r + 0.025;
+            let (zb, zt) = (z * 0.25, z * 0.8);
+            let cap = |a: V3, b: V3| Part::new(Shape::Capsule { a, b, r: hr });
+            vec![
+                Part::new(Shape::Cylinder {
+                    c: [0.0; 3],
+                    r,
+                    h: z,
+                })
+                .minus(Shape::Cylinder {
+                    c: [0.0, 0.0, 0.008],
+                    r: r - wall,
+                    h: z,
+                }),
+                cap([r - 0.004, 0.0, zt], [hx, 0.0, zt]),
+                cap([hx, 0.0, zt], [hx, 0.0, zb]),
+                cap([hx, 0.0, zb], [r - 0.004, 0.0, zb]),
+            ]
+        }
+        7 | 9 => vec![Part::new(Shape::Cylinder {
+            c: [0.0; 3],
+            r: x / 2.0,
+            h: z,
+        })],
+        _ => {
+            // Scissors: blades from the pivot to the tip, ring handles behind the pivot.
+            let t = z;
+            let blade_len = 0.6 * x;
+            let pivot = x / 2.0 - blade_len;
+            let ring = y / 4.0;
+            let mut parts = Vec::new();
+            for side in [-1.0, 1.0] {
+                let ang = side * 0.06;
+                parts.push(Part::new(Shape::cuboid([pivot + blade_len / 2.0, side * 0.002, t * 0.25 + 0.25 * t * (side + 1.0)], [blade_len / 2.0, 0.008, t * 0.25], ang)));
+                let hc = [-x / 2.0 + ring, side * (y / 2.0 - ring), 0.0];
+                parts.push(
+                    Part::new(Shape::Cylinder { c: hc, r: ring, h: t }).minus(Shape::Cylinder {
+                        c: [hc[0], hc[1], -1.0],
+                        r: ring * 0.62,
+                        h: 2.0,
+                    }),
+                );
+                parts.push(Part::new(Shape::cuboid([(hc[0] + ring + pivot) / 2.0, side * (y / 2.0 - ring) / 2.0, t / 2.0], [(pivot - hc[0] - ring) / 2.0 + 0.004, 0.004, t / 2.0], -side * ((y / 2.0 - ring) / (pivot - hc[0])).atan())));
+            }
+            parts
+        }
+    }
+}

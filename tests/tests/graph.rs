@@ -1,0 +1,295 @@
+//! ingest + preprocess as separate processes over iceoryx2: counts, bit-exact outputs,
+//! replicas, bad samples, SIGTERM, SIGKILL and restart.
+
+mod common;
+
+use common::*;
+use depthflow_contract::{Edge, FrameHeader, Intrinsics, Qos, StageId};
+use depthflow_preprocess::{PreprocessConfig, Preprocessor};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Every `<stem>_clean.png` in `out` equals the preprocess library's output for that frame.
+fn assert_bit_exact(spec: &str, out: &Path) -> usize {
+    let mut source = depthflow_ingest::open(spec, &Default::default()).expect("open source");
+    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let mut checked = 0;
+    while let Some(frame) = source.next_frame() {
+        let frame = frame.expect("frame");
+        let h = frame.header;
+        let mut expected = vec![0u16; h.pixel_count()];
+        pre.process(h.width, h.height, &frame.depth, &mut expected)
+            .expect("preprocess");
+        let path = out.join(format!("{}_clean.png", h.stem()));
+        let img = image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .into_luma16();
+        assert_eq!((img.width(), img.height()), (h.width, h.height));
+        assert!(
+            img.as_raw() == &expected,
+            "{}: live output differs from the library's",
+            path.display()
+        );
+        checked += 1;
+    }
+    checked
+}
+
+fn check_counts(summary: &serde_json::Value, n: u64) {
+    assert_eq!(summary["frames"], n, "{summary:#}");
+    let ingest = stage(summary, "ingest");
+    let pre = stage(summary, "preprocess");
+    assert_eq!(ingest.len(), 1);
+    assert_eq!(ingest[0]["frames_out"], n);
+    let out: u64 = pre.iter().map(|s| s["frames_out"].as_u64().unwrap()).sum();
+    let inn: u64 = pre.iter().map(|s| s["frames_in"].as_u64().unwrap()).sum();
+    assert_eq!(out, n, "{summary:#}");
+    assert_eq!(inn, n, "{summary:#}");
+    for p in &pre {
+        assert_ne!(p["pid"], ingest[0]["pid"], "stages must be separate processes");
+        assert_eq!(p["rejected"], 0);
+        assert_eq!(p["dropped"], 0);
+    }
+    assert!(summary["end_to_end_ms"]["p99"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn generated_frames_flow_lossless_and_bit_exact() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = tmp.path().join("frames");
+    generated_frames(&frames, 12);
+    let out = tmp.path().join("out");
+    let summary = tmp.path().join("s.json");
+    let spec = format!("images:{}", frames.display());
+    let prefix = unique_prefix("gen");
+    run_ok(depthflow(&[
+        "up", "--source", &spec, "--until", "preprocess", "--qos", "lossless", "--prefix",
+        &prefix, "--out", out.to_str().unwrap(), "--summary-json", summary.to_str().unwrap(),
+    ]));
+    let s = read_json(&summary);
+    check_counts(&s, 12);
+    assert_eq!(assert_bit_exact(&spec, &out), 12);
+}
+
+#[test]
+fn real_tum_frames_flow_lossless_and_bit_exact() {
+    let Some(dir) = depthflow_contract::data_or_skip("tum-fr1-desk") else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let summary = tmp.path().join("s.json");
+    let spec = format!("tum:{}", dir.display());
+    let prefix = unique_prefix("tum");
+    run_ok(depthflow(&[
+        "up", "--source", &spec, "--loop", "--frames", "10", "--until", "preprocess", "--qos",
+        "lossless", "--prefix", &prefix, "--out", out.to_str().unwrap(), "--summary-json",
+        summary.to_str().unwrap(),
+    ]));
+    let s = read_json(&summary);
+    check_counts(&s, 10);
+    assert_eq!(assert_bit_exact(&spec, &out), 2);
+}
+
+#[test]
+fn two_preprocess_replicas_share_the_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = tmp.path().join("frames");
+    generated_frames(&frames, 20);
+    let manifest = tmp.path().join("replicas.toml");
+    std::fs::write(
+        &manifest,
+        "[pipeline]\nqos = \"lossless\"\n[[stage]]\nname = \"ingest\"\n[[stage]]\nname = \"preprocess\"\nreplicas = 2\n",
+    )
+    .unwrap();
+    let out = tmp.path().join("out");
+    let summary = tmp.path().join("s.json");
+    let spec = format!("images:{}", frames.display());
+    let prefix = unique_prefix("rep");
+    run_ok(depthflow(&[
+        "up", manifest.to_str().unwrap(), "--source", &spec, "--prefix", &prefix, "--out",
+        out.to_str().unwrap(), "--summary-json", summary.to_str().unwrap(),
+    ]));
+    let s = read_json(&summary);
+    check_counts(&s, 20);
+    let pre = stage(&s, "preprocess");
+    assert_eq!(pre.len(), 2, "{s:#}");
+    for p in &pre {
+        assert_eq!(p["frames_out"], 10, "sequence modulo 2 splits 20 frames evenly: {s:#}");
+    }
+    assert_ne!(pre[0]["pid"], pre[1]["pid"]);
+    assert_eq!(assert_bit_exact(&spec, &out), 20);
+}
+
+#[test]
+fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
+    use depthflow_runtime::{Stage, StageArgs, Tap, mono_ns, open_stats_subscriber};
+    let prefix = unique_prefix("bad");
+    let mut child = std::process::Command::new(program("depthflow-preprocess"))
+        .args(["--prefix", &prefix, "--stats-interval-ms", "100"])
+        .env("DEPTHFLOW_LOG", "error")
+        .spawn()
+        .unwrap();
+    let args = StageArgs {
+        prefix: prefix.clone(),
+        ..Default::default()
+    };
+    let mut src = Stage::named(StageId::Ingest, "test-source", &args).unwrap();
+    let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
+    let node = depthflow_runtime::tool_node("test-bad-sink", None).unwrap();
+    let tap = Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8)
+        .unwrap();
+    let stats = open_stats_subscriber(&node, &prefix).unwrap();
+    // Wait until preprocess is subscribed.
+    let start = Instant::now();
+    while depthflow_runtime_subscribers(&node, &prefix) == 0
+        && start.elapsed() < Duration::from_secs(20)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut good = FrameHeader {
+        width: 8,
+        height: 8,
+        ..Default::default()
+    };
+    good.set_intrinsics(Intrinsics::WASHINGTON);
+    let frames: [(u64, usize); 3] = [(0, 64), (1, 50), (2, 64)];
+    for (seq, len) in frames {
+        let mut h = good;
+        h.sequence = seq;
+        h.capture_mono_ns = mono_ns();
+        out.send_with(&mut src, &h, mono_ns(), len, |_, p| {
+            p.fill(1000);
+            Ok::<(), std::convert::Infallible>(())
+        })
+        .unwrap();
+    }
+    let mut got = vec![];
+    let start = Instant::now();
+    while got.len() < 2 && start.elapsed() < Duration::from_secs(20) {
+        match tap.receive().unwrap() {
+            Some(Ok(s)) => got.push(s.user_header().sequence),
+            Some(Err(e)) => panic!("preprocess published an invalid sample: {e}"),
+            None => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+    assert_eq!(got, vec![0, 2], "the good frames around the bad one get through");
+    let mut rejected = None;
+    let start = Instant::now();
+    while rejected.is_none() && start.elapsed() < Duration::from_secs(10) {
+        while let Ok(Some(s)) = stats.receive() {
+            let s = s.payload();
+            if s.name() == "preprocess" && s.frames_in == 3 {
+                rejected = Some((s.rejected, s.frames_out));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let status = wait_timeout(&mut child, Duration::from_secs(10)).expect("preprocess stops");
+    assert!(status.success(), "preprocess exit {status}");
+    assert_eq!(rejected, Some((1, 2)), "1 rejected, 2 processed");
+}
+
+fn depthflow_runtime_subscribers(
+    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    prefix: &str,
+) -> usize {
+    use iceoryx2::prelude::*;
+    let name: ServiceName = Edge::RawDepth
+        .service_name(prefix)
+        .as_str()
+        .try_into()
+        .unwrap();
+    node.service_builder(&name)
+        .publish_subscribe::<[u16]>()
+        .user_header::<FrameHeader>()
+        .open()
+        .map(|s| s.dynamic_config().number_of_subscribers())
+        .unwrap_or(0)
+}
+
+#[test]
+fn sigterm_stops_every_stage_cleanly_and_leaves_no_service() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = tmp.path().join("frames");
+    generated_frames(&frames, 5);
+    let spec = format!("images:{}", frames.display());
+    let prefix = unique_prefix("term");
+    let mut up = depthflow(&[
+        "up", "--source", &spec, "--loop", "--rate", "50", "--until", "preprocess", "--prefix",
+        &prefix,
+    ])
+    .spawn()
+    .unwrap();
+    let start = Instant::now();
+    let mut kids = vec![];
+    while start.elapsed() < Duration::from_secs(30) {
+        kids = children_named(up.id(), "depthflow-ingest");
+        kids.extend(children_named(up.id(), "depthflow-preprocess"));
+        if kids.len() == 2 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(kids.len(), 2, "both stages started");
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(!services_with_prefix(&prefix).is_empty(), "services exist while running");
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(up.id() as i32, libc::SIGTERM) };
+    let status = wait_timeout(&mut up, Duration::from_secs(30)).expect("up stops");
+    assert!(status.success(), "depthflow up exit {status}");
+    for k in kids {
+        assert!(!pid_alive(k), "stage {k} still running");
+    }
+    let left = services_with_prefix(&prefix);
+    assert!(left.is_empty(), "services left behind: {left:?}");
+}
+
+#[test]
+fn killed_stage_is_restarted_and_the_stream_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = tmp.path().join("frames");
+    generated_frames(&frames, 5);
+    let spec = format!("images:{}", frames.display());
+    let summary = tmp.path().join("s.json");
+    let prefix = unique_prefix("kill");
+    let mut up = depthflow(&[
+        "up", "--source", &spec, "--loop", "--frames", "150", "--rate", "50", "--until",
+        "preprocess", "--prefix", &prefix, "--summary-json", summary.to_str().unwrap(),
+    ])
+    .spawn()
+    .unwrap();
+    let start = Instant::now();
+    let mut victim = None;
+    while start.elapsed() < Duration::from_secs(30) && victim.is_none() {
+        victim = children_named(up.id(), "depthflow-preprocess").first().copied();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let victim = victim.expect("preprocess started");
+    std::thread::sleep(Duration::from_millis(1200));
+    // SAFETY: signalling a process of our own test.
+    unsafe { libc::kill(victim as i32, libc::SIGKILL) };
+    let start = Instant::now();
+    let mut replacement = None;
+    while start.elapsed() < Duration::from_secs(20) && replacement.is_none() {
+        replacement = children_named(up.id(), "depthflow-preprocess")
+            .into_iter()
+            .find(|&p| p != victim);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let replacement = replacement.expect("the launcher restarted preprocess");
+    let status = wait_timeout(&mut up, Duration::from_secs(90)).expect("up finishes");
+    assert!(status.success(), "depthflow up exit {status}");
+    let s = read_json(&summary);
+    let pre = stage(&s, "preprocess");
+    assert_eq!(pre.len(), 1, "{s:#}");
+    assert_eq!(pre[0]["pid"], replacement, "{s:#}");
+    assert!(
+        pre[0]["frames_out"].as_u64().unwrap() > 20,
+        "the restarted stage processed frames: {s:#}"
+    );
+    // Only the frames inside the killed process (its queue and the one in hand) are lost.
+    assert!(s["frames"].as_u64().unwrap() >= 140, "{s:#}");
+}
