@@ -44,9 +44,10 @@ fn bench(c: &mut Criterion) {
         if let Classifier::Ksp(k) = &model {
             eprintln!("ksp: {} support vectors", k.n_support());
         }
-        c.bench_function(&format!("predict_{}_dim{dim}_{classes}cls", kind.name()), |b| {
-            b.iter(|| model.predict(black_box(&query)).unwrap())
-        });
+        c.bench_function(
+            &format!("predict_{}_dim{dim}_{classes}cls", kind.name()),
+            |b| b.iter(|| model.predict(black_box(&query)).unwrap()),
+        );
     }
 }
 

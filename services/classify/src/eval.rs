@@ -85,7 +85,7 @@ mod tests {
     fn kfold_partitions() {
         let folds = kfold(23, 5, 7);
         assert_eq!(folds.len(), 5);
-        let mut seen = vec![0; 23];
+        let mut seen = [0; 23];
         for (train, test) in &folds {
             assert_eq!(train.len() + test.len(), 23);
             assert!(test.len() == 4 || test.len() == 5);

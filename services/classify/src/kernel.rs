@@ -71,12 +71,12 @@ impl Kernel {
     pub fn resolved(self, dim: usize) -> Self {
         let auto = 1.0 / dim.max(1) as f32;
         match self {
-            Kernel::Rbf { gamma } if gamma == 0.0 => Kernel::Rbf { gamma: auto },
+            Kernel::Rbf { gamma: 0.0 } => Kernel::Rbf { gamma: auto },
             Kernel::Poly {
                 degree,
-                gamma,
+                gamma: 0.0,
                 coef0,
-            } if gamma == 0.0 => Kernel::Poly {
+            } => Kernel::Poly {
                 degree,
                 gamma: auto,
                 coef0,
@@ -94,7 +94,7 @@ impl Kernel {
                 degree,
                 gamma,
                 coef0,
-            } => degree >= 1 && degree <= 16 && gamma.is_finite() && coef0.is_finite(),
+            } => (1..=16).contains(&degree) && gamma.is_finite() && coef0.is_finite(),
         };
         if ok {
             Ok(())

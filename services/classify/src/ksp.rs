@@ -18,7 +18,10 @@
 //!   of its coefficient over all training steps it was in the window; the final coefficients
 //!   are that sum divided by the number of steps. With a budget, a removed vector takes its
 //!   accumulated share with it, so the averaged model stays within the budget (without a
-//!   budget this is exactly the averaged perceptron).
+//!   budget this is exactly the averaged perceptron). Measured (tests/classify.rs, 2 noisy
+//!   blobs, 20% label noise): no budget: plain 0.686 → averaged 0.828 test accuracy; budget
+//!   300 (window full, most mass evicted): plain 0.650 → averaged 0.551. So averaging is off
+//!   by default and worth enabling when the window rarely fills (or `budget = 0`).
 //! * Epochs (the paper's "iterations") visit the samples in a seeded ChaCha8 shuffle.
 //! * Features are standardised inside the model (mean/std stored).
 //! * Output scores are divided by `Σ_j |a_j|`, which leaves the decision unchanged but makes
@@ -62,7 +65,7 @@ impl Default for KspConfig {
             epochs: 10,
             budget: 1000,
             shrink: 1.0,
-            averaging: true,
+            averaging: false,
             standardize: true,
             seed: 0x5eed,
         }
@@ -177,7 +180,10 @@ impl Ksp {
         let mut scores = vec![0f64; n_classes];
         let mut t: u64 = 0;
         progress(0, cfg.epochs);
-        for (epoch, order) in epoch_orders(n, cfg.epochs, cfg.seed).into_iter().enumerate() {
+        for (epoch, order) in epoch_orders(n, cfg.epochs, cfg.seed)
+            .into_iter()
+            .enumerate()
+        {
             let mut mistakes = 0u64;
             for i in order {
                 t += 1;
@@ -342,13 +348,20 @@ impl Ksp {
             ));
         }
         if self.config.budget > 0 && n > self.config.budget {
-            return bad(format!("{n} support vectors exceed budget {}", self.config.budget));
+            return bad(format!(
+                "{n} support vectors exceed budget {}",
+                self.config.budget
+            ));
         }
         let nc = self.n_classes as u32;
         if self.sv_pos.iter().chain(&self.sv_neg).any(|&c| c >= nc) {
             return bad(format!("support vector class index >= {}", self.n_classes));
         }
-        if self.sv_x.iter().chain(&self.sv_alpha).any(|v| !v.is_finite())
+        if self
+            .sv_x
+            .iter()
+            .chain(&self.sv_alpha)
+            .any(|v| !v.is_finite())
             || !(self.norm.is_finite() && self.norm > 0.0)
         {
             return bad("non-finite support vector values".into());

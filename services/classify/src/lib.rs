@@ -18,9 +18,9 @@ pub mod eval;
 pub mod kernel;
 pub mod ksp;
 pub mod mlp;
-pub mod model;
 pub mod rf;
 pub mod standardize;
+pub mod stage;
 pub mod svm;
 
 use serde::{Deserialize, Serialize};
@@ -29,9 +29,10 @@ pub use eval::{accuracy, confusion_matrix, kfold, leave_group_out};
 pub use kernel::Kernel;
 pub use ksp::{Ksp, KspConfig, KspStats};
 pub use mlp::{Mlp, MlpConfig};
-pub use model::{FORMAT_VERSION, MAGIC, MAX_MODEL_BYTES, Model, ModelError, TrainingInfo};
+pub use depthflow_model::{FORMAT_VERSION, MAGIC, MAX_MODEL_BYTES, Model, ModelError, TrainingInfo};
 pub use rf::{Rf, RfConfig};
 pub use standardize::Standardizer;
+pub use stage::classify_into;
 pub use svm::{Svm, SvmConfig};
 
 /// Errors of training and prediction.
@@ -215,7 +216,10 @@ impl Classifier {
     ) -> Result<Self, ClassifyError> {
         let bad = |m: String| Err(ClassifyError::InvalidInput(m));
         if dim == 0 || y.is_empty() {
-            return bad(format!("empty training set ({} samples, dim {dim})", y.len()));
+            return bad(format!(
+                "empty training set ({} samples, dim {dim})",
+                y.len()
+            ));
         }
         if x.len() != y.len() * dim {
             return bad(format!(
@@ -247,7 +251,9 @@ impl Classifier {
             ClassifierKind::Svm => {
                 Classifier::Svm(Svm::train(x, dim, y, n_classes, &cfg.svm, progress)?)
             }
-            ClassifierKind::Rf => Classifier::Rf(Rf::train(x, dim, y, n_classes, &cfg.rf, progress)?),
+            ClassifierKind::Rf => {
+                Classifier::Rf(Rf::train(x, dim, y, n_classes, &cfg.rf, progress)?)
+            }
             ClassifierKind::Mlp => {
                 Classifier::Mlp(Mlp::train(x, dim, y, n_classes, &cfg.mlp, progress)?)
             }
@@ -312,7 +318,7 @@ impl Classifier {
     /// Predicts every row of row-major `x`.
     pub fn predict_batch(&self, x: &[f32]) -> Result<Vec<Prediction>, ClassifyError> {
         let d = self.dim();
-        if d == 0 || x.len() % d != 0 {
+        if d == 0 || !x.len().is_multiple_of(d) {
             return Err(ClassifyError::InvalidInput(format!(
                 "{} values are not a whole number of rows of {d}",
                 x.len()
@@ -336,5 +342,17 @@ impl Classifier {
             ));
         }
         each!(self, m => m.validate())
+    }
+}
+
+impl depthflow_model::ClassifierPart for Classifier {
+    fn input_dim(&self) -> usize {
+        self.dim()
+    }
+    fn classes(&self) -> usize {
+        self.n_classes()
+    }
+    fn check(&self) -> Result<(), String> {
+        self.validate().map_err(|e| e.to_string())
     }
 }

@@ -133,7 +133,11 @@ impl Mlp {
         config: &MlpConfig,
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Self, ClassifyError> {
-        if config.hidden == 0 || config.batch == 0 || !(config.learning_rate > 0.0) {
+        if config.hidden == 0
+            || config.batch == 0
+            || config.learning_rate.is_nan()
+            || config.learning_rate <= 0.0
+        {
             return Err(ClassifyError::InvalidConfig(
                 "mlp.hidden, mlp.batch and mlp.learning_rate must be > 0".into(),
             ));

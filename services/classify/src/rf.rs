@@ -111,7 +111,9 @@ impl Rf {
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Self, ClassifyError> {
         if config.n_trees == 0 {
-            return Err(ClassifyError::InvalidConfig("rf.n_trees must be > 0".into()));
+            return Err(ClassifyError::InvalidConfig(
+                "rf.n_trees must be > 0".into(),
+            ));
         }
         progress(0, 1);
         let n = y.len();
@@ -142,7 +144,10 @@ impl Rf {
             let mut nodes = Vec::with_capacity(t.nodes.len());
             for (ni, nd) in t.nodes.iter().enumerate() {
                 let class = *t.classes.get(nd.output).ok_or_else(|| {
-                    backend(format!("tree {ti} node {ni}: output {} out of range", nd.output))
+                    backend(format!(
+                        "tree {ti} node {ni}: output {} out of range",
+                        nd.output
+                    ))
                 })?;
                 let (tc, fc) = match (nd.true_child, nd.false_child) {
                     (Some(a), Some(b)) => (a as u32, b as u32),
@@ -212,7 +217,10 @@ impl Rf {
             }
             for (ni, nd) in t.iter().enumerate() {
                 if nd.class as usize >= self.n_classes {
-                    return bad(format!("tree {ti} node {ni}: class {} out of range", nd.class));
+                    return bad(format!(
+                        "tree {ti} node {ni}: class {} out of range",
+                        nd.class
+                    ));
                 }
                 if nd.true_child != 0 {
                     // Children strictly after the parent: traversal cannot loop.

@@ -17,7 +17,7 @@ pub struct Standardizer {
 impl Standardizer {
     /// Fits mean/std on row-major `x` with `dim` columns.
     pub fn fit(x: &[f32], dim: usize) -> Self {
-        let n = if dim == 0 { 0 } else { x.len() / dim };
+        let n = x.len().checked_div(dim).unwrap_or(0);
         let mut mean = vec![0f64; dim];
         let mut var = vec![0f64; dim];
         for row in x.chunks_exact(dim.max(1)).take(n) {

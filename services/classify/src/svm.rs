@@ -137,8 +137,7 @@ impl Svm {
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<Self, ClassifyError> {
         config.kernel.validate()?;
-        if !(config.c.is_finite() && config.c > 0.0 && config.tol.is_finite() && config.tol > 0.0)
-        {
+        if !(config.c.is_finite() && config.c > 0.0 && config.tol.is_finite() && config.tol > 0.0) {
             return Err(ClassifyError::InvalidConfig(format!(
                 "svm.c and svm.tol must be positive, got c={} tol={}",
                 config.c, config.tol
@@ -192,7 +191,9 @@ impl Svm {
                         "smartcore SVC returned an unfitted model".into(),
                     ));
                 };
-                if (c0, c1) != (0, 1) || inst.len() != w.len() || inst.iter().any(|r| r.len() != dim)
+                if (c0, c1) != (0, 1)
+                    || inst.len() != w.len()
+                    || inst.iter().any(|r| r.len() != dim)
                 {
                     return Err(ClassifyError::Backend(format!(
                         "unexpected smartcore SVC layout: classes ({c0}, {c1}), {} vectors, {} weights",

@@ -20,7 +20,11 @@ fn train(x: &[f32], dim: usize, y: &[usize], n: usize, cfg: &ClassifierConfig) -
 }
 
 fn predict_all(c: &Classifier, x: &[f32]) -> Vec<i32> {
-    c.predict_batch(x).unwrap().iter().map(|p| p.class).collect()
+    c.predict_batch(x)
+        .unwrap()
+        .iter()
+        .map(|p| p.class)
+        .collect()
 }
 
 fn acc(c: &Classifier, x: &[f32], y: &[usize]) -> f64 {
@@ -51,7 +55,10 @@ fn ksp_separates_linearly_separable_data() {
             }),
         );
         let (a, at) = (acc(&c, &x, &y), acc(&c, &xt, &yt));
-        println!("separable {kernel:?}: train {a:.4} test {at:.4}, {} SVs", ksp_of(&c).n_support());
+        println!(
+            "separable {kernel:?}: train {a:.4} test {at:.4}, {} SVs",
+            ksp_of(&c).n_support()
+        );
         assert_eq!(a, 1.0);
         assert_eq!(at, 1.0);
     }
@@ -236,28 +243,33 @@ fn ksp_averaging_on_noisy_data() {
     let (x, mut y) = blobs(1000, 10, 2, 2.0, 21);
     flip_labels(&mut y, 0.2, 22);
     let (xt, yt) = blobs(2000, 10, 2, 2.0, 23);
-    let mut res = Vec::new();
-    for averaging in [false, true] {
-        let c = train(
-            &x,
-            10,
-            &y,
-            2,
-            &ksp_cfg(KspConfig {
-                kernel: Kernel::Rbf { gamma: 0.0 },
-                epochs: 5,
-                budget: 300,
-                averaging,
-                ..Default::default()
-            }),
+    for budget in [0, 300] {
+        let mut res = Vec::new();
+        for averaging in [false, true] {
+            let c = train(
+                &x,
+                10,
+                &y,
+                2,
+                &ksp_cfg(KspConfig {
+                    kernel: Kernel::Rbf { gamma: 0.0 },
+                    epochs: 5,
+                    budget,
+                    averaging,
+                    ..Default::default()
+                }),
+            );
+            res.push(acc(&c, &xt, &yt));
+        }
+        println!(
+            "noisy blobs (20% label noise), budget {budget}, clean test accuracy: plain {:.4}, averaged {:.4}",
+            res[0], res[1]
         );
-        res.push(acc(&c, &xt, &yt));
+        // Exact averaging only without a budget (see the ksp module docs).
+        if budget == 0 {
+            assert!(res[1] >= res[0] - 0.005, "averaging hurt: {res:?}");
+        }
     }
-    println!(
-        "noisy blobs (20% label noise), clean test accuracy: plain {:.4}, averaged {:.4}",
-        res[0], res[1]
-    );
-    assert!(res[1] >= res[0] - 0.005, "averaging hurt: {res:?}");
 }
 
 #[test]
@@ -296,8 +308,8 @@ fn baselines_on_gaussian_blobs() {
     let (xt, yt) = blobs(1500, 10, 3, 4.0, 32);
     for kind in ClassifierKind::ALL {
         let mut steps = 0;
-        let c = Classifier::train(&x, 10, &y, 3, &all_kinds_cfg(kind), &mut |_, _| steps += 1)
-            .unwrap();
+        let c =
+            Classifier::train(&x, 10, &y, 3, &all_kinds_cfg(kind), &mut |_, _| steps += 1).unwrap();
         let pred = predict_all(&c, &xt);
         let a = accuracy(&yt, &pred);
         println!(
@@ -351,7 +363,7 @@ struct FakeDescriptor {
     codebook: Vec<f32>,
 }
 
-fn make_model(kind: ClassifierKind) -> (Model<FakeDescriptor>, Vec<f32>) {
+fn make_model(kind: ClassifierKind) -> (Model<FakeDescriptor, LandmarkIsomap, Classifier>, Vec<f32>) {
     let (x, y) = blobs(150, 8, 3, 4.0, 51);
     let icfg = IsomapConfig {
         k: 8,
@@ -381,12 +393,11 @@ fn make_model(kind: ClassifierKind) -> (Model<FakeDescriptor>, Vec<f32>) {
         },
         isomap: iso,
         classifier,
-        classifier_config: cfg,
     };
     (model, x)
 }
 
-fn predict_through(m: &Model<FakeDescriptor>, x: &[f32]) -> Vec<Prediction> {
+fn predict_through(m: &Model<FakeDescriptor, LandmarkIsomap, Classifier>, x: &[f32]) -> Vec<Prediction> {
     x.chunks(8)
         .map(|r| {
             let e = m.isomap.transform(r).unwrap();
@@ -402,7 +413,7 @@ fn model_round_trip_every_kind() {
         let (m, x) = make_model(kind);
         let path = dir.path().join(format!("{}.dfmodel", kind.name()));
         m.save(&path).unwrap();
-        let l = Model::<FakeDescriptor>::load(&path).unwrap();
+        let l = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::load(&path).unwrap();
         assert_eq!(l.classifier, m.classifier);
         assert_eq!(l.descriptor, m.descriptor);
         assert_eq!(l.training, m.training);
@@ -435,12 +446,15 @@ fn corrupt_model_files_give_clear_errors() {
     let path = dir.path().join("bad.dfmodel");
     let load = |bytes: &[u8]| {
         std::fs::write(&path, bytes).unwrap();
-        Model::<FakeDescriptor>::load(&path)
+        Model::<FakeDescriptor, LandmarkIsomap, Classifier>::load(&path)
     };
     let show = |what: &str, e: &ModelError| {
         let s = e.to_string();
         println!("{what}: {s}");
-        assert!(s.contains("bad.dfmodel"), "error does not name the file: {s}");
+        assert!(
+            s.contains("bad.dfmodel"),
+            "error does not name the file: {s}"
+        );
     };
 
     let mut b = good.clone();
@@ -453,7 +467,9 @@ fn corrupt_model_files_give_clear_errors() {
     b[8..12].copy_from_slice(&(FORMAT_VERSION + 1).to_le_bytes());
     let e = load(&b).unwrap_err();
     show("newer version", &e);
-    assert!(matches!(e, ModelError::UnsupportedVersion { found, .. } if found == FORMAT_VERSION + 1));
+    assert!(
+        matches!(e, ModelError::UnsupportedVersion { found, .. } if found == FORMAT_VERSION + 1)
+    );
     assert!(e.to_string().contains("newer"));
 
     let mut b = good.clone();
@@ -472,7 +488,7 @@ fn corrupt_model_files_give_clear_errors() {
         ));
     }
 
-    let missing = Model::<FakeDescriptor>::load(&dir.path().join("none.dfmodel")).unwrap_err();
+    let missing = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::load(&dir.path().join("none.dfmodel")).unwrap_err();
     println!("missing: {missing}");
     assert!(matches!(missing, ModelError::Io { .. }));
 
@@ -488,7 +504,7 @@ fn corrupt_model_files_give_clear_errors() {
             let mut b = good[..24].to_vec();
             b[20..24].copy_from_slice(&crc32fast::hash(&p).to_le_bytes());
             b.extend_from_slice(&p);
-            match Model::<FakeDescriptor>::from_bytes(&b) {
+            match Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(&b) {
                 Ok(_) => oks += 1,
                 Err(_) => errs += 1,
             }
@@ -502,7 +518,7 @@ fn corrupt_model_files_give_clear_errors() {
 fn inconsistent_model_is_rejected() {
     let (mut m, _) = make_model(ClassifierKind::Rf);
     m.class_names.pop();
-    let e = Model::<FakeDescriptor>::from_bytes(&m.to_bytes().unwrap()).unwrap_err();
+    let e = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(&m.to_bytes().unwrap()).unwrap_err();
     println!("{e}");
     assert!(matches!(e, ModelError::Invalid { .. }));
     let (mut m, _) = make_model(ClassifierKind::Mlp);
@@ -513,7 +529,7 @@ fn inconsistent_model_is_rejected() {
     if let Classifier::Ksp(k) = &mut m.classifier {
         k.sv_alpha[0] = f32::NAN;
     }
-    let e = Model::<FakeDescriptor>::from_bytes(&m.to_bytes().unwrap()).unwrap_err();
+    let e = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(&m.to_bytes().unwrap()).unwrap_err();
     println!("{e}");
     assert!(e.to_string().contains("non-finite"));
 }

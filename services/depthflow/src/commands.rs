@@ -4,7 +4,8 @@ use crate::launch::{self, UpOptions};
 use crate::learn::{self, MaskMode, Sample, Timings, TrainConfig};
 use crate::pipeline::{Offline, frame_header, write_outputs};
 use anyhow::{Context, anyhow, bail};
-use depthflow_classify::{ClassifierKind, DepthflowModel, TrainingInfo};
+use crate::pipeline::DepthflowModel;
+use depthflow_classify::{ClassifierKind, TrainingInfo};
 use depthflow_contract::StageId;
 use depthflow_descriptor::{DescriptorModel, Extractor};
 use serde_json::json;
@@ -534,6 +535,42 @@ pub fn demo(
         print_detections: true,
         model: Some(model),
         metrics,
+        ..Default::default()
+    };
+    let summary = launch::up(manifest, &opts)?;
+    summary.print();
+    Ok(())
+}
+
+/// `depthflow bench`: the full graph at `rate`, with CPU % and RSS per stage.
+pub fn bench(
+    source: &str,
+    frames: u64,
+    rate: &str,
+    json: Option<PathBuf>,
+    model: Option<PathBuf>,
+    manifest: Option<PathBuf>,
+    prefix: Option<String>,
+) -> anyhow::Result<()> {
+    let manifest = match manifest {
+        Some(p) => depthflow_runtime::manifest::Manifest::load(&p)?,
+        None => launch::default_manifest()?,
+    };
+    let needs_model = manifest.stages.len() > 3;
+    let model = match model {
+        Some(m) => Some(m),
+        None if needs_model => Some(default_model()?),
+        None => None,
+    };
+    let opts = UpOptions {
+        source: Some(source.to_string()),
+        frames: Some(frames),
+        summary_json: json,
+        looping: true,
+        rate: Some(rate.to_string()),
+        prefix,
+        with_resources: true,
+        model,
         ..Default::default()
     };
     let summary = launch::up(manifest, &opts)?;

@@ -3,9 +3,8 @@
 
 use crate::pipeline::{Offline, frame_header, objects};
 use anyhow::{Context, anyhow, bail};
-use depthflow_classify::{
-    Classifier, ClassifierConfig, DepthflowModel, Model, TrainingInfo, confusion_matrix,
-};
+use crate::pipeline::DepthflowModel;
+use depthflow_classify::{Classifier, ClassifierConfig, Model, TrainingInfo, confusion_matrix};
 use depthflow_contract::{PixelBox, StageId};
 use depthflow_descriptor::{
     DescriptorConfig, DescriptorModel, Extractor, Mask, ObjectView, PatchFeatures, learn,
@@ -279,7 +278,6 @@ pub fn fit(
         descriptor: dm,
         isomap,
         classifier,
-        classifier_config: cfg.classifier.clone(),
     })
 }
 

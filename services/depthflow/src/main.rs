@@ -9,6 +9,7 @@ mod learn;
 mod observe;
 mod outputs;
 mod pipeline;
+mod record;
 mod summary;
 mod top;
 mod transport;
@@ -182,6 +183,42 @@ enum Cmd {
         #[arg(long)]
         report: PathBuf,
     },
+    /// Record what flows (depth, camera info, labels, detections) to MCAP.
+    Record {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, env = "DEPTHFLOW_PREFIX", default_value = "depthflow")]
+        prefix: String,
+        /// QoS the graph's edges run with.
+        #[arg(long, default_value_t = Qos::Lossless)]
+        qos: Qos,
+        /// Stop after this many depth frames.
+        #[arg(long)]
+        frames: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+    /// Measure the full graph (fps, latency, CPU, RSS per stage), or `bench transport`.
+    Bench {
+        /// `transport`: one hop through iceoryx2 against a Unix socket copy.
+        what: Option<String>,
+        #[arg(long, default_value = "synthetic:1?frames=1000")]
+        source: String,
+        #[arg(long, default_value_t = 900)]
+        frames: u64,
+        #[arg(long, default_value = "max")]
+        rate: String,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Manifest (default: the default graph).
+        #[arg(long)]
+        manifest: Option<PathBuf>,
+        #[arg(long)]
+        prefix: Option<String>,
+    },
     /// Datasets made by the project.
     Dataset {
         #[command(subcommand)]
@@ -326,6 +363,33 @@ fn main() -> anyhow::Result<()> {
                     layout,
                 },
         } => commands::dataset_synth(seed, frames, &out, &layout)?,
+        Cmd::Record {
+            out,
+            prefix,
+            qos,
+            frames,
+            seconds,
+        } => record::record(&out, &prefix, qos, frames, seconds)?,
+        Cmd::Bench {
+            what,
+            source,
+            frames,
+            rate,
+            json,
+            model,
+            manifest,
+            prefix,
+        } => match what.as_deref() {
+            Some("transport") => {
+                let rows = transport::bench_transport(1.0)?;
+                transport::print_transport(&rows);
+                if let Some(p) = json {
+                    std::fs::write(&p, serde_json::to_string_pretty(&rows)? + "\n")?;
+                }
+            }
+            Some(o) => anyhow::bail!("unknown benchmark `{o}` (transport, or none for the graph)"),
+            None => commands::bench(&source, frames, &rate, json, model, manifest, prefix)?,
+        },
         Cmd::Top { prefix } => top::top(&prefix)?,
         Cmd::Stats { prefix, json, once } => top::stats(&prefix, json, once)?,
     }

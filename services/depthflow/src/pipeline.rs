@@ -4,7 +4,7 @@
 
 use crate::outputs;
 use anyhow::{Context, anyhow};
-use depthflow_classify::{DepthflowModel, classify_into};
+use depthflow_classify::classify_into;
 use depthflow_contract::{
     Detection, DetectionsHeader, Edge, FrameHeader, SegmentRecord, SegmentsHeader, StageId,
     VectorsHeader,
@@ -17,6 +17,13 @@ use depthflow_runtime::StageArgs;
 use depthflow_runtime::manifest::Manifest;
 use depthflow_segment::{SegmentConfig, Segmenter, segment_into};
 use std::path::Path;
+
+/// The model file's concrete type.
+pub type DepthflowModel = depthflow_model::Model<
+    depthflow_descriptor::DescriptorModel,
+    depthflow_reduce::LandmarkIsomap,
+    depthflow_classify::Classifier,
+>;
 
 /// A stage's `[stage.config]` table parsed exactly as the stage process parses it.
 pub fn stage_config<T: serde::de::DeserializeOwned>(
@@ -130,7 +137,7 @@ impl Offline {
             ..Default::default()
         };
         let mut dets = vec![Detection::default(); eh.count as usize];
-        classify_into(model, eh, emb, &mut dh, &mut dets)
+        classify_into(&model.classifier, &model.class_names, eh, emb, &mut dh, &mut dets)
             .map_err(|e| anyhow!("{stem}: classify: {e}"))?;
         dets.truncate(dh.count as usize);
         out.detections = Some((dh, dets));

@@ -7,8 +7,7 @@
 
 use anyhow::Context;
 use depthflow_contract::{
-    LatencySummary, STATE_FINISHED, STATE_READY, STATE_RUNNING, STATE_STOPPED, StageId,
-    StageStats,
+    LatencySummary, STATE_FINISHED, STATE_READY, STATE_RUNNING, STATE_STOPPED, StageId, StageStats,
 };
 use depthflow_runtime::{mono_ns, open_stats_subscriber, termination_requested, tool_node};
 use serde_json::json;
@@ -211,7 +210,11 @@ impl StatsView {
     /// worst replica's p50 and p99 (a conservative figure).
     pub fn graph_latency(&self) -> Option<GraphLatency> {
         let with_e2e = |e: &&Entry| e.latest.end_to_end.count > 0;
-        let pipeline = |e: &&Entry| StageId::PIPELINE.iter().any(|p| *p as u16 == e.latest.stage);
+        let pipeline = |e: &&Entry| {
+            StageId::PIPELINE
+                .iter()
+                .any(|p| *p as u16 == e.latest.stage)
+        };
         let last = self
             .entries
             .values()
@@ -260,9 +263,9 @@ impl StatsView {
                 })
             })
             .collect();
-        let graph = self.graph_latency().map(|g| {
-            json!({"stage": g.stage, "p50": round3(g.p50_ms), "p99": round3(g.p99_ms)})
-        });
+        let graph = self
+            .graph_latency()
+            .map(|g| json!({"stage": g.stage, "p50": round3(g.p50_ms), "p99": round3(g.p99_ms)}));
         json!({ "stages": stages, "end_to_end_ms": graph })
     }
 
@@ -324,11 +327,8 @@ fn round3(v: f64) -> f64 {
     }
 }
 
-type StatsSubscriber = iceoryx2::port::subscriber::Subscriber<
-    iceoryx2::prelude::ipc::Service,
-    StageStats,
-    (),
->;
+type StatsSubscriber =
+    iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, StageStats, ()>;
 
 /// Moves every waiting sample into the view; invalid samples are logged and skipped.
 fn drain(sub: &StatsSubscriber, view: &mut StatsView) -> anyhow::Result<()> {
@@ -375,7 +375,9 @@ pub fn stats(prefix: &str, json: bool, once: bool) -> anyhow::Result<()> {
         drain(&sub, &mut view)?;
         if once && start.elapsed() >= ONCE_WINDOW {
             if view.is_empty() {
-                eprintln!("no stats received on `{prefix}/stats` (is a pipeline running with this prefix?)");
+                eprintln!(
+                    "no stats received on `{prefix}/stats` (is a pipeline running with this prefix?)"
+                );
             }
             print(&view);
             return Ok(());
@@ -476,8 +478,20 @@ fn render(f: &mut ratatui::Frame, prefix: &str, view: &StatsView, now_ns: u64) {
     );
 
     let header = Row::new([
-        "stage", "rep", "pid", "state", "fps", "in", "out", "dropped", "reject", "proc p50",
-        "proc p99", "queue p99", "cpu %", "rss MB",
+        "stage",
+        "rep",
+        "pid",
+        "state",
+        "fps",
+        "in",
+        "out",
+        "dropped",
+        "reject",
+        "proc p50",
+        "proc p99",
+        "queue p99",
+        "cpu %",
+        "rss MB",
     ])
     .style(Style::default().add_modifier(Modifier::BOLD | Modifier::REVERSED));
     let rows: Vec<Row> = view
@@ -549,7 +563,13 @@ fn render(f: &mut ratatui::Frame, prefix: &str, view: &StatsView, now_ns: u64) {
 mod tests {
     use super::*;
 
-    fn sample(stage: StageId, replica: u16, mono_ns: u64, frames_out: u64, cpu_ns: u64) -> StageStats {
+    fn sample(
+        stage: StageId,
+        replica: u16,
+        mono_ns: u64,
+        frames_out: u64,
+        cpu_ns: u64,
+    ) -> StageStats {
         let mut s = StageStats {
             stage: stage as u16,
             replica,
@@ -572,27 +592,65 @@ mod tests {
     fn fps_and_cpu_from_two_samples() {
         let mut v = StatsView::new();
         // 1 s apart: 30 frames, 0.25 s of CPU.
-        v.update(sample(StageId::Preprocess, 0, 10_000_000_000, 300, 2_000_000_000));
-        v.update(sample(StageId::Preprocess, 0, 11_000_000_000, 330, 2_250_000_000));
+        v.update(sample(
+            StageId::Preprocess,
+            0,
+            10_000_000_000,
+            300,
+            2_000_000_000,
+        ));
+        v.update(sample(
+            StageId::Preprocess,
+            0,
+            11_000_000_000,
+            330,
+            2_250_000_000,
+        ));
         let rows = v.rows();
         assert_eq!(rows.len(), 1);
         assert!((rows[0].fps - 30.0).abs() < 1e-9, "{}", rows[0].fps);
-        assert!((rows[0].cpu_percent - 25.0).abs() < 1e-9, "{}", rows[0].cpu_percent);
+        assert!(
+            (rows[0].cpu_percent - 25.0).abs() < 1e-9,
+            "{}",
+            rows[0].cpu_percent
+        );
         assert_eq!(rows[0].frames_out, 330);
         assert!((rows[0].rss_mb - 64.0).abs() < 1e-9);
         // A sample 50 ms later keeps the 1 s rate; one 2 s later measures from the last base.
-        v.update(sample(StageId::Preprocess, 0, 11_050_000_000, 400, 2_260_000_000));
+        v.update(sample(
+            StageId::Preprocess,
+            0,
+            11_050_000_000,
+            400,
+            2_260_000_000,
+        ));
         assert!((v.rows()[0].fps - 30.0).abs() < 1e-9);
         assert_eq!(v.rows()[0].frames_out, 400);
-        v.update(sample(StageId::Preprocess, 0, 13_000_000_000, 350 + 330, 2_250_000_000 + 1_000_000_000));
-        assert!((v.rows()[0].fps - 175.0).abs() < 1e-9, "{}", v.rows()[0].fps);
+        v.update(sample(
+            StageId::Preprocess,
+            0,
+            13_000_000_000,
+            350 + 330,
+            2_250_000_000 + 1_000_000_000,
+        ));
+        assert!(
+            (v.rows()[0].fps - 175.0).abs() < 1e-9,
+            "{}",
+            v.rows()[0].fps
+        );
         assert!((v.rows()[0].cpu_percent - 50.0).abs() < 1e-9);
     }
 
     #[test]
     fn one_sample_uses_lifetime_average_and_restart_resets() {
         let mut v = StatsView::new();
-        v.update(sample(StageId::Segment, 0, 4_000_000_000, 40, 1_000_000_000));
+        v.update(sample(
+            StageId::Segment,
+            0,
+            4_000_000_000,
+            40,
+            1_000_000_000,
+        ));
         let r = &v.rows()[0];
         assert!((r.fps - 10.0).abs() < 1e-9);
         assert!((r.cpu_percent - 25.0).abs() < 1e-9);
@@ -620,10 +678,16 @@ mod tests {
         v.update(sample(StageId::Segment, 0, 1_000_000_000, 1, 0));
         v.update(sample(StageId::Reduce, 0, 1_000_000_000, 1, 0));
         let order: Vec<(String, u16)> = v.rows().into_iter().map(|r| (r.name, r.replica)).collect();
-        let want: Vec<(String, u16)> = [("ingest", 0), ("segment", 0), ("segment", 1), ("reduce", 0), ("classify", 0)]
-            .into_iter()
-            .map(|(n, r)| (n.to_string(), r))
-            .collect();
+        let want: Vec<(String, u16)> = [
+            ("ingest", 0),
+            ("segment", 0),
+            ("segment", 1),
+            ("reduce", 0),
+            ("classify", 0),
+        ]
+        .into_iter()
+        .map(|(n, r)| (n.to_string(), r))
+        .collect();
         assert_eq!(order, want);
     }
 
@@ -634,11 +698,26 @@ mod tests {
         a.processing.p50_ns = 2_000_000;
         a.processing.p99_ns = 5_500_000;
         a.queueing.p99_ns = 300_000;
-        a.end_to_end = LatencySummary { count: 10, p50_ns: 4_000_000, p99_ns: 9_000_000, ..Default::default() };
+        a.end_to_end = LatencySummary {
+            count: 10,
+            p50_ns: 4_000_000,
+            p99_ns: 9_000_000,
+            ..Default::default()
+        };
         let mut b = sample(StageId::Segment, 0, 1_000_000_000, 10, 0);
-        b.end_to_end = LatencySummary { count: 10, p50_ns: 20_000_000, p99_ns: 40_000_000, ..Default::default() };
+        b.end_to_end = LatencySummary {
+            count: 10,
+            p50_ns: 20_000_000,
+            p99_ns: 40_000_000,
+            ..Default::default()
+        };
         let mut c = sample(StageId::Segment, 1, 1_000_000_000, 10, 0);
-        c.end_to_end = LatencySummary { count: 8, p50_ns: 25_000_000, p99_ns: 35_000_000, ..Default::default() };
+        c.end_to_end = LatencySummary {
+            count: 8,
+            p50_ns: 25_000_000,
+            p99_ns: 35_000_000,
+            ..Default::default()
+        };
         for s in [c, a, b] {
             v.update(s);
         }

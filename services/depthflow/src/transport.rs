@@ -84,10 +84,10 @@ fn bench_sizes(plan: &[(u32, u32, usize)]) -> anyhow::Result<Vec<TransportRow>> 
         let len = width as usize * height as usize;
         // A non-constant pattern, so nothing can treat the frame as zeros.
         let frame: Vec<u16> = (0..len).map(|i| (i as u16).wrapping_mul(31)).collect();
-        let ice = iceoryx2_hops(&frame, n)
-            .with_context(|| format!("iceoryx2 hop, {width}x{height}"))?;
-        let sock = socket_hops(&frame, n)
-            .with_context(|| format!("unix socket hop, {width}x{height}"))?;
+        let ice =
+            iceoryx2_hops(&frame, n).with_context(|| format!("iceoryx2 hop, {width}x{height}"))?;
+        let sock =
+            socket_hops(&frame, n).with_context(|| format!("unix socket hop, {width}x{height}"))?;
         let bytes = len * std::mem::size_of::<u16>();
         rows.push(TransportRow {
             megapixels: len as f64 / 1e6,
@@ -179,7 +179,8 @@ struct Hops {
 }
 
 fn service_name(s: &str) -> anyhow::Result<ServiceName> {
-    s.try_into().map_err(|e| anyhow!("service name `{s}`: {e:?}"))
+    s.try_into()
+        .map_err(|e| anyhow!("service name `{s}`: {e:?}"))
 }
 
 fn node() -> anyhow::Result<Node<Ipc>> {
@@ -265,9 +266,8 @@ fn iceoryx2_hops(frame: &[u16], n: usize) -> anyhow::Result<Hops> {
     let total = WARMUP + n;
     let len = frame.len();
     let (ready_tx, ready_rx) = mpsc::channel::<()>();
-    let peer = std::thread::spawn(move || {
-        iceoryx2_peer(&frame_name, &reply_name, len, total, ready_tx)
-    });
+    let peer =
+        std::thread::spawn(move || iceoryx2_peer(&frame_name, &reply_name, len, total, ready_tx));
     let driven = ready_rx
         .recv_timeout(TIMEOUT)
         .map_err(|_| anyhow!("peer did not start"))
@@ -427,23 +427,7 @@ fn socket_hops(frame: &[u16], n: usize) -> anyhow::Result<Hops> {
         }
         Ok(one_way)
     });
-    let driven = (|| -> anyhow::Result<Duration> {
-        let mut start = Instant::now();
-        for i in 0..total {
-            if i == WARMUP {
-                start = Instant::now();
-            }
-            let t0 = mono_ns();
-            let mut head = [0u8; 16];
-            head[..8].copy_from_slice(&t0.to_le_bytes());
-            head[8..].copy_from_slice(&(len as u64).to_le_bytes());
-            tx.write_all(&head).context("write header")?;
-            tx.write_all(&bytes).context("write frame")?;
-            let mut reply = [0u8; 1];
-            tx.read_exact(&mut reply).context("read reply")?;
-        }
-        Ok(start.elapsed())
-    })();
+    let driven = socket_drive(&mut tx, &bytes, total);
     // Unblocks a peer still reading if the sender failed.
     drop(tx);
     let one_way = peer
@@ -454,6 +438,25 @@ fn socket_hops(frame: &[u16], n: usize) -> anyhow::Result<Hops> {
         one_way_ns: one_way.get(WARMUP..).unwrap_or_default().to_vec(),
         elapsed,
     })
+}
+
+/// The sending side of the socket ping-pong; returns the wall time of the timed hops.
+fn socket_drive(tx: &mut UnixStream, bytes: &[u8], total: usize) -> anyhow::Result<Duration> {
+    let mut start = Instant::now();
+    for i in 0..total {
+        if i == WARMUP {
+            start = Instant::now();
+        }
+        let t0 = mono_ns();
+        let mut head = [0u8; 16];
+        head[..8].copy_from_slice(&t0.to_le_bytes());
+        head[8..].copy_from_slice(&(bytes.len() as u64).to_le_bytes());
+        tx.write_all(&head).context("write header")?;
+        tx.write_all(bytes).context("write frame")?;
+        let mut reply = [0u8; 1];
+        tx.read_exact(&mut reply).context("read reply")?;
+    }
+    Ok(start.elapsed())
 }
 
 #[cfg(test)]

@@ -21,7 +21,12 @@ fn scene(cx: usize, cy: usize, r: usize) -> (Vec<u16>, Vec<u8>, PixelBox) {
             }
         }
     }
-    let b = PixelBox { x0: (cx - r) as u32, y0: (cy - r) as u32, x1: (cx + r) as u32, y1: (cy + r) as u32 };
+    let b = PixelBox {
+        x0: (cx - r) as u32,
+        y0: (cy - r) as u32,
+        x1: (cx + r) as u32,
+        y1: (cy + r) as u32,
+    };
     (d, m, b)
 }
 
@@ -38,16 +43,32 @@ fn view<'a>(d: &'a [u16], m: &'a [u8], b: PixelBox) -> ObjectView<'a> {
 }
 
 fn bench(c: &mut Criterion) {
-    let scenes: Vec<_> = (0..16).map(|i| scene(150 + 20 * i, 150 + 8 * i, 60 + 3 * i)).collect();
+    let scenes: Vec<_> = (0..16)
+        .map(|i| scene(150 + 20 * i, 150 + 8 * i, 60 + 3 * i))
+        .collect();
     let ex0 = Extractor::new(DescriptorModel::untrained(DescriptorConfig::default())).unwrap();
-    let pf: Vec<_> = scenes.iter().map(|(d, m, b)| ex0.patch_features(&view(d, m, *b)).unwrap()).collect();
+    let pf: Vec<_> = scenes
+        .iter()
+        .map(|(d, m, b)| ex0.patch_features(&view(d, m, *b)).unwrap())
+        .collect();
     let model = learn(DescriptorConfig::default(), &pf, 1).unwrap();
     let ex = Extractor::new(model).unwrap();
     let (d, m, _) = scene(320, 240, 75);
-    let b = PixelBox { x0: 245, y0: 165, x1: 395, y1: 315 };
-    c.bench_function("describe_150x150_all_families", |bch| bch.iter(|| ex.describe(&view(&d, &m, b)).unwrap()));
-    c.bench_function("patch_features_150x150", |bch| bch.iter(|| ex.patch_features(&view(&d, &m, b)).unwrap()));
-    c.bench_function("extractor_new", |bch| bch.iter(|| Extractor::new(ex.model().clone()).unwrap()));
+    let b = PixelBox {
+        x0: 245,
+        y0: 165,
+        x1: 395,
+        y1: 315,
+    };
+    c.bench_function("describe_150x150_all_families", |bch| {
+        bch.iter(|| ex.describe(&view(&d, &m, b)).unwrap())
+    });
+    c.bench_function("patch_features_150x150", |bch| {
+        bch.iter(|| ex.patch_features(&view(&d, &m, b)).unwrap())
+    });
+    c.bench_function("extractor_new", |bch| {
+        bch.iter(|| Extractor::new(ex.model().clone()).unwrap())
+    });
 }
 
 criterion_group!(benches, bench);

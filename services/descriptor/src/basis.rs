@@ -96,7 +96,10 @@ impl Basis {
 
     /// `φ(x)`: the kernel between `x` and every basis point.
     pub fn phi(&self, x: &[f64]) -> Vec<f64> {
-        self.points.iter().map(|p| gauss(self.gamma, p, x)).collect()
+        self.points
+            .iter()
+            .map(|p| gauss(self.gamma, p, x))
+            .collect()
     }
 }
 

@@ -44,7 +44,14 @@ fn gram(a: &[f32], n: usize, b: &Mat<f32>) -> Mat<f32> {
     let d = b.ncols();
     let am = MatRef::from_row_major_slice(a, n, d);
     let mut out = Mat::<f32>::zeros(n, b.nrows());
-    faer::linalg::matmul::matmul(out.as_mut(), Accum::Replace, am, b.transpose(), 1.0f32, Par::Seq);
+    faer::linalg::matmul::matmul(
+        out.as_mut(),
+        Accum::Replace,
+        am,
+        b.transpose(),
+        1.0f32,
+        Par::Seq,
+    );
     out
 }
 
@@ -53,7 +60,9 @@ fn to_mat(words: &[f32], k: usize, d: usize) -> Mat<f32> {
 }
 
 fn sq_norms(x: &[f32], d: usize) -> Vec<f32> {
-    x.chunks_exact(d).map(|r| r.iter().map(|v| v * v).sum()).collect()
+    x.chunks_exact(d)
+        .map(|r| r.iter().map(|v| v * v).sum())
+        .collect()
 }
 
 /// Lloyd's k-means from `k` distinct random samples; returns the words and the EMK γ.
@@ -117,7 +126,10 @@ pub(crate) fn kmeans(
         let mut counts = vec![0usize; k];
         for (i, &a) in assign.iter().enumerate() {
             counts[a] += 1;
-            for (s, v) in sums[a * dim..(a + 1) * dim].iter_mut().zip(&data[i * dim..(i + 1) * dim]) {
+            for (s, v) in sums[a * dim..(a + 1) * dim]
+                .iter_mut()
+                .zip(&data[i * dim..(i + 1) * dim])
+            {
                 *s += *v as f64;
             }
         }
@@ -131,9 +143,15 @@ pub(crate) fn kmeans(
         }
     }
     if words.iter().any(|v| !v.is_finite()) {
-        return Err(DescriptorError::Learn("k-means produced non-finite words".into()));
+        return Err(DescriptorError::Learn(
+            "k-means produced non-finite words".into(),
+        ));
     }
-    let gamma = if mean_d2 > 1e-12 { (1.0 / mean_d2) as f32 } else { 1.0 };
+    let gamma = if mean_d2 > 1e-12 {
+        (1.0 / mean_d2) as f32
+    } else {
+        1.0
+    };
     Ok((words, gamma))
 }
 
@@ -178,10 +196,6 @@ impl Emk {
             gamma: cb.gamma,
             g,
         })
-    }
-
-    pub fn out_dim(&self, pyramid: &[u32]) -> usize {
-        self.k * cells(pyramid)
     }
 
     /// Pyramid-pooled EMK features of one family, L2-normalised as a block (zeros when the
@@ -231,7 +245,14 @@ impl Emk {
             }
         }
         let mut proj = Mat::<f32>::zeros(nc, k);
-        faer::linalg::matmul::matmul(proj.as_mut(), Accum::Replace, acc.as_ref(), self.g.transpose(), 1.0f32, Par::Seq);
+        faer::linalg::matmul::matmul(
+            proj.as_mut(),
+            Accum::Replace,
+            acc.as_ref(),
+            self.g.transpose(),
+            1.0f32,
+            Par::Seq,
+        );
         let mut out = Vec::with_capacity(nc * k);
         for c in 0..nc {
             for j in 0..k {

@@ -2,7 +2,8 @@
 
 use crate::basis::{Table, accumulate};
 use crate::kernels::{
-    GRAD_CONTRAST, Kernels, LBP_CONTRAST, SIZE_BIN_M, SPIN_BIN_M, SPIN_SUPPORT_M, normal_bin, spin_bins,
+    GRAD_CONTRAST, Kernels, LBP_CONTRAST, SIZE_BIN_M, SPIN_BIN_M, SPIN_SUPPORT_M, normal_bin,
+    spin_bins,
 };
 use crate::prep::{Integral, Prepared};
 use crate::{DescriptorConfig, DescriptorError, FamilyPatches, PatchFeatures};
@@ -66,7 +67,12 @@ pub(crate) fn dense_family(
                 for c in 0..cw {
                     let i = (py + r) * p.w + px + c;
                     if p.obj[i] {
-                        accumulate(&mut f, a.row(index(i)), pos.row(r * ps + c), weight[i] * scale);
+                        accumulate(
+                            &mut f,
+                            a.row(index(i)),
+                            pos.row(r * ps + c),
+                            weight[i] * scale,
+                        );
                     }
                 }
             }
@@ -132,7 +138,11 @@ pub(crate) fn shape_and_size(
                 for lc in px.div_ceil(step)..c1.div_ceil(step) {
                     let (r, c) = (lr * step, lc * step);
                     let i = r * p.w + c;
-                    let ok = if want_shape { normals[lr * lw + lc].is_some() } else { p.obj[i] };
+                    let ok = if want_shape {
+                        normals[lr * lw + lc].is_some()
+                    } else {
+                        p.obj[i]
+                    };
                     if !ok {
                         continue;
                     }
@@ -155,11 +165,15 @@ pub(crate) fn shape_and_size(
                 let mut items: Vec<(usize, usize)> = Vec::new();
                 for lr in py.div_ceil(step)..r1.div_ceil(step) {
                     for lc in px.div_ceil(step)..c1.div_ceil(step) {
-                        let Some(nq) = normals[lr * lw + lc] else { continue };
+                        let Some(nq) = normals[lr * lw + lc] else {
+                            continue;
+                        };
                         let q = p.pts[lr * step * p.w + lc * step];
                         let d = [q[0] - centre[0], q[1] - centre[1], q[2] - centre[2]];
                         let beta = nc[0] * d[0] + nc[1] * d[1] + nc[2] * d[2];
-                        let alpha = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - beta * beta).max(0.0).sqrt();
+                        let alpha = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - beta * beta)
+                            .max(0.0)
+                            .sqrt();
                         if alpha > support || beta.abs() > support {
                             continue;
                         }
@@ -184,8 +198,10 @@ pub(crate) fn shape_and_size(
                 let mut f = vec![0f32; size.dim];
                 let inv = 1.0 / SIZE_BIN_M as f32;
                 for s in sample {
-                    let d = ((s[0] - centre[0]).powi(2) + (s[1] - centre[1]).powi(2) + (s[2] - centre[2]).powi(2))
-                        .sqrt();
+                    let d = ((s[0] - centre[0]).powi(2)
+                        + (s[1] - centre[1]).powi(2)
+                        + (s[2] - centre[2]).powi(2))
+                    .sqrt();
                     let bin = ((d * inv).round() as usize).min(last_dist);
                     for (o, a) in f.iter_mut().zip(k.size_dist.row(bin)) {
                         *o += w * a;
@@ -256,7 +272,9 @@ fn convex_hull(pts: &[(i64, i64)]) -> Vec<(i64, i64)> {
     if pts.len() < 3 {
         return pts.to_vec();
     }
-    let cross = |o: (i64, i64), a: (i64, i64), b: (i64, i64)| (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0);
+    let cross = |o: (i64, i64), a: (i64, i64), b: (i64, i64)| {
+        (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
+    };
     let mut lower: Vec<(i64, i64)> = Vec::new();
     for &q in pts {
         while lower.len() >= 2 && cross(lower[lower.len() - 2], lower[lower.len() - 1], q) <= 0 {
@@ -329,7 +347,9 @@ pub(crate) fn kpca_spectrum(
     if n < 2 {
         return Err(DescriptorError::TooFewPixels { found: n, min: 2 });
     }
-    let pick: Vec<[f64; 3]> = (0..n).map(|j| sample[j * n0 / n].map(|v| v as f64)).collect();
+    let pick: Vec<[f64; 3]> = (0..n)
+        .map(|j| sample[j * n0 / n].map(|v| v as f64))
+        .collect();
     let g = 1.0 / (2.0 * sigma * sigma);
     let m = faer::Mat::<f64>::from_fn(n, n, |i, j| {
         let d2: f64 = (0..3).map(|t| (pick[i][t] - pick[j][t]).powi(2)).sum();
@@ -338,7 +358,12 @@ pub(crate) fn kpca_spectrum(
     let vals = m
         .self_adjoint_eigenvalues(faer::Side::Lower)
         .map_err(|e| DescriptorError::Numeric(format!("kernel PCA: {e:?}")))?;
-    let mut out: Vec<f32> = vals.iter().rev().take(count).map(|v| (v.max(0.0) / n as f64) as f32).collect();
+    let mut out: Vec<f32> = vals
+        .iter()
+        .rev()
+        .take(count)
+        .map(|v| (v.max(0.0) / n as f64) as f32)
+        .collect();
     out.resize(count, 0.0);
     Ok(out)
 }
@@ -398,7 +423,12 @@ pub(crate) fn patch_features(
         }
     }
     if cfg.families.kpca {
-        out.kpca = kpca_spectrum(&sample, cfg.kpca_points, cfg.kpca_sigma_m, crate::KPCA_COUNT)?;
+        out.kpca = kpca_spectrum(
+            &sample,
+            cfg.kpca_points,
+            cfg.kpca_sigma_m,
+            crate::KPCA_COUNT,
+        )?;
     }
     Ok(out)
 }

@@ -28,7 +28,7 @@ pub const GRAD_CONTRAST: f32 = 0.8;
 /// The same for the LBP standard-deviation weights (KDES 2.0 ε_s = 0.2).
 pub const LBP_CONTRAST: f32 = 0.2;
 /// Orientation table resolution. Nearest-bin lookup: the angle error is at most π/4096 ≈ 0.044°;
-/// `tests::orientation_table_error` measures the resulting descriptor error (< 1e-3 relative).
+/// `tests::orientation_table_error` measures the resulting row error (worst 1.7e-3 relative).
 pub const ANGLE_BINS: usize = 4096;
 /// Normal-angle table resolution over the cosine in [-1, 1].
 pub const NORMAL_BINS: usize = 1024;
@@ -82,8 +82,11 @@ pub(crate) fn pattern_bits(p: usize) -> Vec<f64> {
 }
 
 pub(crate) struct Kernels {
+    /// The projections themselves are only read by tests (run time uses the tables).
+    #[cfg_attr(not(test), allow(dead_code))]
     pub grad: KronProjection,
     pub grad_angle: Table,
+    #[cfg_attr(not(test), allow(dead_code))]
     pub lbp: KronProjection,
     pub lbp_pattern: Table,
     /// Position table of the dense families (one row per pixel of a patch, row-major),
@@ -95,7 +98,6 @@ pub(crate) struct Kernels {
     pub spin_coord: Table,
     pub size: KronProjection,
     pub size_dist: Table,
-    pub patch_size: usize,
 }
 
 impl Kernels {
@@ -104,13 +106,19 @@ impl Kernels {
         let g5 = grid1(5, 0.0, 1.0);
         let pos_basis = || Basis::new(grid2(&g5, &g5), GAMMA_S);
 
-        let grad = KronProjection::new(Basis::new(grid2(&g10, &g10), GAMMA_O)?, pos_basis()?, KDES_DIM)?;
+        let grad = KronProjection::new(
+            Basis::new(grid2(&g10, &g10), GAMMA_O)?,
+            pos_basis()?,
+            KDES_DIM,
+        )?;
         let grad_angle = grad.a_table((0..ANGLE_BINS).map(|i| {
             let t = angle_of_bin(i);
             vec![t.cos(), t.sin()]
         }));
-        let positions =
-            || (0..patch_size * patch_size).map(move |p| position(patch_size, p / patch_size, p % patch_size));
+        let positions = || {
+            (0..patch_size * patch_size)
+                .map(move |p| position(patch_size, p / patch_size, p % patch_size))
+        };
         let grad_pos = grad.b_table(positions());
 
         let lbp = KronProjection::new(
@@ -130,15 +138,22 @@ impl Kernels {
             Basis::new(grid2(&alphas, &betas), GAMMA_SPIN)?,
             KDES_DIM,
         )?;
-        let spin_normal = spin.a_table((0..NORMAL_BINS).map(|i| normal_feature(cos_of_normal_bin(i))));
+        let spin_normal =
+            spin.a_table((0..NORMAL_BINS).map(|i| normal_feature(cos_of_normal_bin(i))));
         let (na, nb) = spin_bins();
         let spin_coord = spin.b_table((0..na * nb).map(|i| {
             let (ia, ib) = (i / nb, i % nb);
-            vec![ia as f64 * SPIN_BIN_M, -SPIN_SUPPORT_M + ib as f64 * SPIN_BIN_M]
+            vec![
+                ia as f64 * SPIN_BIN_M,
+                -SPIN_SUPPORT_M + ib as f64 * SPIN_BIN_M,
+            ]
         }));
 
         let size = KronProjection::new(
-            Basis::new(grid1(100, 0.0, 1.0).into_iter().map(|d| vec![d]).collect(), GAMMA_SIZE)?,
+            Basis::new(
+                grid1(100, 0.0, 1.0).into_iter().map(|d| vec![d]).collect(),
+                GAMMA_SIZE,
+            )?,
             Basis::trivial(),
             SIZE_DIM,
         )?;
@@ -157,7 +172,6 @@ impl Kernels {
             spin_coord,
             size,
             size_dist,
-            patch_size,
         })
     }
 }

@@ -42,8 +42,8 @@ mod kernels;
 mod prep;
 
 use depthflow_contract::{
-    FAMILY_GRADIENT, FAMILY_KPCA, FAMILY_LBP, FAMILY_SHAPE, FAMILY_SIZE, FamilyRange, FrameHeader, Intrinsics,
-    PixelBox, SEGMENT_OBJECT, SegmentRecord, SegmentRef,
+    FAMILY_GRADIENT, FAMILY_KPCA, FAMILY_LBP, FAMILY_SHAPE, FAMILY_SIZE, FamilyRange, FrameHeader,
+    Intrinsics, PixelBox, SEGMENT_OBJECT, SegmentRecord, SegmentRef,
 };
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -159,10 +159,16 @@ impl DescriptorConfig {
             return bad("no family enabled".into());
         }
         if !(2..=4096).contains(&self.codebook_size) {
-            return bad(format!("codebook_size {} not in 2..=4096", self.codebook_size));
+            return bad(format!(
+                "codebook_size {} not in 2..=4096",
+                self.codebook_size
+            ));
         }
         if !(4..=64).contains(&self.patch_size) || self.stride == 0 || self.stride > 64 {
-            return bad(format!("patch_size {} / stride {}", self.patch_size, self.stride));
+            return bad(format!(
+                "patch_size {} / stride {}",
+                self.patch_size, self.stride
+            ));
         }
         if !(8..=128).contains(&self.shape_patch_size)
             || self.shape_stride == 0
@@ -182,7 +188,10 @@ impl DescriptorConfig {
         if !(KPCA_COUNT + 1..=1000).contains(&self.kpca_points)
             || !(self.kpca_sigma_m.is_finite() && self.kpca_sigma_m > 0.0)
         {
-            return bad(format!("kpca_points {} / kpca_sigma_m {}", self.kpca_points, self.kpca_sigma_m));
+            return bad(format!(
+                "kpca_points {} / kpca_sigma_m {}",
+                self.kpca_points, self.kpca_sigma_m
+            ));
         }
         if self.min_valid_pixels < 3 {
             return bad(format!("min_valid_pixels {} < 3", self.min_valid_pixels));
@@ -311,8 +320,11 @@ impl DescriptorModel {
                     self.config.codebook_size
                 )));
             }
-            if !(cb.gamma.is_finite() && cb.gamma > 0.0) || cb.words.iter().any(|v| !v.is_finite()) {
-                return Err(DescriptorError::Model(format!("family {id}: non-finite codebook")));
+            if !(cb.gamma.is_finite() && cb.gamma > 0.0) || cb.words.iter().any(|v| !v.is_finite())
+            {
+                return Err(DescriptorError::Model(format!(
+                    "family {id}: non-finite codebook"
+                )));
             }
         }
         Ok(())
@@ -393,7 +405,11 @@ impl Extractor {
             .iter()
             .map(emk::Emk::new)
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Self { model, kernels, emk })
+        Ok(Self {
+            model,
+            kernels,
+            emk,
+        })
     }
 
     pub fn model(&self) -> &DescriptorModel {
@@ -410,7 +426,9 @@ impl Extractor {
     /// The final pooled vector, `model.dim()` values in [`DescriptorModel::layout`] order.
     pub fn describe(&self, obj: &ObjectView) -> Result<Vec<f32>, DescriptorError> {
         if !self.model.is_trained() {
-            return Err(DescriptorError::Model("the model has no codebooks (run learn first)".into()));
+            return Err(DescriptorError::Model(
+                "the model has no codebooks (run learn first)".into(),
+            ));
         }
         let pf = self.patch_features(obj)?;
         self.pool(&pf)
@@ -433,7 +451,10 @@ impl Extractor {
         }
         if cfg.families.kpca {
             if pf.kpca.len() != KPCA_COUNT {
-                return Err(DescriptorError::Model(format!("kpca has {} values", pf.kpca.len())));
+                return Err(DescriptorError::Model(format!(
+                    "kpca has {} values",
+                    pf.kpca.len()
+                )));
             }
             out.extend_from_slice(&pf.kpca);
         }
@@ -445,14 +466,20 @@ impl Extractor {
             )));
         }
         if out.iter().any(|v| !v.is_finite()) {
-            return Err(DescriptorError::Numeric("descriptor has non-finite values".into()));
+            return Err(DescriptorError::Numeric(
+                "descriptor has non-finite values".into(),
+            ));
         }
         Ok(out)
     }
 }
 
 /// Learns the k-means codebooks of every enabled patch family from training patches.
-pub fn learn(config: DescriptorConfig, samples: &[PatchFeatures], seed: u64) -> Result<DescriptorModel, DescriptorError> {
+pub fn learn(
+    config: DescriptorConfig,
+    samples: &[PatchFeatures],
+    seed: u64,
+) -> Result<DescriptorModel, DescriptorError> {
     config.validate()?;
     let mut codebooks = Vec::new();
     for (fi, (id, dim)) in config.patch_families().into_iter().enumerate() {
@@ -484,11 +511,17 @@ pub fn learn(config: DescriptorConfig, samples: &[PatchFeatures], seed: u64) -> 
             rows.truncate(config.kmeans_max_samples);
         }
         let data: Vec<f32> = rows.concat();
-        let (words, gamma) = emk::kmeans(&data, dim, config.codebook_size, config.kmeans_iterations, family_seed)
-            .map_err(|e| match e {
-                DescriptorError::Learn(m) => DescriptorError::Learn(format!("family {id}: {m}")),
-                other => other,
-            })?;
+        let (words, gamma) = emk::kmeans(
+            &data,
+            dim,
+            config.codebook_size,
+            config.kmeans_iterations,
+            family_seed,
+        )
+        .map_err(|e| match e {
+            DescriptorError::Learn(m) => DescriptorError::Learn(format!("family {id}: {m}")),
+            other => other,
+        })?;
         codebooks.push(Codebook {
             family: id,
             dim,
@@ -521,8 +554,11 @@ pub fn describe_segments(
     labels: &[u16],
     segments: &[SegmentRecord],
 ) -> Vec<(SegmentRef, Result<Vec<f32>, DescriptorError>)> {
-    let objects: Vec<(usize, &SegmentRecord)> =
-        segments.iter().enumerate().filter(|(_, s)| s.kind == SEGMENT_OBJECT).collect();
+    let objects: Vec<(usize, &SegmentRecord)> = segments
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.kind == SEGMENT_OBJECT)
+        .collect();
     objects
         .par_iter()
         .map(|&(i, s)| {
@@ -551,7 +587,10 @@ pub fn describe_segments(
 }
 
 /// Patch features of many views, rayon across views, output order = input order.
-pub fn patch_features_many(ex: &Extractor, views: &[ObjectView]) -> Vec<Result<PatchFeatures, DescriptorError>> {
+pub fn patch_features_many(
+    ex: &Extractor,
+    views: &[ObjectView],
+) -> Vec<Result<PatchFeatures, DescriptorError>> {
     views.par_iter().map(|v| ex.patch_features(v)).collect()
 }
 

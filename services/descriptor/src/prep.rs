@@ -55,18 +55,27 @@ pub(crate) fn prepare(v: &ObjectView, min_valid: usize) -> Result<Prepared, Desc
         Mask::Bytes(b) => b.len(),
     };
     if mask_len != n {
-        return Err(DescriptorError::View(format!("mask has {mask_len} values, frame needs {n}")));
+        return Err(DescriptorError::View(format!(
+            "mask has {mask_len} values, frame needs {n}"
+        )));
     }
     if !(v.depth_unit_m.is_finite() && v.depth_unit_m > 0.0) {
-        return Err(DescriptorError::View(format!("depth unit {} m", v.depth_unit_m)));
+        return Err(DescriptorError::View(format!(
+            "depth unit {} m",
+            v.depth_unit_m
+        )));
     }
     let k = v.intrinsics;
     if ![k.fx, k.fy, k.cx, k.cy].iter().all(|x| x.is_finite()) || k.fx <= 0.0 || k.fy <= 0.0 {
-        return Err(DescriptorError::View(format!("intrinsics {k:?} are not usable")));
+        return Err(DescriptorError::View(format!(
+            "intrinsics {k:?} are not usable"
+        )));
     }
     let b = v.bbox;
     if b.x0 >= b.x1 || b.y0 >= b.y1 || b.x1 as usize > fw || b.y1 as usize > fh {
-        return Err(DescriptorError::View(format!("box {b:?} is empty or outside {fw}x{fh}")));
+        return Err(DescriptorError::View(format!(
+            "box {b:?} is empty or outside {fw}x{fh}"
+        )));
     }
     let (w, h) = (b.width() as usize, b.height() as usize);
     let mut obj = vec![false; w * h];
@@ -182,7 +191,11 @@ pub(crate) fn dog_kernels() -> ([f32; 7], [f32; 7]) {
         *v = (-x * x / (2.0 * GRAD_SIGMA * GRAD_SIGMA)).exp();
     }
     let gs: f64 = g.iter().sum();
-    let ds: f64 = g.iter().enumerate().map(|(i, v)| (i as f64 - 3.0).powi(2) * v).sum();
+    let ds: f64 = g
+        .iter()
+        .enumerate()
+        .map(|(i, v)| (i as f64 - 3.0).powi(2) * v)
+        .sum();
     let mut gf = [0f32; 7];
     let mut df = [0f32; 7];
     for i in 0..7 {
@@ -231,7 +244,16 @@ pub(crate) fn gradients(z: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
 /// 3x3 local binary patterns (bit `i` set when neighbour `i` is deeper than the centre,
 /// neighbours clockwise from the top-left) and the 3x3 standard deviation, clamped borders.
 pub(crate) fn lbp_codes(z: &[f32], w: usize, h: usize) -> (Vec<u8>, Vec<f32>) {
-    const OFF: [(isize, isize); 8] = [(-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1)];
+    const OFF: [(isize, isize); 8] = [
+        (-1, -1),
+        (-1, 0),
+        (-1, 1),
+        (0, 1),
+        (1, 1),
+        (1, 0),
+        (1, -1),
+        (0, -1),
+    ];
     let mut codes = vec![0u8; w * h];
     let mut stds = vec![0f32; w * h];
     for r in 0..h {
@@ -310,9 +332,21 @@ impl Integral {
         }
         let m = [t[1] / n, t[2] / n, t[3] / n];
         let cov = [
-            [t[4] / n - m[0] * m[0], t[5] / n - m[0] * m[1], t[6] / n - m[0] * m[2]],
-            [t[5] / n - m[0] * m[1], t[7] / n - m[1] * m[1], t[8] / n - m[1] * m[2]],
-            [t[6] / n - m[0] * m[2], t[8] / n - m[1] * m[2], t[9] / n - m[2] * m[2]],
+            [
+                t[4] / n - m[0] * m[0],
+                t[5] / n - m[0] * m[1],
+                t[6] / n - m[0] * m[2],
+            ],
+            [
+                t[5] / n - m[0] * m[1],
+                t[7] / n - m[1] * m[1],
+                t[8] / n - m[1] * m[2],
+            ],
+            [
+                t[6] / n - m[0] * m[2],
+                t[8] / n - m[1] * m[2],
+                t[9] / n - m[2] * m[2],
+            ],
         ];
         let mut nv = smallest_eigvec(&cov)?;
         let pt = p.pts[r * p.w + c];
@@ -353,9 +387,17 @@ pub(crate) fn smallest_eigvec(a: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
         })
         .collect();
     let cross = |u: &[f64; 3], v: &[f64; 3]| {
-        [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+        [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ]
     };
-    let cands = [cross(&rows[0], &rows[1]), cross(&rows[0], &rows[2]), cross(&rows[1], &rows[2])];
+    let cands = [
+        cross(&rows[0], &rows[1]),
+        cross(&rows[0], &rows[2]),
+        cross(&rows[1], &rows[2]),
+    ];
     let norm = |v: &[f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
     let best = cands.iter().max_by(|x, y| norm(x).total_cmp(&norm(y)))?;
     let nb = norm(best);

@@ -33,10 +33,15 @@ struct Crop {
 
 fn load(stem: &Path) -> Crop {
     let s = stem.to_string_lossy();
-    let depth = image::open(format!("{s}_depthcrop.png")).unwrap().to_luma16();
+    let depth = image::open(format!("{s}_depthcrop.png"))
+        .unwrap()
+        .to_luma16();
     let mask = image::open(format!("{s}_maskcrop.png")).unwrap().to_luma8();
     let loc = std::fs::read_to_string(format!("{s}_loc.txt")).unwrap();
-    let mut it = loc.trim().split(',').map(|v| v.trim().parse::<f64>().unwrap());
+    let mut it = loc
+        .trim()
+        .split(',')
+        .map(|v| v.trim().parse::<f64>().unwrap());
     let (col, row) = (it.next().unwrap(), it.next().unwrap());
     assert_eq!(depth.dimensions(), mask.dimensions(), "{s}");
     let (w, h) = depth.dimensions();
@@ -62,10 +67,16 @@ fn frames(root: &Path, cat: &str) -> Vec<(std::path::PathBuf, u32, u32)> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(&dir).unwrap() {
         let name = e.unwrap().file_name().to_string_lossy().to_string();
-        let Some(rest) = name.strip_suffix("_depthcrop.png") else { continue };
-        let Some(ids) = rest.strip_prefix(&prefix) else { continue };
+        let Some(rest) = name.strip_suffix("_depthcrop.png") else {
+            continue;
+        };
+        let Some(ids) = rest.strip_prefix(&prefix) else {
+            continue;
+        };
         let mut p = ids.split('_');
-        let (Some(v), Some(f)) = (p.next(), p.next()) else { continue };
+        let (Some(v), Some(f)) = (p.next(), p.next()) else {
+            continue;
+        };
         out.push((dir.join(rest), v.parse().unwrap(), f.parse().unwrap()));
     }
     out.sort_by_key(|x| (x.1, x.2));
@@ -82,7 +93,10 @@ fn ridge_predict(train: &[(usize, Vec<f32>)], test: &[Vec<f32>], classes: usize)
             *m += *v as f64 / n as f64;
         }
     }
-    let xc: Vec<Vec<f64>> = train.iter().map(|(_, x)| x.iter().zip(&mu).map(|(v, m)| *v as f64 - m).collect()).collect();
+    let xc: Vec<Vec<f64>> = train
+        .iter()
+        .map(|(_, x)| x.iter().zip(&mu).map(|(v, m)| *v as f64 - m).collect())
+        .collect();
     let ip = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
     let mut k = vec![vec![0f64; n]; n];
     for i in 0..n {
@@ -155,7 +169,12 @@ fn run(root: &Path, config: DescriptorConfig, label: &str) -> f64 {
                 depth_unit_m: 0.001,
                 intrinsics: c.intr,
                 mask: Mask::Bytes(&c.mask),
-                bbox: PixelBox { x0: 0, y0: 0, x1: c.w as u32, y1: c.h as u32 },
+                bbox: PixelBox {
+                    x0: 0,
+                    y0: 0,
+                    x1: c.w as u32,
+                    y1: c.h as u32,
+                },
             })
             .collect();
         let pfs = patch_features_many(&ex0, &views);
@@ -165,23 +184,45 @@ fn run(root: &Path, config: DescriptorConfig, label: &str) -> f64 {
                 println!("{}: {:?}", f.0.display(), pf.err());
                 continue;
             };
-            let fold = if single_video { VIDEOS[(i * 3 / n).min(2)] } else { f.1 };
-            samples.push(Sample { class: ci, fold, pf });
+            let fold = if single_video {
+                VIDEOS[(i * 3 / n).min(2)]
+            } else {
+                f.1
+            };
+            samples.push(Sample {
+                class: ci,
+                fold,
+                pf,
+            });
         }
     }
     let (mut correct, mut total) = (0usize, 0usize);
     let csv_dir = std::env::var("DESCRIPTOR_CSV_DIR").ok();
     for v in VIDEOS {
-        let train_pf: Vec<PatchFeatures> = samples.iter().filter(|s| s.fold != v).map(|s| s.pf.clone()).collect();
+        let train_pf: Vec<PatchFeatures> = samples
+            .iter()
+            .filter(|s| s.fold != v)
+            .map(|s| s.pf.clone())
+            .collect();
         let model = learn(config.clone(), &train_pf, 7).unwrap();
         let ex = Extractor::new(model).unwrap();
         let vecs: Vec<Vec<f32>> = samples.iter().map(|s| ex.pool(&s.pf).unwrap()).collect();
-        let train: Vec<(usize, Vec<f32>)> =
-            samples.iter().zip(&vecs).filter(|(s, _)| s.fold != v).map(|(s, x)| (s.class, x.clone())).collect();
-        let test_idx: Vec<usize> = (0..samples.len()).filter(|&i| samples[i].fold == v).collect();
+        let train: Vec<(usize, Vec<f32>)> = samples
+            .iter()
+            .zip(&vecs)
+            .filter(|(s, _)| s.fold != v)
+            .map(|(s, x)| (s.class, x.clone()))
+            .collect();
+        let test_idx: Vec<usize> = (0..samples.len())
+            .filter(|&i| samples[i].fold == v)
+            .collect();
         let test: Vec<Vec<f32>> = test_idx.iter().map(|&i| vecs[i].clone()).collect();
         let pred = ridge_predict(&train, &test, CLASSES.len());
-        let c = test_idx.iter().zip(&pred).filter(|(i, p)| samples[**i].class == **p).count();
+        let c = test_idx
+            .iter()
+            .zip(&pred)
+            .filter(|(i, p)| samples[**i].class == **p)
+            .count();
         println!("{label}: held-out video {v}: {c}/{} correct", test.len());
         correct += c;
         total += test.len();
@@ -198,13 +239,19 @@ fn run(root: &Path, config: DescriptorConfig, label: &str) -> f64 {
         }
     }
     let acc = correct as f64 / total as f64;
-    println!("{label}: leave-video-out accuracy {correct}/{total} = {:.1} % (dim {})", 100.0 * acc, DescriptorModel::untrained(config).dim());
+    println!(
+        "{label}: leave-video-out accuracy {correct}/{total} = {:.1} % (dim {})",
+        100.0 * acc,
+        DescriptorModel::untrained(config).dim()
+    );
     acc
 }
 
 #[test]
 fn washington_four_classes_leave_video_out() {
-    let Some(root) = depthflow_contract::data_or_skip("washington-object") else { return };
+    let Some(root) = depthflow_contract::data_or_skip("washington-object") else {
+        return;
+    };
     let acc = run(&root, DescriptorConfig::default(), "all-families");
     assert!(acc >= 0.95, "accuracy {acc}");
 }

@@ -26,6 +26,7 @@ use thiserror::Error;
 
 pub mod depth_io;
 pub mod images;
+pub mod mcap;
 pub mod mat;
 pub mod nyu;
 pub mod synthetic;
@@ -203,13 +204,14 @@ impl std::fmt::Display for SourceSpec {
 }
 
 /// The formats [`open`] knows, for help texts.
-pub const FORMATS: [&str; 6] = [
+pub const FORMATS: [&str; 7] = [
     "tum",
     "washington-object",
     "washington-scenes",
     "nyu-raw",
     "images",
     "synthetic",
+    "mcap",
 ];
 
 /// FNV-1a of the spec text: a stable [`FrameHeader::source_id`] (same spec, same id, on every
@@ -253,6 +255,7 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceE
         "washington-scenes" => washington_scenes::open(&parsed, opts)?,
         "nyu-raw" => nyu::open(&parsed, opts)?,
         "images" => images::open(&parsed, opts)?,
+        "mcap" => mcap::open(&parsed, opts)?,
         "synthetic" => synthetic::open(&parsed, opts)?,
         other => {
             return Err(SourceError::Spec {

@@ -308,7 +308,15 @@ fn infinite_cutoff_returns_filled_input() {
         img[i] = 0;
     }
     let mut filled = vec![0u16; img.len()];
-    fill_holes(HoleFill::Dilation, 8, 33, 21, &img, &mut filled).unwrap();
+    fill_holes(
+        PreprocessConfig::default().hole_fill,
+        8,
+        33,
+        21,
+        &img,
+        &mut filled,
+    )
+    .unwrap();
     for cutoff in [f64::INFINITY, 0.71] {
         let mut out = vec![0u16; img.len()];
         let mut p = Preprocessor::new(PreprocessConfig {

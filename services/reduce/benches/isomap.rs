@@ -7,7 +7,10 @@ use depthflow_reduce::{IsomapConfig, LandmarkIsomap, LandmarkSelection};
 use std::hint::black_box;
 
 fn env(name: &str, default: usize) -> usize {
-    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 fn bench(c: &mut Criterion) {
@@ -48,13 +51,16 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("isomap_transform");
     let mut out = vec![0f32; model.components()];
     let mut qi = 0;
-    g.bench_function(format!("transform_pca{}_d{dim}", model.search_dims()), |b| {
-        b.iter(|| {
-            let q = &queries[(qi % 256) * dim..(qi % 256 + 1) * dim];
-            qi += 1;
-            model.transform_into(black_box(q), &mut out)
-        })
-    });
+    g.bench_function(
+        format!("transform_pca{}_d{dim}", model.search_dims()),
+        |b| {
+            b.iter(|| {
+                let q = &queries[(qi % 256) * dim..(qi % 256 + 1) * dim];
+                qi += 1;
+                model.transform_into(black_box(q), &mut out)
+            })
+        },
+    );
     g.bench_function(format!("transform_exact_d{dim}"), |b| {
         b.iter(|| {
             let q = &queries[(qi % 256) * dim..(qi % 256 + 1) * dim];

@@ -36,8 +36,13 @@ fn main() -> anyhow::Result<()> {
             None => d,
         })
     };
-    let (n, dim, k, components, landmarks) =
-        (num(2, 4000)?, num(3, 1000)?, num(4, 10)?, num(5, 2)?, num(6, 256)?);
+    let (n, dim, k, components, landmarks) = (
+        num(2, 4000)?,
+        num(3, 1000)?,
+        num(4, 10)?,
+        num(5, 2)?,
+        num(6, 256)?,
+    );
     let nq = 500;
     let (data, intr) = noisy_roll(n, dim, 0.1, 1);
     let (queries, qintr) = noisy_roll(nq, dim, 0.1, 2);
@@ -58,7 +63,10 @@ fn main() -> anyhow::Result<()> {
     let fit_s = t0.elapsed().as_secs_f64();
     let mut qemb = vec![0f32; nq * components];
     let t1 = Instant::now();
-    for (x, o) in queries.chunks_exact(dim).zip(qemb.chunks_exact_mut(components)) {
+    for (x, o) in queries
+        .chunks_exact(dim)
+        .zip(qemb.chunks_exact_mut(components))
+    {
         model.transform_into(x, o)?;
     }
     let per_vec_us = t1.elapsed().as_secs_f64() * 1e6 / nq as f64;

@@ -78,7 +78,11 @@ pub(crate) fn build_graph(c: &Centred, k: usize) -> NeighbourGraph {
         graph.add_node(());
     }
     for (a, b, d) in edges {
-        graph.add_edge(NodeIndex::new(a as usize), NodeIndex::new(b as usize), f64::from(d));
+        graph.add_edge(
+            NodeIndex::new(a as usize),
+            NodeIndex::new(b as usize),
+            f64::from(d),
+        );
     }
     NeighbourGraph { graph, bridges }
 }

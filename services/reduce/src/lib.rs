@@ -32,7 +32,10 @@
 mod geodesic;
 mod knn;
 mod linalg;
+mod stage;
 pub mod synthetic;
+
+pub use stage::embed_into;
 
 use faer::{Accum, Mat, MatRef, Par};
 use rayon::prelude::*;
@@ -196,7 +199,9 @@ impl LandmarkIsomap {
         }
         let n = data.len() / dim;
         if n > u32::MAX as usize {
-            return Err(ReduceError::Config(format!("{n} training vectors exceed u32")));
+            return Err(ReduceError::Config(format!(
+                "{n} training vectors exceed u32"
+            )));
         }
         if cfg.k == 0 || cfg.k > MAX_K {
             return Err(ReduceError::Config(format!(
@@ -363,7 +368,12 @@ impl LandmarkIsomap {
         let c = self.components;
         let mut acc = [0f64; MAX_COMPONENTS];
         let acc = &mut acc[..c];
-        for (j, (w, dm)) in self.pinv_t.chunks_exact(c).zip(&self.delta_mean).enumerate() {
+        for (j, (w, dm)) in self
+            .pinv_t
+            .chunks_exact(c)
+            .zip(&self.delta_mean)
+            .enumerate()
+        {
             let g = f64::from(geo(j));
             let diff = dm - g * g;
             for (a, wi) in acc.iter_mut().zip(w) {
@@ -421,7 +431,10 @@ impl LandmarkIsomap {
         if p > 0 {
             let mut z = [0f32; MAX_SEARCH_DIMS];
             let z = &mut z[..p];
-            for ((zq, b), bm) in z.iter_mut().zip(self.basis.chunks_exact(dim)).zip(&self.basis_mean)
+            for ((zq, b), bm) in z
+                .iter_mut()
+                .zip(self.basis.chunks_exact(dim))
+                .zip(&self.basis_mean)
             {
                 *zq = dot(b, x) - bm;
             }
@@ -519,9 +532,12 @@ impl LandmarkIsomap {
             return bad(format!("k {k} invalid for {n} training vectors"));
         }
         if m < c + 1 || m > n {
-            return bad(format!("{m} landmarks invalid for {c} components, {n} vectors"));
+            return bad(format!(
+                "{m} landmarks invalid for {c} components, {n} vectors"
+            ));
         }
-        if p > MAX_SEARCH_DIMS || (p > 0 && (self.candidates < k || self.candidates > n))
+        if p > MAX_SEARCH_DIMS
+            || (p > 0 && (self.candidates < k || self.candidates > n))
             || self.candidates > MAX_CANDIDATES
         {
             return bad(format!(
@@ -545,12 +561,19 @@ impl LandmarkIsomap {
             }
         }
         if self.basis_mean.len() != p {
-            return bad(format!("basis_mean has {} values, expected {p}", self.basis_mean.len()));
+            return bad(format!(
+                "basis_mean has {} values, expected {p}",
+                self.basis_mean.len()
+            ));
         }
         if let Some(i) = self.landmark_indices.iter().find(|&&i| i as usize >= n) {
             return bad(format!("landmark index {i} out of range {n}"));
         }
-        let f64s = [("eigenvalues", &self.eigenvalues), ("pinv_t", &self.pinv_t), ("delta_mean", &self.delta_mean)];
+        let f64s = [
+            ("eigenvalues", &self.eigenvalues),
+            ("pinv_t", &self.pinv_t),
+            ("delta_mean", &self.delta_mean),
+        ];
         for (name, v) in f64s {
             if v.iter().any(|x| !x.is_finite()) {
                 return bad(format!("{name} has non-finite values"));
@@ -573,5 +596,17 @@ impl LandmarkIsomap {
             return bad("non-positive eigenvalue".into());
         }
         Ok(())
+    }
+}
+
+impl depthflow_model::EmbeddingPart for LandmarkIsomap {
+    fn input_dim(&self) -> usize {
+        self.dim()
+    }
+    fn output_dim(&self) -> usize {
+        self.components()
+    }
+    fn check(&self) -> Result<(), String> {
+        self.validate().map_err(|e| e.to_string())
     }
 }

@@ -1,8 +1,8 @@
 //! Small dense linear algebra: symmetric eigendecomposition and the PCA search basis.
 
+use faer::diag::Diag;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::evd::{self, ComputeEigenvectors};
-use faer::diag::Diag;
 use faer::{Accum, Mat, MatRef, Par};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -18,12 +18,8 @@ pub(crate) fn sym_eig_desc(a: &Mat<f64>) -> Result<(Vec<f64>, Mat<f64>), ReduceE
     let mut s = Diag::<f64>::zeros(n);
     let mut u = Mat::<f64>::zeros(n, n);
     let par = Par::Seq;
-    let req = evd::self_adjoint_evd_scratch::<f64>(
-        n,
-        ComputeEigenvectors::Yes,
-        par,
-        Default::default(),
-    );
+    let req =
+        evd::self_adjoint_evd_scratch::<f64>(n, ComputeEigenvectors::Yes, par, Default::default());
     let mut mem = MemBuffer::new(req);
     evd::self_adjoint_evd(
         a.as_ref(),

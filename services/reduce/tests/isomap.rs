@@ -171,7 +171,11 @@ fn out_of_sample_matches_fit_and_held_out_points() {
         "held-out: RMS error {rms:.4} intrinsic units, {:.4} of spread {spread:.2}",
         rms / spread
     );
-    assert!(rms / spread < 0.05, "held-out relative RMS {}", rms / spread);
+    assert!(
+        rms / spread < 0.05,
+        "held-out relative RMS {}",
+        rms / spread
+    );
 }
 
 #[test]
@@ -245,8 +249,13 @@ fn same_seed_gives_identical_output() {
     let (m1, e1) = LandmarkIsomap::fit(&data, 64, &cfg).unwrap();
     let (m2, e2) = LandmarkIsomap::fit(&data, 64, &cfg).unwrap();
     // Single-threaded pool: results must not depend on the thread count.
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-    let (m3, e3) = pool.install(|| LandmarkIsomap::fit(&data, 64, &cfg)).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let (m3, e3) = pool
+        .install(|| LandmarkIsomap::fit(&data, 64, &cfg))
+        .unwrap();
     assert_eq!(e1, e2);
     assert_eq!(e1, e3);
     assert_eq!(m1.landmark_indices(), m3.landmark_indices());
@@ -258,7 +267,9 @@ fn same_seed_gives_identical_output() {
         ..cfg.clone()
     };
     let (r1, er1) = LandmarkIsomap::fit(&data, 64, &random).unwrap();
-    let (r2, er2) = pool.install(|| LandmarkIsomap::fit(&data, 64, &random)).unwrap();
+    let (r2, er2) = pool
+        .install(|| LandmarkIsomap::fit(&data, 64, &random))
+        .unwrap();
     assert_eq!(er1, er2);
     assert_eq!(r1.landmark_indices(), r2.landmark_indices());
     // A different seed picks different landmarks.
@@ -310,15 +321,22 @@ fn model_round_trips_and_validates() {
     let mut v: serde_json::Value = serde_json::from_str(&json).unwrap();
     v["train_geo"].as_array_mut().unwrap().pop();
     let broken: LandmarkIsomap = serde_json::from_value(v).unwrap();
-    assert!(matches!(broken.validate(), Err(ReduceError::InvalidModel(_))));
+    assert!(matches!(
+        broken.validate(),
+        Err(ReduceError::InvalidModel(_))
+    ));
 
     let mut v: serde_json::Value = serde_json::from_str(&json).unwrap();
     v["landmark_indices"][0] = serde_json::json!(100_000);
     let broken: LandmarkIsomap = serde_json::from_value(v).unwrap();
-    assert!(matches!(broken.validate(), Err(ReduceError::InvalidModel(_))));
+    assert!(matches!(
+        broken.validate(),
+        Err(ReduceError::InvalidModel(_))
+    ));
 
     // Config defaults fill missing fields.
-    let c: IsomapConfig = serde_json::from_str(r#"{"k": 12, "landmark_selection": "random"}"#).unwrap();
+    let c: IsomapConfig =
+        serde_json::from_str(r#"{"k": 12, "landmark_selection": "random"}"#).unwrap();
     assert_eq!(c.k, 12);
     assert_eq!(c.landmark_selection, LandmarkSelection::Random);
     assert_eq!(c.components, IsomapConfig::default().components);
@@ -328,8 +346,14 @@ fn model_round_trips_and_validates() {
 fn bad_input_gives_errors() {
     let cfg = roll_cfg(LandmarkSelection::MaxMin);
     let (data, _) = swiss_roll(200, 1);
-    assert_eq!(LandmarkIsomap::fit(&[], 3, &cfg).unwrap_err(), ReduceError::EmptyData);
-    assert_eq!(LandmarkIsomap::fit(&data, 0, &cfg).unwrap_err(), ReduceError::ZeroDim);
+    assert_eq!(
+        LandmarkIsomap::fit(&[], 3, &cfg).unwrap_err(),
+        ReduceError::EmptyData
+    );
+    assert_eq!(
+        LandmarkIsomap::fit(&data, 0, &cfg).unwrap_err(),
+        ReduceError::ZeroDim
+    );
     assert!(matches!(
         LandmarkIsomap::fit(&data[..599], 3, &cfg),
         Err(ReduceError::RaggedData { .. })
@@ -344,17 +368,37 @@ fn bad_input_gives_errors() {
         LandmarkIsomap::fit(&data[..30], 3, &cfg).unwrap_err(),
         ReduceError::KTooLarge { k: 10, n: 10 }
     );
-    let zero_k = IsomapConfig { k: 0, ..cfg.clone() };
-    assert!(matches!(LandmarkIsomap::fit(&data, 3, &zero_k), Err(ReduceError::Config(_))));
-    let zero_c = IsomapConfig { components: 0, ..cfg.clone() };
-    assert!(matches!(LandmarkIsomap::fit(&data, 3, &zero_c), Err(ReduceError::Config(_))));
-    let few = IsomapConfig { landmarks: 2, ..cfg.clone() };
+    let zero_k = IsomapConfig {
+        k: 0,
+        ..cfg.clone()
+    };
+    assert!(matches!(
+        LandmarkIsomap::fit(&data, 3, &zero_k),
+        Err(ReduceError::Config(_))
+    ));
+    let zero_c = IsomapConfig {
+        components: 0,
+        ..cfg.clone()
+    };
+    assert!(matches!(
+        LandmarkIsomap::fit(&data, 3, &zero_c),
+        Err(ReduceError::Config(_))
+    ));
+    let few = IsomapConfig {
+        landmarks: 2,
+        ..cfg.clone()
+    };
     assert_eq!(
         LandmarkIsomap::fit(&data, 3, &few).unwrap_err(),
-        ReduceError::TooFewLandmarks { landmarks: 2, components: 2 }
+        ReduceError::TooFewLandmarks {
+            landmarks: 2,
+            components: 2
+        }
     );
     // Points on a line have one positive MDS eigenvalue.
-    let line: Vec<f32> = (0..100).flat_map(|i| [i as f32, 2.0 * i as f32, 0.5]).collect();
+    let line: Vec<f32> = (0..100)
+        .flat_map(|i| [i as f32, 2.0 * i as f32, 0.5])
+        .collect();
     assert!(matches!(
         LandmarkIsomap::fit(&line, 3, &cfg),
         Err(ReduceError::Degenerate { components: 2, .. })
@@ -363,17 +407,28 @@ fn bad_input_gives_errors() {
     let (model, _) = LandmarkIsomap::fit(&data, 3, &cfg).unwrap();
     assert_eq!(
         model.transform(&[1.0, 2.0]).unwrap_err(),
-        ReduceError::DimMismatch { expected: 3, got: 2 }
+        ReduceError::DimMismatch {
+            expected: 3,
+            got: 2
+        }
     );
     let mut out = [0f32; 3];
     assert_eq!(
-        model.transform_into(&[1.0, 2.0, 3.0], &mut out).unwrap_err(),
-        ReduceError::OutputLength { expected: 2, got: 3 }
+        model
+            .transform_into(&[1.0, 2.0, 3.0], &mut out)
+            .unwrap_err(),
+        ReduceError::OutputLength {
+            expected: 2,
+            got: 3
+        }
     );
     assert_eq!(
         model.transform(&[1.0, f32::INFINITY, 3.0]).unwrap_err(),
         ReduceError::NonFinite { row: 0, col: 1 }
     );
-    assert!(matches!(model.transform_batch(&[1.0; 4]), Err(ReduceError::RaggedData { .. })));
+    assert!(matches!(
+        model.transform_batch(&[1.0; 4]),
+        Err(ReduceError::RaggedData { .. })
+    ));
     assert_eq!(model.transform_batch(&data).unwrap().len(), 200 * 2);
 }

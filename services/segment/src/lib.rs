@@ -13,12 +13,14 @@
 mod cloud;
 mod plane;
 mod segmenter;
+mod stage;
 
 pub use cloud::{Cloud, CloudParams, kinect_sigma, threshold_at};
 pub use plane::{
     FitParams, PlaneFit, fit_least_squares, fit_plane, iteration_bound, normal_angle_deg, orient,
 };
 pub use segmenter::{SegmentStats, Segmenter};
+pub use stage::segment_into;
 
 use depthflow_contract::ContractError;
 
@@ -122,7 +124,7 @@ pub struct SegmentConfig {
     pub depth_continuity_m: f64,
     /// An object rests on a plane if its lowest point is within this height above it.
     pub support_gap_m: f64,
-    /// Turntable mode: keep only the object resting on a plane nearest the image centre.
+    /// Turntable mode: keep only the object cluster nearest the image centre (the larger on ties).
     pub single_object: bool,
     pub max_iterations: usize,
     pub confidence: f64,

@@ -9,6 +9,9 @@
 //! see [`Cloud::w`]), so an inlier is `r^2 < 1` and a range-dependent noise model costs one
 //! multiply per point.
 
+// Index loops over parallel SoA arrays and 3x3 matrices read clearer than zipped iterators.
+#![allow(clippy::needless_range_loop)]
+
 use crate::{Cloud, PlaneMethod, SegmentError};
 use rand::Rng;
 use rand::seq::index;
@@ -98,7 +101,7 @@ fn plane_from(p: [[f64; 3]; 3]) -> Option<[f64; 4]> {
     let len = dot(n, n).sqrt();
     // Collinear when the triangle's area is tiny relative to its edges.
     let scale = dot(a, a).max(dot(b, b));
-    if !(len > 1e-6 * scale) || !len.is_finite() {
+    if !len.is_finite() || len <= 1e-6 * scale {
         return None;
     }
     let n = [n[0] / len, n[1] / len, n[2] / len];
@@ -179,7 +182,7 @@ pub fn fit_least_squares(cloud: &Cloud, idx: &[u32]) -> Option<[f64; 4]> {
     let k = order[0];
     let nrm = [vecs[0][k], vecs[1][k], vecs[2][k]];
     let len = dot(nrm, nrm).sqrt();
-    if !(len > 0.0) {
+    if len.is_nan() || len <= 0.0 {
         return None;
     }
     let nrm = [nrm[0] / len, nrm[1] / len, nrm[2] / len];

@@ -1,5 +1,8 @@
 //! The segment stage: planes, then objects, written as a full-resolution label image.
 
+// Index loops over parallel per-pixel buffers read clearer than zipped iterators.
+#![allow(clippy::needless_range_loop)]
+
 use crate::{
     Cloud, CloudParams, PlaneFit, SegmentConfig, SegmentError, fit_plane, kinect_sigma,
     threshold_at,
@@ -325,10 +328,11 @@ impl Segmenter {
             kept.push((ci, support_of(o, &pf, &cfg)));
         }
         if cfg.single_object {
-            let supported = kept.iter().any(|k| k.1 != 0);
+            // The cluster nearest the image centre (turntable data is framed on the object);
+            // ties go to the larger one. Support is not required: when the turntable top is
+            // too small to pass as a plane, the object has no support yet is still the one.
             let pick = kept
                 .iter()
-                .filter(|k| !supported || k.1 != 0)
                 .min_by(|a, b| {
                     let (oa, ob) = (&objs[a.0], &objs[b.0]);
                     oa.centre_d2
@@ -381,15 +385,16 @@ impl Segmenter {
         }
         // Filled holes have no point; count them as pixels of the segment.
         for (i, &l) in labels.iter().enumerate() {
-            if l != 0 && self.zbuf[i] <= 0.0 {
-                if let Some(a) = acc.get_mut(l as usize - 1) {
-                    let (u, v) = ((i % w) as u32, (i / w) as u32);
-                    a.bbox.x0 = a.bbox.x0.min(u);
-                    a.bbox.y0 = a.bbox.y0.min(v);
-                    a.bbox.x1 = a.bbox.x1.max(u + 1);
-                    a.bbox.y1 = a.bbox.y1.max(v + 1);
-                    a.holes += 1;
-                }
+            if l != 0
+                && self.zbuf[i] <= 0.0
+                && let Some(a) = acc.get_mut(l as usize - 1)
+            {
+                let (u, v) = ((i % w) as u32, (i / w) as u32);
+                a.bbox.x0 = a.bbox.x0.min(u);
+                a.bbox.y0 = a.bbox.y0.min(v);
+                a.bbox.x1 = a.bbox.x1.max(u + 1);
+                a.bbox.y1 = a.bbox.y1.max(v + 1);
+                a.holes += 1;
             }
         }
         let mut records: Vec<SegmentRecord> = Vec::with_capacity(acc.len());

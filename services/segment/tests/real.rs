@@ -82,7 +82,7 @@ fn washington_default_mode_iou() {
 }
 
 #[test]
-#[ignore = "target not reached yet: default mode measures 0.808 (bowl split in 3, thin phone cut by the plane band)"]
+#[ignore = "target not reached yet: default mode measures 0.808 (bowl split in 3 components, thin phone partly cut by the plane band)"]
 fn washington_default_mode_iou_target() {
     if let Some(mean) = washington_mean_iou(false) {
         assert!(mean >= 0.85, "mean IoU {mean:.3}");
@@ -90,7 +90,7 @@ fn washington_default_mode_iou_target() {
 }
 
 #[test]
-#[ignore = "target not reached yet: single-object mode measures 0.547 (picks the wrong cluster when the turntable top is not extracted as a plane)"]
+#[ignore = "target not reached yet: single-object mode measures 0.737 (bowl split; on cell_phone_1_1_2 a turntable cluster is nearer the centre than the phone)"]
 fn washington_single_object_iou() {
     if let Some(mean) = washington_mean_iou(true) {
         assert!(mean >= 0.85, "mean IoU {mean:.3}");

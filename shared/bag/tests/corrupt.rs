@@ -239,7 +239,6 @@ fn random_corruption_never_panics() {
                 m[at] = next() as u8;
             }
             std::fs::write(&p, &m).unwrap();
-            eprintln!("DBG mutant {}", src.display());
             match BagReader::open(&p, None) {
                 Err(_) => errors += 1,
                 Ok(mut r) => {

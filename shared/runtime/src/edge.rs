@@ -410,7 +410,7 @@ fn lossless_backpressure(info: &iceoryx2::port::BackpressureInfo) -> Backpressur
         return BackpressureAction::DiscardData;
     }
     let blocked = info.elapsed_time;
-    if blocked > Duration::from_secs(1) && info.retries % 50 == 0 && cleanup_dead_nodes() > 0 {
+    if blocked > Duration::from_secs(1) && info.retries.is_multiple_of(50) && cleanup_dead_nodes() > 0 {
         tracing::warn!("a peer died while it held a full queue; skipping it");
         return BackpressureAction::DiscardData;
     }
@@ -482,6 +482,9 @@ pub(crate) fn open_stats_publisher(
     })
 }
 
+/// A sample from a [`Tap`]: valid, or why not.
+pub type TapSample<T, H> = Result<Sample<Ipc, [T], H>, String>;
+
 /// A subscriber and listener on an edge for a process that is not a stage (the launcher's
 /// sink, `echo`, `record`): same service sizing and QoS as the stages use.
 pub struct Tap<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> {
@@ -514,7 +517,7 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader + Default> Tap<T, H> {
     }
 
     /// Next sample, validated; invalid ones are returned as errors (the caller counts them).
-    pub fn receive(&self) -> anyhow::Result<Option<Result<Sample<Ipc, [T], H>, String>>> {
+    pub fn receive(&self) -> anyhow::Result<Option<TapSample<T, H>>> {
         let _ = self.listener.try_wait(|_| {});
         match self.subscriber.receive() {
             Ok(Some(s)) => {

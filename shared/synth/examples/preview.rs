@@ -13,13 +13,21 @@ fn main() {
         let mut img = image::GrayImage::new(f.width * 2, f.height);
         for (j, &d) in f.depth.iter().enumerate() {
             let (x, y) = (j as u32 % f.width, j as u32 / f.width);
-            let g = if d == 0 { 0 } else { (255.0 - 230.0 * ((d as f64 - lo) / (hi - lo)).clamp(0.0, 1.0)) as u8 };
+            let g = if d == 0 {
+                0
+            } else {
+                (255.0 - 230.0 * ((d as f64 - lo) / (hi - lo)).clamp(0.0, 1.0)) as u8
+            };
             img.put_pixel(x, y, image::Luma([g]));
             let l = f.instance[j] as u32 * 40 + f.plane_label[j] as u32 * 13;
             img.put_pixel(x + f.width, y, image::Luma([(l % 256) as u8]));
         }
-        img.save(out.join(format!("preview_{seed}_{i}.png"))).expect("write preview");
+        img.save(out.join(format!("preview_{seed}_{i}.png")))
+            .expect("write preview");
         let names: Vec<&str> = f.objects.iter().map(|o| o.class_name.as_str()).collect();
-        println!("frame {i}: elev {:.0} dist {:.2} video {} objects {names:?}", f.camera.elevation_deg, f.camera.distance_m, f.camera.video);
+        println!(
+            "frame {i}: elev {:.0} dist {:.2} video {} objects {names:?}",
+            f.camera.elevation_deg, f.camera.distance_m, f.camera.video
+        );
     }
 }

@@ -233,7 +233,12 @@ fn write_scenes(
                 planes: f.planes.iter().map(|p| (p.kind.name(), p.coeffs)).collect(),
                 boxes,
             });
-            intr = [f.intrinsics.fx, f.intrinsics.fy, f.intrinsics.cx, f.intrinsics.cy];
+            intr = [
+                f.intrinsics.fx,
+                f.intrinsics.fy,
+                f.intrinsics.cx,
+                f.intrinsics.cy,
+            ];
         }
         let mat = format!("{scene}.mat");
         write_file(&out.join(&mat), &write_bboxes(&mat_frames))?;
@@ -311,7 +316,10 @@ fn write_objects(
             let lname = format!("{stem}_loc.txt");
             write_png16(&dir.join(&dname), cw, ch, &depth)?;
             write_png1(&dir.join(&mname), cw, ch, &mask)?;
-            write_file(&dir.join(&lname), format!("{},{}\n", x0 + 1, y0 + 1).as_bytes())?;
+            write_file(
+                &dir.join(&lname),
+                format!("{},{}\n", x0 + 1, y0 + 1).as_bytes(),
+            )?;
             for nm in [dname, mname, lname] {
                 summary.files.push(rel_dir.join(nm));
             }

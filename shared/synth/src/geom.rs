@@ -71,8 +71,10 @@ fn slab(o: f64, d: f64, lo: f64, hi: f64) -> Option<Iv> {
     if d.abs() < 1e-12 {
         return (o >= lo && o <= hi).then_some((f64::NEG_INFINITY, f64::INFINITY));
     }
-    let a = (lo - o) / d;
-    let b = (hi - o) / d;
+    // one division instead of two: the table and every box test three slabs per pixel
+    let inv = 1.0 / d;
+    let a = (lo - o) * inv;
+    let b = (hi - o) * inv;
     Some(if a < b { (a, b) } else { (b, a) })
 }
 
@@ -174,10 +176,9 @@ impl Shape {
     pub fn bounds(&self) -> (V3, V3) {
         match *self {
             Shape::Ellipsoid { c, r } => (sub(c, r), add(c, r)),
-            Shape::Cylinder { c, r, h } => (
-                [c[0] - r, c[1] - r, c[2]],
-                [c[0] + r, c[1] + r, c[2] + h],
-            ),
+            Shape::Cylinder { c, r, h } => {
+                ([c[0] - r, c[1] - r, c[2]], [c[0] + r, c[1] + r, c[2] + h])
+            }
             Shape::Box { c, h, cs } => {
                 let (co, s) = cs;
                 let ex = (co * h[0]).abs() + (s * h[1]).abs();

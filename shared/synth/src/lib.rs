@@ -40,7 +40,8 @@
 //! when a nearer surface on its image row hides it from the projector, which is exact for a
 //! pure x baseline because the projector's epipolar lines are the rows), edge dropouts (a pixel
 //! beside a jump of more than 2 cm is lost with probability 0.1), random dropouts (0.05 %),
-//! Gaussian disparity noise (sigma_d px), quantisation of disparity `f b / z` (f = 580 px,
+//! near-Gaussian disparity noise (sigma_d px; an Irwin-Hall sum of four uniforms, so no libm
+//! function is involved), quantisation of disparity `f b / z` (f = 580 px,
 //! b = 7.5 cm) to 1/8 px, rounding to mm, and the valid range 0.5-4 m (outside: 0). The range
 //! also applies with `noise: false`, which otherwise gives the exact ray-cast depth in mm.
 //!
@@ -50,8 +51,8 @@
 //!
 //! | measure | real | synthetic (defaults) |
 //! |---|---|---|
-//! | plane residual, flat board behind the turntable (`washington-object-full` apple + bowl, 5 frames) | 1.39 mm at z = 1.065 m (1.22e-3 z^2) | 1.39 mm at z = 1.051 m (1.26e-3 z^2) |
-//! | invalid fraction within 2 px of a 5-30 cm depth edge, median per frame | 0.118 (`washington-object-full`), 0.301 (Scenes `desk_1`, 49 frames) | 0.261 (20 scenes) |
+//! | plane residual, flat board behind the turntable (`washington-object-full` apple + bowl, 5 frames) | 1.39 mm at z = 1.065 m (1.22e-3 z^2) | 1.41 mm at z = 1.051 m (1.27e-3 z^2) |
+//! | invalid fraction within 2 px of a 5-30 cm depth edge, median per frame | 0.118 (`washington-object-full`), 0.301 (Scenes `desk_1`, 49 frames) | 0.248 (20 scenes) |
 //!
 //! The disparity sigma of 0.045 px (1.03e-3 z^2 before quantisation) was chosen for the first
 //! row: with the brief's 1.2e-3 z^2 plus the 1/8 px quantisation the residual would be about
@@ -59,6 +60,10 @@
 //! from the geometry (7.5 cm baseline); it depends on the scene's jumps and distances, so the
 //! test only asks the synthetic value to lie in the span of the two real sets (widened 1.5x).
 //! Random dropouts (0.05 %) match the 0.04-0.1 % of invalid pixels inside flat real patches.
+
+// Pixel loops index several parallel buffers (depth, instance, labels, ray tables) by the
+// same (u, v); iterator chains would hide that.
+#![allow(clippy::needless_range_loop)]
 
 mod dataset;
 pub mod geom;
@@ -177,7 +182,9 @@ impl SceneConfig {
         }
         let (a, b) = self.distance_m;
         if !(a >= 0.3 && a <= b && b <= 3.0) {
-            return Err(SynthError::Config(format!("distance {a}..{b} m not in 0.3..=3")));
+            return Err(SynthError::Config(format!(
+                "distance {a}..{b} m not in 0.3..=3"
+            )));
         }
         Ok(())
     }
@@ -189,7 +196,11 @@ impl SceneConfig {
             .filter_map(|c| class_id(c))
             .map(|i| i as usize)
             .collect();
-        if ids.is_empty() { (0..10).collect() } else { ids }
+        if ids.is_empty() {
+            (0..10).collect()
+        } else {
+            ids
+        }
     }
 }
 

@@ -48,7 +48,7 @@ fn element(out: &mut Vec<u8>, ty: u32, data: &[u8]) {
     out.extend_from_slice(&ty.to_le_bytes());
     out.extend_from_slice(&(data.len() as u32).to_le_bytes());
     out.extend_from_slice(data);
-    while out.len() % 8 != 0 {
+    while !out.len().is_multiple_of(8) {
         out.push(0);
     }
 }
@@ -79,9 +79,9 @@ fn matrix(out: &mut Vec<u8>, body: &[u8]) {
 
 fn double(v: f64) -> Vec<u8> {
     let mut b = matrix_head(MX_DOUBLE, [1, 1], "");
-    if v >= 0.0 && v <= 255.0 && v.fract() == 0.0 {
+    if (0.0..=255.0).contains(&v) && v.fract() == 0.0 {
         element(&mut b, MI_UINT8, &[v as u8]);
-    } else if v >= 0.0 && v <= 65535.0 && v.fract() == 0.0 {
+    } else if (0.0..=65535.0).contains(&v) && v.fract() == 0.0 {
         element(&mut b, MI_UINT16, &(v as u16).to_le_bytes());
     } else {
         element(&mut b, MI_DOUBLE, &v.to_le_bytes());
@@ -174,7 +174,10 @@ impl<'a> Rd<'a> {
             if n > 4 {
                 return Err(err(format!("small element of {n} bytes at {}", self.p)));
             }
-            let d = self.b.get(self.p..self.p + n).ok_or_else(|| err("truncated small element"))?;
+            let d = self
+                .b
+                .get(self.p..self.p + n)
+                .ok_or_else(|| err("truncated small element"))?;
             self.p += 4;
             return Ok((tag & 0xffff, d));
         }
@@ -182,7 +185,12 @@ impl<'a> Rd<'a> {
         let d = self
             .b
             .get(self.p..self.p.saturating_add(n))
-            .ok_or_else(|| err(format!("element of {n} bytes at {} runs past the end", self.p)))?;
+            .ok_or_else(|| {
+                err(format!(
+                    "element of {n} bytes at {} runs past the end",
+                    self.p
+                ))
+            })?;
         self.p += n;
         if tag != MI_MATRIX {
             self.p = self.p.div_ceil(8) * 8;
@@ -225,7 +233,10 @@ fn parse_matrix(body: &[u8], depth: usize) -> Result<(String, MatValue), SynthEr
     }
     let mut r = Rd { b: body, p: 0 };
     let (_, flags) = r.elem()?;
-    let class = flags.first().copied().ok_or_else(|| err("empty array flags"))? as u32;
+    let class = flags
+        .first()
+        .copied()
+        .ok_or_else(|| err("empty array flags"))? as u32;
     let (_, dims) = r.elem()?;
     let dims = nums(MI_INT32, dims)?;
     let count = dims.iter().product::<f64>().max(0.0) as usize;
@@ -280,7 +291,10 @@ fn parse_matrix(body: &[u8], depth: usize) -> Result<(String, MatValue), SynthEr
             let s = match ty {
                 MI_UTF8 | MI_INT8 | MI_UINT8 => String::from_utf8_lossy(d).into_owned(),
                 MI_UINT16 => {
-                    let u: Vec<u16> = d.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect();
+                    let u: Vec<u16> = d
+                        .chunks_exact(2)
+                        .map(|c| u16::from_le_bytes([c[0], c[1]]))
+                        .collect();
                     String::from_utf16_lossy(&u)
                 }
                 _ => return Err(err(format!("char data of type {ty}"))),
@@ -331,7 +345,10 @@ pub fn read_bboxes(bytes: &[u8]) -> Result<Vec<Vec<MatBox>>, SynthError> {
                 for e in elems {
                     let get = |f: &str| fields.iter().position(|x| x == f).and_then(|k| e.get(k));
                     let num = |f: &str| match get(f) {
-                        Some(MatValue::Num(v)) => v.first().copied().ok_or_else(|| err(format!("frame {i}: {f} empty"))),
+                        Some(MatValue::Num(v)) => v
+                            .first()
+                            .copied()
+                            .ok_or_else(|| err(format!("frame {i}: {f} empty"))),
                         _ => Err(err(format!("frame {i}: field {f} missing or not numeric"))),
                     };
                     let category = match get("category") {

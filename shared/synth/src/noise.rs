@@ -113,19 +113,16 @@ pub fn apply(z: &mut [f64], width: usize, height: usize, p: &NoiseParams, rng: &
             }
         }
     }
-    // Gaussian disparity noise (Box-Muller, two values per draw) and 1/8 px quantisation.
-    let mut spare: Option<f64> = None;
+    // Disparity noise and 1/8 px quantisation. The noise is the Irwin-Hall sum of four 16-bit
+    // uniforms scaled to unit variance: near-Gaussian (bounded at +-3.46 sigma), one draw per
+    // pixel and only integer-to-float arithmetic, so no libm function enters the bytes and it
+    // is several times faster than Box-Muller.
     for i in 0..n {
         let d = z[i];
-        let g = match spare.take() {
-            Some(g) => g,
-            None => {
-                let r = (-2.0 * unit(rng).ln()).sqrt();
-                let (s, c) = (std::f64::consts::TAU * unit(rng)).sin_cos();
-                spare = Some(r * s);
-                r * c
-            }
-        };
+        let x = rng.next_u64();
+        let sum = (x & 0xffff) + (x >> 16 & 0xffff) + (x >> 32 & 0xffff) + (x >> 48);
+        let g = (sum as f64 + 2.0) * (1.0 / 65536.0) - 2.0;
+        let g = g * 3f64.sqrt();
         let drop = unit(rng) < p.dropout;
         if d <= 0.0 || lost[i] || drop {
             z[i] = 0.0;

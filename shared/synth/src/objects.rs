@@ -79,7 +79,11 @@ pub fn build(class: usize, s: [f64; 3]) -> Vec<Part> {
                 .zclip(0.0, 0.008),
             ]
         }
-        4 | 6 => vec![Part::new(Shape::cuboid([0.0, 0.0, z / 2.0], [x / 2.0, y / 2.0, z / 2.0], 0.0))],
+        4 | 6 => vec![Part::new(Shape::cuboid(
+            [0.0, 0.0, z / 2.0],
+            [x / 2.0, y / 2.0, z / 2.0],
+            0.0,
+        ))],
         5 => {
             let r = x / 2.0;
             let wall = 0.004;
@@ -117,16 +121,37 @@ pub fn build(class: usize, s: [f64; 3]) -> Vec<Part> {
             let mut parts = Vec::new();
             for side in [-1.0, 1.0] {
                 let ang = side * 0.06;
-                parts.push(Part::new(Shape::cuboid([pivot + blade_len / 2.0, side * 0.002, t * 0.25 + 0.25 * t * (side + 1.0)], [blade_len / 2.0, 0.008, t * 0.25], ang)));
+                parts.push(Part::new(Shape::cuboid(
+                    [
+                        pivot + blade_len / 2.0,
+                        side * 0.002,
+                        t * 0.25 + 0.25 * t * (side + 1.0),
+                    ],
+                    [blade_len / 2.0, 0.008, t * 0.25],
+                    ang,
+                )));
                 let hc = [-x / 2.0 + ring, side * (y / 2.0 - ring), 0.0];
                 parts.push(
-                    Part::new(Shape::Cylinder { c: hc, r: ring, h: t }).minus(Shape::Cylinder {
+                    Part::new(Shape::Cylinder {
+                        c: hc,
+                        r: ring,
+                        h: t,
+                    })
+                    .minus(Shape::Cylinder {
                         c: [hc[0], hc[1], -1.0],
                         r: ring * 0.62,
                         h: 2.0,
                     }),
                 );
-                parts.push(Part::new(Shape::cuboid([(hc[0] + ring + pivot) / 2.0, side * (y / 2.0 - ring) / 2.0, t / 2.0], [(pivot - hc[0] - ring) / 2.0 + 0.004, 0.004, t / 2.0], -side * ((y / 2.0 - ring) / (pivot - hc[0])).atan())));
+                parts.push(Part::new(Shape::cuboid(
+                    [
+                        (hc[0] + ring + pivot) / 2.0,
+                        side * (y / 2.0 - ring) / 2.0,
+                        t / 2.0,
+                    ],
+                    [(pivot - hc[0] - ring) / 2.0 + 0.004, 0.004, t / 2.0],
+                    -side * ((y / 2.0 - ring) / (pivot - hc[0])).atan(),
+                )));
             }
             parts
         }

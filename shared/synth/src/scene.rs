@@ -57,7 +57,11 @@ impl Solid {
         let mut c = [[0.0; 3]; 8];
         for (i, cc) in c.iter_mut().enumerate() {
             for k in 0..3 {
-                cc[k] = if i >> k & 1 == 0 { self.lo[k] } else { self.hi[k] };
+                cc[k] = if i >> k & 1 == 0 {
+                    self.lo[k]
+                } else {
+                    self.hi[k]
+                };
             }
             *cc = self.to_camera(*cc);
         }
@@ -236,14 +240,22 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
     }
     let table_plane = plane_to_camera(&rc, cpos, [0.0, 0.0, 1.0], 0.0);
     let thick = 0.03;
-    let mut tparts = vec![Part::new(Shape::cuboid([0.0, 0.0, -thick / 2.0], [len / 2.0, wid / 2.0, thick / 2.0], 0.0))];
+    let mut tparts = vec![Part::new(Shape::cuboid(
+        [0.0, 0.0, -thick / 2.0],
+        [len / 2.0, wid / 2.0, thick / 2.0],
+        0.0,
+    ))];
     for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
         let lh = (height + 0.05 - thick) / 2.0;
-        tparts.push(Part::new(Shape::cuboid([
+        tparts.push(Part::new(Shape::cuboid(
+            [
                 sx * (len / 2.0 - 0.06),
                 sy * (wid / 2.0 - 0.06),
                 -thick - lh,
-            ], [0.025, 0.025, lh], 0.0)));
+            ],
+            [0.025, 0.025, lh],
+            0.0,
+        )));
     }
     // Top and legs are separate solids so that each is tested only over its own screen box.
     let table: Vec<Solid> = tparts
@@ -278,9 +290,9 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
             let my = solid.lo[1].abs().max(solid.hi[1].abs());
             let rad = (mx * mx + my * my).sqrt();
             let on_table = pos[0].abs() + rad < len / 2.0 && pos[1].abs() + rad < wid / 2.0;
-            let free = discs
-                .iter()
-                .all(|&(x, y, r)| ((x - pos[0]).powi(2) + (y - pos[1]).powi(2)).sqrt() > r + rad + 0.01);
+            let free = discs.iter().all(|&(x, y, r)| {
+                ((x - pos[0]).powi(2) + (y - pos[1]).powi(2)).sqrt() > r + rad + 0.01
+            });
             if !on_table || !free || !cam.inside(&solid, cfg.range_m.0 + 0.05) {
                 continue;
             }
@@ -348,7 +360,11 @@ pub fn raycast(scene: &Scene, cam: &Cam) -> (Vec<f64>, Vec<u16>, Vec<u8>) {
                     z[i] = t;
                     // Only the top face of the top slab is the table plane.
                     let p = add(solid.origin, scale(mv(&solid.rot, r), t));
-                    lab[i] = if k == 0 && p[2] > -1e-6 { table_label } else { 0 };
+                    lab[i] = if k == 0 && p[2] > -1e-6 {
+                        table_label
+                    } else {
+                        0
+                    };
                 }
             }
         }

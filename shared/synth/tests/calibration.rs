@@ -9,7 +9,12 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Median residual std of 20x20 plane fits over a grid of patches in `window`.
-fn patch_stats(depth: &[u16], w: usize, k: &Intrinsics, window: (usize, usize, usize, usize)) -> Vec<(f64, f64)> {
+fn patch_stats(
+    depth: &[u16],
+    w: usize,
+    k: &Intrinsics,
+    window: (usize, usize, usize, usize),
+) -> Vec<(f64, f64)> {
     let (u0, v0, ww, hh) = window;
     let mut out = Vec::new();
     let mut v = v0;
@@ -121,7 +126,11 @@ fn real_vs_synthetic() {
             }
         }
         if !e.is_empty() {
-            println!("real (washington-scenes desk_1, {} frames): invalid near edges {:.3}", e.len(), median(e.clone()));
+            println!(
+                "real (washington-scenes desk_1, {} frames): invalid near edges {:.3}",
+                e.len(),
+                median(e.clone())
+            );
             desk_edge = Some(median(e));
         }
     }
@@ -129,8 +138,17 @@ fn real_vs_synthetic() {
     // sizes and distances; the two real sets differ by 2.5x), so it is only asked to lie within
     // the range the real sets span, widened by 1.5x either side.
     let ratio = (syn_rms / (syn_z * syn_z)) / (real_rms / (real_z * real_z));
-    assert!((0.7..1.3).contains(&ratio), "synthetic/real residual ratio {ratio}");
+    assert!(
+        (0.7..1.3).contains(&ratio),
+        "synthetic/real residual ratio {ratio}"
+    );
     let desk_edge = desk_edge.unwrap_or(real_edge);
-    let (lo, hi) = (real_edge.min(desk_edge) / 1.5, real_edge.max(desk_edge) * 1.5);
-    assert!((lo..hi).contains(&syn_edge), "edge loss {syn_edge} outside {lo}..{hi}");
+    let (lo, hi) = (
+        real_edge.min(desk_edge) / 1.5,
+        real_edge.max(desk_edge) * 1.5,
+    );
+    assert!(
+        (lo..hi).contains(&syn_edge),
+        "edge loss {syn_edge} outside {lo}..{hi}"
+    );
 }

@@ -1,3 +1,4 @@
+#![allow(clippy::needless_range_loop)]
 mod common;
 use common::*;
 use depthflow_synth::*;
@@ -54,7 +55,11 @@ fn check_ground_truth(cfg: &SceneConfig, frames: u64, bound: impl Fn(f64) -> f64
                 assert_eq!(o.instance, id);
                 let e = outside(o, p);
                 worst_obj = worst_obj.max(e);
-                assert!(e <= bound(z), "frame {i} px {j}: {} {e} m outside its box", o.class_name);
+                assert!(
+                    e <= bound(z),
+                    "frame {i} px {j}: {} {e} m outside its box",
+                    o.class_name
+                );
             }
             let l = f.plane_label[j];
             if l > 0 {
@@ -74,14 +79,22 @@ fn check_ground_truth(cfg: &SceneConfig, frames: u64, bound: impl Fn(f64) -> f64
 fn ground_truth_matches_exact_depth() {
     // mm rounding: 0.5 mm along z, so at most ~0.6 mm in 3D
     let (o, p) = check_ground_truth(&clean(640, 480), 12, |_| 0.0008);
-    println!("noise off: worst object excess {:.4} mm, worst plane residual {:.4} mm", o * 1e3, p * 1e3);
+    println!(
+        "noise off: worst object excess {:.4} mm, worst plane residual {:.4} mm",
+        o * 1e3,
+        p * 1e3
+    );
 }
 
 #[test]
 fn ground_truth_matches_noisy_depth_within_noise() {
     let cfg = SceneConfig::default();
     let (o, p) = check_ground_truth(&cfg, 8, noise_bound);
-    println!("noise on: worst object excess {:.2} mm, worst plane residual {:.2} mm", o * 1e3, p * 1e3);
+    println!(
+        "noise on: worst object excess {:.2} mm, worst plane residual {:.2} mm",
+        o * 1e3,
+        p * 1e3
+    );
 }
 
 #[test]
@@ -110,8 +123,16 @@ fn fitted_planes_recover_true_coefficients() {
                 let dd = (est[3] - pl.coeffs[3]).abs();
                 worst = worst.max(a);
                 fitted += 1;
-                assert!(a < 0.5, "frame {i} {}: normal off by {a} deg", pl.kind.name());
-                assert!(dd < 0.01, "frame {i} {}: offset off by {dd} m", pl.kind.name());
+                assert!(
+                    a < 0.5,
+                    "frame {i} {}: normal off by {a} deg",
+                    pl.kind.name()
+                );
+                assert!(
+                    dd < 0.01,
+                    "frame {i} {}: offset off by {dd} m",
+                    pl.kind.name()
+                );
             }
         }
         println!("noise {noise}: {fitted} planes fitted, worst normal error {worst:.4} deg");
@@ -119,7 +140,7 @@ fn fitted_planes_recover_true_coefficients() {
     }
 }
 
-const PINNED_CHECKSUM: u64 = 0;
+const PINNED_CHECKSUM: u64 = 0x3577_f825_ca19_5a49;
 
 #[test]
 fn rendering_is_deterministic_and_seeds_differ() {
@@ -162,7 +183,12 @@ fn every_class_appears_and_objects_are_visible() {
         for o in &f.objects {
             seen[o.class_id as usize] += 1;
             assert_eq!(CLASSES[o.class_id as usize], o.class_name);
-            assert!(o.pixel_count >= 25, "{} has {} px", o.class_name, o.pixel_count);
+            assert!(
+                o.pixel_count >= 25,
+                "{} has {} px",
+                o.class_name,
+                o.pixel_count
+            );
             assert!(o.bbox.x1 <= f.width && o.bbox.y1 <= f.height && o.bbox.area() > 0);
             let n = (o.bbox.y0..o.bbox.y1)
                 .flat_map(|y| (o.bbox.x0..o.bbox.x1).map(move |x| (y * f.width + x) as usize))
@@ -173,7 +199,11 @@ fn every_class_appears_and_objects_are_visible() {
         assert!((20.0..=75.0).contains(&f.camera.elevation_deg));
         assert!((0.6..=1.5).contains(&f.camera.distance_m));
     }
-    println!("class counts over 100 scenes: {seen:?}; videos 1/2/4/5: {:?}; objects per scene: {:?}", [videos[1], videos[2], videos[4], videos[5]], &counts[..7]);
+    println!(
+        "class counts over 100 scenes: {seen:?}; videos 1/2/4/5: {:?}; objects per scene: {:?}",
+        [videos[1], videos[2], videos[4], videos[5]],
+        &counts[..7]
+    );
     assert!(seen.iter().all(|&n| n > 0), "{seen:?}");
     assert!(videos[1] > 0 && videos[2] > 0 && videos[4] > 0 && videos[5] > 0);
 }

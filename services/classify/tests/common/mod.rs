@@ -30,7 +30,11 @@ pub fn blobs(n: usize, dim: usize, k: usize, sep: f32, seed: u64) -> (Vec<f32>, 
 /// Linearly separable 3 classes in 4-D: uniform boxes around well separated centres.
 pub fn separable(n: usize, seed: u64) -> (Vec<f32>, Vec<usize>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let centres = [[4.0, 0.0, 0.0, 1.0], [0.0, 4.0, 0.0, -1.0], [0.0, 0.0, 4.0, 0.5]];
+    let centres = [
+        [4.0, 0.0, 0.0, 1.0],
+        [0.0, 4.0, 0.0, -1.0],
+        [0.0, 0.0, 4.0, 0.5],
+    ];
     let mut x = Vec::new();
     let mut y = Vec::new();
     for i in 0..n {

@@ -40,10 +40,12 @@ pub fn washington_frames(dir: &Path) -> Vec<(PathBuf, PathBuf)> {
             let p = e.unwrap().path();
             if p.is_dir() {
                 stack.push(p);
-            } else if let Some(name) = p.file_name().and_then(|n| n.to_str()) {
-                if let Some(stem) = name.strip_suffix("_depth.png") {
-                    out.push((p.clone(), p.with_file_name(format!("{stem}_mask.png"))));
-                }
+            } else if let Some(stem) = p
+                .file_name()
+                .and_then(|n| n.to_str())
+                .and_then(|n| n.strip_suffix("_depth.png"))
+            {
+                out.push((p.clone(), p.with_file_name(format!("{stem}_mask.png"))));
             }
         }
     }

@@ -1,4 +1,4 @@
-#![allow(dead_code)]
+#![allow(dead_code, clippy::needless_range_loop)]
 //! Helpers shared by the integration tests.
 
 /// Total least-squares plane `[nx, ny, nz, d]` (n . p + d = 0, d >= 0) and the RMS of the
@@ -126,7 +126,13 @@ pub fn patch_residual(
 /// at most 30 px apart with only invalid pixels between them and a jump of more than `jump`
 /// mm (and at most 30 cm: object-on-support edges, not the table edge over the floor) mark
 /// the gap and `r` px on both sides. Returns (fraction, pixels marked).
-pub fn edge_invalid_fraction(depth: &[u16], w: usize, h: usize, r: usize, jump: u16) -> (f64, usize) {
+pub fn edge_invalid_fraction(
+    depth: &[u16],
+    w: usize,
+    h: usize,
+    r: usize,
+    jump: u16,
+) -> (f64, usize) {
     let max_jump = 300u16;
     let mut near = vec![false; w * h];
     for v in 0..h {

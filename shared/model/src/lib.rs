@@ -19,11 +19,25 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use depthflow_reduce::LandmarkIsomap;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use crate::{Classifier, ClassifierConfig};
+/// What the model file needs to know of its embedding part (Isomap) to check it.
+pub trait EmbeddingPart {
+    /// Input dimension (the descriptor length).
+    fn input_dim(&self) -> usize;
+    /// Output dimension (the classifier's input).
+    fn output_dim(&self) -> usize;
+    /// Internal consistency; the reason when invalid.
+    fn check(&self) -> Result<(), String>;
+}
+
+/// What the model file needs to know of its classifier part to check it.
+pub trait ClassifierPart {
+    fn input_dim(&self) -> usize;
+    fn classes(&self) -> usize;
+    fn check(&self) -> Result<(), String>;
+}
 
 /// First eight bytes of every model file.
 pub const MAGIC: [u8; 8] = *b"DFMODEL\0";
@@ -86,7 +100,9 @@ pub enum ModelError {
         supported: u32,
     },
     /// Payload checksum mismatch.
-    #[error("model file {file}: checksum mismatch (stored {stored:08x}, computed {computed:08x}): file is corrupt")]
+    #[error(
+        "model file {file}: checksum mismatch (stored {stored:08x}, computed {computed:08x}): file is corrupt"
+    )]
     Checksum {
         /// File concerned.
         file: String,
@@ -137,12 +153,14 @@ pub struct TrainingInfo {
     pub notes: Vec<(String, String)>,
 }
 
-/// Everything needed to classify segments: descriptor parameters `D`, Isomap, classifier.
+/// Everything needed to classify segments: descriptor parameters `D`, embedding `I`
+/// (Isomap), classifier `K`. Generic so that this crate sits below the stage crates: each
+/// stage process decodes the one concrete type without a dependency cycle between them.
 #[derive(serde::Serialize, serde::Deserialize, Debug, Clone)]
-pub struct Model<D> {
+pub struct Model<D, I, K> {
     /// Producer, e.g. "depthflow 0.1.0".
     pub created_by: String,
-    /// How it was trained.
+    /// How it was trained (the configuration text is in `training.config`).
     pub training: TrainingInfo,
     /// One name per class; class `i` of the classifier is `class_names[i]`.
     pub class_names: Vec<String>,
@@ -151,11 +169,9 @@ pub struct Model<D> {
     /// The descriptor stage's model (configuration + codebooks).
     pub descriptor: D,
     /// Dimensionality reduction from descriptor to classifier features.
-    pub isomap: LandmarkIsomap,
+    pub isomap: I,
     /// The classifier.
-    pub classifier: Classifier,
-    /// The configuration it was trained with.
-    pub classifier_config: ClassifierConfig,
+    pub classifier: K,
 }
 
 fn io_err(file: &Path, source: std::io::Error) -> ModelError {
@@ -169,7 +185,12 @@ fn bincode_config() -> impl bincode::config::Config {
     bincode::config::standard().with_limit::<MAX_MODEL_BYTES>()
 }
 
-impl<D: Serialize + DeserializeOwned> Model<D> {
+impl<D, I, K> Model<D, I, K>
+where
+    D: Serialize + DeserializeOwned,
+    I: Serialize + DeserializeOwned + EmbeddingPart,
+    K: Serialize + DeserializeOwned + ClassifierPart,
+{
     /// Checks that all parts agree (run by every load; `file` names the source in errors).
     pub fn validate(&self, file: &str) -> Result<(), ModelError> {
         let invalid = |reason: String| {
@@ -185,30 +206,23 @@ impl<D: Serialize + DeserializeOwned> Model<D> {
         if let Some(i) = self.class_names.iter().position(|s| s.trim().is_empty()) {
             return invalid(format!("class name {i} is empty"));
         }
-        if let Err(e) = self.isomap.validate() {
+        if let Err(e) = self.isomap.check() {
             return invalid(format!("isomap: {e}"));
         }
-        if let Err(e) = self.classifier.validate() {
-            return invalid(e.to_string());
+        if let Err(e) = self.classifier.check() {
+            return invalid(e);
         }
-        if self.classifier.n_classes() != n {
+        if self.classifier.classes() != n {
             return invalid(format!(
                 "classifier has {} classes but there are {n} class names",
-                self.classifier.n_classes()
+                self.classifier.classes()
             ));
         }
-        if self.isomap.components() != self.classifier.dim() {
+        if self.isomap.output_dim() != self.classifier.input_dim() {
             return invalid(format!(
                 "isomap gives {} components but the classifier expects {} inputs",
-                self.isomap.components(),
-                self.classifier.dim()
-            ));
-        }
-        if self.classifier.kind() != self.classifier_config.kind {
-            return invalid(format!(
-                "classifier is {} but classifier_config.kind is {}",
-                self.classifier.kind().name(),
-                self.classifier_config.kind.name()
+                self.isomap.output_dim(),
+                self.classifier.input_dim()
             ));
         }
         if !self.training.class_counts.is_empty() && self.training.class_counts.len() != n {
@@ -233,7 +247,7 @@ impl<D: Serialize + DeserializeOwned> Model<D> {
                 prev_end = e;
                 total += e - s;
             }
-            let dim = self.isomap.dim() as u64;
+            let dim = self.isomap.input_dim() as u64;
             if prev_end > dim || total != dim {
                 return invalid(format!(
                     "descriptor layout covers {total} values up to {prev_end}, isomap input dim is {dim}"
@@ -245,7 +259,19 @@ impl<D: Serialize + DeserializeOwned> Model<D> {
 
     /// Serialises to the file format (header + payload).
     pub fn to_bytes(&self) -> Result<Vec<u8>, ModelError> {
-        let payload = bincode::serde::encode_to_vec(self, bincode_config())
+        let enc = |v: &dyn erased::Encode| v.encode();
+        let parts = Parts {
+            meta: Meta {
+                created_by: self.created_by.clone(),
+                training: self.training.clone(),
+                class_names: self.class_names.clone(),
+                layout: self.layout.clone(),
+            },
+            descriptor: enc(&self.descriptor)?,
+            isomap: enc(&self.isomap)?,
+            classifier: enc(&self.classifier)?,
+        };
+        let payload = bincode::serde::encode_to_vec(&parts, bincode_config())
             .map_err(|e| ModelError::Encode(e.to_string()))?;
         if payload.len() + HEADER_LEN > MAX_MODEL_BYTES {
             return Err(ModelError::TooLarge {
@@ -265,6 +291,148 @@ impl<D: Serialize + DeserializeOwned> Model<D> {
 
     /// Parses and validates the file format; `file` names the source in errors.
     pub fn from_bytes_named(bytes: &[u8], file: &str) -> Result<Self, ModelError> {
+        let parts = Parts::from_bytes_named(bytes, file)?;
+        let model = Model {
+            created_by: parts.meta.created_by.clone(),
+            training: parts.meta.training.clone(),
+            class_names: parts.meta.class_names.clone(),
+            layout: parts.meta.layout.clone(),
+            descriptor: decode_part(&parts.descriptor, file, "descriptor")?,
+            isomap: decode_part(&parts.isomap, file, "isomap")?,
+            classifier: decode_part(&parts.classifier, file, "classifier")?,
+        };
+        model.validate(file)?;
+        Ok(model)
+    }
+
+    /// [`Self::from_bytes_named`] with the source named `<memory>`.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, ModelError> {
+        Self::from_bytes_named(bytes, MEMORY)
+    }
+
+    /// Writes atomically: a temporary file in the same directory, fsync, then rename.
+    pub fn save(&self, path: &Path) -> Result<(), ModelError> {
+        self.validate(&path.display().to_string())?;
+        let bytes = self.to_bytes()?;
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "model".into());
+        let tmp: PathBuf = path.with_file_name(format!(".{name}.tmp.{}", std::process::id()));
+        let write = || -> std::io::Result<()> {
+            let mut f = fs::File::create(&tmp)?;
+            f.write_all(&bytes)?;
+            f.sync_all()?;
+            fs::rename(&tmp, path)
+        };
+        write().map_err(|e| {
+            let _ = fs::remove_file(&tmp);
+            io_err(path, e)
+        })
+    }
+
+    /// Reads and validates a model file (size checked before reading).
+    pub fn load(path: &Path) -> Result<Self, ModelError> {
+        let meta = fs::metadata(path).map_err(|e| io_err(path, e))?;
+        if meta.len() > MAX_MODEL_BYTES as u64 {
+            return Err(ModelError::TooLarge {
+                file: path.display().to_string(),
+                size: meta.len(),
+                max: MAX_MODEL_BYTES as u64,
+            });
+        }
+        let bytes = fs::read(path).map_err(|e| io_err(path, e))?;
+        Self::from_bytes_named(&bytes, &path.display().to_string())
+    }
+
+    /// [`Self::load`] plus a check of the descriptor part (whose crate knows what is valid);
+    /// `check` returns the reason it is invalid.
+    pub fn load_with(
+        path: &Path,
+        check: impl FnOnce(&D) -> Result<(), String>,
+    ) -> Result<Self, ModelError> {
+        let m = Self::load(path)?;
+        check(&m.descriptor).map_err(|reason| ModelError::Invalid {
+            file: path.display().to_string(),
+            reason: format!("descriptor: {reason}"),
+        })?;
+        Ok(m)
+    }
+}
+
+/// Stage configuration of descriptor, reduce and classify: where the model is.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageModelConfig {
+    /// Model file (`depthflow train --out`); the launcher fills it from the manifest or
+    /// `--model`.
+    pub model: Option<PathBuf>,
+}
+
+impl StageModelConfig {
+    pub fn load<D, I, K>(&self) -> Result<Model<D, I, K>, ModelError>
+    where
+        D: Serialize + DeserializeOwned,
+        I: Serialize + DeserializeOwned + EmbeddingPart,
+        K: Serialize + DeserializeOwned + ClassifierPart,
+    {
+        let path = self.model.as_ref().ok_or_else(|| ModelError::Invalid {
+            file: "(none)".into(),
+            reason: "no model: set `model = \"FILE\"` in the stage config or pass --model".into(),
+        })?;
+        Model::load(path)
+    }
+}
+
+/// The parts a model file holds, each encoded on its own so that a stage process decodes
+/// only its part (the descriptor stage needs no classifier type, and so on): the stage crates
+/// then need not depend on each other.
+#[derive(serde::Serialize, serde::Deserialize, Debug, Clone)]
+pub struct Meta {
+    pub created_by: String,
+    pub training: TrainingInfo,
+    pub class_names: Vec<String>,
+    pub layout: Vec<(u32, u32, u32)>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Parts {
+    meta: Meta,
+    descriptor: Vec<u8>,
+    isomap: Vec<u8>,
+    classifier: Vec<u8>,
+}
+
+mod erased {
+    use super::ModelError;
+    pub trait Encode {
+        fn encode(&self) -> Result<Vec<u8>, ModelError>;
+    }
+    impl<T: serde::Serialize> Encode for T {
+        fn encode(&self) -> Result<Vec<u8>, ModelError> {
+            bincode::serde::encode_to_vec(self, super::bincode_config())
+                .map_err(|e| ModelError::Encode(e.to_string()))
+        }
+    }
+}
+
+fn decode_part<T: DeserializeOwned>(bytes: &[u8], file: &str, what: &str) -> Result<T, ModelError> {
+    let (v, used): (T, usize) = bincode::serde::decode_from_slice(bytes, bincode_config())
+        .map_err(|e| ModelError::Decode {
+            file: file.to_string(),
+            reason: format!("{what}: {e}"),
+        })?;
+    if used != bytes.len() {
+        return Err(ModelError::Decode {
+            file: file.to_string(),
+            reason: format!("{what}: {} trailing bytes", bytes.len() - used),
+        });
+    }
+    Ok(v)
+}
+
+impl Parts {
+    fn from_bytes_named(bytes: &[u8], file: &str) -> Result<Parts, ModelError> {
         let f = || file.to_string();
         if bytes.len() > MAX_MODEL_BYTES {
             return Err(ModelError::TooLarge {
@@ -316,52 +484,17 @@ impl<D: Serialize + DeserializeOwned> Model<D> {
                 computed,
             });
         }
-        let (model, used): (Self, usize) =
-            bincode::serde::decode_from_slice(payload, bincode_config()).map_err(|e| {
-                ModelError::Decode {
-                    file: f(),
-                    reason: e.to_string(),
-                }
-            })?;
-        if used != payload.len() {
-            return Err(ModelError::Decode {
+        let parts: Parts = decode_part(payload, file, "model")?;
+        if parts.meta.class_names.is_empty() {
+            return Err(ModelError::Invalid {
                 file: f(),
-                reason: format!("{} trailing bytes after the model", payload.len() - used),
+                reason: "no class names".into(),
             });
         }
-        model.validate(file)?;
-        Ok(model)
+        Ok(parts)
     }
 
-    /// [`Self::from_bytes_named`] with the source named `<memory>`.
-    pub fn from_bytes(bytes: &[u8]) -> Result<Self, ModelError> {
-        Self::from_bytes_named(bytes, MEMORY)
-    }
-
-    /// Writes atomically: a temporary file in the same directory, fsync, then rename.
-    pub fn save(&self, path: &Path) -> Result<(), ModelError> {
-        self.validate(&path.display().to_string())?;
-        let bytes = self.to_bytes()?;
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "model".into());
-        let tmp: PathBuf =
-            path.with_file_name(format!(".{name}.tmp.{}", std::process::id()));
-        let write = || -> std::io::Result<()> {
-            let mut f = fs::File::create(&tmp)?;
-            f.write_all(&bytes)?;
-            f.sync_all()?;
-            fs::rename(&tmp, path)
-        };
-        write().map_err(|e| {
-            let _ = fs::remove_file(&tmp);
-            io_err(path, e)
-        })
-    }
-
-    /// Reads and validates a model file (size checked before reading).
-    pub fn load(path: &Path) -> Result<Self, ModelError> {
+    fn read(path: &Path) -> Result<Parts, ModelError> {
         let meta = fs::metadata(path).map_err(|e| io_err(path, e))?;
         if meta.len() > MAX_MODEL_BYTES as u64 {
             return Err(ModelError::TooLarge {
@@ -371,20 +504,42 @@ impl<D: Serialize + DeserializeOwned> Model<D> {
             });
         }
         let bytes = fs::read(path).map_err(|e| io_err(path, e))?;
-        Self::from_bytes_named(&bytes, &path.display().to_string())
+        Parts::from_bytes_named(&bytes, &path.display().to_string())
+    }
+}
+
+/// Which part of a model file a stage needs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Part {
+    Descriptor,
+    Isomap,
+    Classifier,
+}
+
+/// Reads one part of a model file (the file's header, checksum and metadata are checked;
+/// the caller checks the part itself). Returns the metadata and the part.
+pub fn load_part<T: DeserializeOwned>(path: &Path, part: Part) -> Result<(Meta, T), ModelError> {
+    let parts = Parts::read(path)?;
+    let file = path.display().to_string();
+    let v = match part {
+        Part::Descriptor => decode_part(&parts.descriptor, &file, "descriptor")?,
+        Part::Isomap => decode_part(&parts.isomap, &file, "isomap")?,
+        Part::Classifier => decode_part(&parts.classifier, &file, "classifier")?,
+    };
+    Ok((parts.meta, v))
+}
+
+impl StageModelConfig {
+    /// The path, or a clear error naming what is missing.
+    pub fn path(&self) -> Result<&Path, ModelError> {
+        self.model.as_deref().ok_or_else(|| ModelError::Invalid {
+            file: "(none)".into(),
+            reason: "no model: set `model = \"FILE\"` in the stage config or pass --model".into(),
+        })
     }
 
-    /// [`Self::load`] plus a check of the descriptor part (whose crate knows what is valid);
-    /// `check` returns the reason it is invalid.
-    pub fn load_with(
-        path: &Path,
-        check: impl FnOnce(&D) -> Result<(), String>,
-    ) -> Result<Self, ModelError> {
-        let m = Self::load(path)?;
-        check(&m.descriptor).map_err(|reason| ModelError::Invalid {
-            file: path.display().to_string(),
-            reason: format!("descriptor: {reason}"),
-        })?;
-        Ok(m)
+    /// One part of the configured model.
+    pub fn load_part<T: DeserializeOwned>(&self, part: Part) -> Result<(Meta, T), ModelError> {
+        load_part(self.path()?, part)
     }
 }

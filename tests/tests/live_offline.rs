@@ -1,0 +1,74 @@
+//! The live graph (`depthflow up --out`) and the offline commands (`depthflow process --out`)
+//! run the same library code: their files must be identical, stage by stage.
+
+mod common;
+
+use common::*;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut m = BTreeMap::new();
+    for e in std::fs::read_dir(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
+        let e = e.unwrap();
+        m.insert(
+            e.file_name().to_string_lossy().into_owned(),
+            std::fs::read(e.path()).unwrap(),
+        );
+    }
+    m
+}
+
+fn assert_same(a: &Path, b: &Path, min_files: usize) {
+    let (ta, tb) = (tree(a), tree(b));
+    assert!(ta.len() >= min_files, "{} has {} files", a.display(), ta.len());
+    assert_eq!(
+        ta.keys().collect::<Vec<_>>(),
+        tb.keys().collect::<Vec<_>>(),
+        "same file names"
+    );
+    for (k, v) in &ta {
+        assert!(v == &tb[k], "{k} differs between live and offline");
+    }
+}
+
+fn live_and_offline(tag: &str, spec: &str, until: &str, frames: &str, model: Option<&Path>) -> (tempfile::TempDir, usize) {
+    let tmp = tempfile::tempdir().unwrap();
+    let live = tmp.path().join("live");
+    let offline = tmp.path().join("offline");
+    let prefix = unique_prefix(tag);
+    let mut up = vec![
+        "up", "--source", spec, "--until", until, "--frames", frames, "--qos", "lossless",
+        "--prefix", &prefix, "--out", live.to_str().unwrap(),
+    ];
+    let mut pr = vec![
+        "process", "--source", spec, "--until", until, "--frames", frames, "--out",
+        offline.to_str().unwrap(),
+    ];
+    let m;
+    if let Some(p) = model {
+        m = p.to_str().unwrap().to_string();
+        up.extend(["--model", &m]);
+        pr.extend(["--model", &m]);
+    }
+    run_ok(depthflow(&up));
+    run_ok(depthflow(&pr));
+    let n: usize = frames.parse().unwrap();
+    assert_same(&live, &offline, n);
+    (tmp, n)
+}
+
+#[test]
+fn segment_outputs_are_identical_live_and_offline() {
+    live_and_offline("seg", "synthetic:21?frames=6", "segment", "6", None);
+}
+
+#[test]
+fn full_graph_detections_are_identical_live_and_offline() {
+    let tmp = tempfile::tempdir().unwrap();
+    let model = tmp.path().join("m.dfm");
+    run_ok(depthflow(&[
+        "train", "--dataset", "synthetic:5?frames=40", "--out", model.to_str().unwrap(),
+    ]));
+    let (_t, _) = live_and_offline("full", "synthetic:22?frames=5", "classify", "5", Some(&model));
+}
