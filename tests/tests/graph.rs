@@ -46,7 +46,10 @@ fn check_counts(summary: &serde_json::Value, n: u64) {
     assert_eq!(out, n, "{summary:#}");
     assert_eq!(inn, n, "{summary:#}");
     for p in &pre {
-        assert_ne!(p["pid"], ingest[0]["pid"], "stages must be separate processes");
+        assert_ne!(
+            p["pid"], ingest[0]["pid"],
+            "stages must be separate processes"
+        );
         assert_eq!(p["rejected"], 0);
         assert_eq!(p["dropped"], 0);
     }
@@ -63,8 +66,19 @@ fn generated_frames_flow_lossless_and_bit_exact() {
     let spec = format!("images:{}", frames.display());
     let prefix = unique_prefix("gen");
     run_ok(depthflow(&[
-        "up", "--source", &spec, "--until", "preprocess", "--qos", "lossless", "--prefix",
-        &prefix, "--out", out.to_str().unwrap(), "--summary-json", summary.to_str().unwrap(),
+        "up",
+        "--source",
+        &spec,
+        "--until",
+        "preprocess",
+        "--qos",
+        "lossless",
+        "--prefix",
+        &prefix,
+        "--out",
+        out.to_str().unwrap(),
+        "--summary-json",
+        summary.to_str().unwrap(),
     ]));
     let s = read_json(&summary);
     check_counts(&s, 12);
@@ -82,8 +96,21 @@ fn real_tum_frames_flow_lossless_and_bit_exact() {
     let spec = format!("tum:{}", dir.display());
     let prefix = unique_prefix("tum");
     run_ok(depthflow(&[
-        "up", "--source", &spec, "--loop", "--frames", "10", "--until", "preprocess", "--qos",
-        "lossless", "--prefix", &prefix, "--out", out.to_str().unwrap(), "--summary-json",
+        "up",
+        "--source",
+        &spec,
+        "--loop",
+        "--frames",
+        "10",
+        "--until",
+        "preprocess",
+        "--qos",
+        "lossless",
+        "--prefix",
+        &prefix,
+        "--out",
+        out.to_str().unwrap(),
+        "--summary-json",
         summary.to_str().unwrap(),
     ]));
     let s = read_json(&summary);
@@ -107,15 +134,26 @@ fn two_preprocess_replicas_share_the_frames() {
     let spec = format!("images:{}", frames.display());
     let prefix = unique_prefix("rep");
     run_ok(depthflow(&[
-        "up", manifest.to_str().unwrap(), "--source", &spec, "--prefix", &prefix, "--out",
-        out.to_str().unwrap(), "--summary-json", summary.to_str().unwrap(),
+        "up",
+        manifest.to_str().unwrap(),
+        "--source",
+        &spec,
+        "--prefix",
+        &prefix,
+        "--out",
+        out.to_str().unwrap(),
+        "--summary-json",
+        summary.to_str().unwrap(),
     ]));
     let s = read_json(&summary);
     check_counts(&s, 20);
     let pre = stage(&s, "preprocess");
     assert_eq!(pre.len(), 2, "{s:#}");
     for p in &pre {
-        assert_eq!(p["frames_out"], 10, "sequence modulo 2 splits 20 frames evenly: {s:#}");
+        assert_eq!(
+            p["frames_out"], 10,
+            "sequence modulo 2 splits 20 frames evenly: {s:#}"
+        );
     }
     assert_ne!(pre[0]["pid"], pre[1]["pid"]);
     assert_eq!(assert_bit_exact(&spec, &out), 20);
@@ -137,8 +175,8 @@ fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
     let mut src = Stage::named(StageId::Ingest, "test-source", &args).unwrap();
     let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
     let node = depthflow_runtime::tool_node("test-bad-sink", None).unwrap();
-    let tap = Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8)
-        .unwrap();
+    let tap =
+        Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8).unwrap();
     let stats = open_stats_subscriber(&node, &prefix).unwrap();
     // Wait until preprocess is subscribed.
     let start = Instant::now();
@@ -173,7 +211,11 @@ fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
             None => std::thread::sleep(Duration::from_millis(5)),
         }
     }
-    assert_eq!(got, vec![0, 2], "the good frames around the bad one get through");
+    assert_eq!(
+        got,
+        vec![0, 2],
+        "the good frames around the bad one get through"
+    );
     let mut rejected = None;
     let start = Instant::now();
     while rejected.is_none() && start.elapsed() < Duration::from_secs(10) {
@@ -218,7 +260,15 @@ fn sigterm_stops_every_stage_cleanly_and_leaves_no_service() {
     let spec = format!("images:{}", frames.display());
     let prefix = unique_prefix("term");
     let mut up = depthflow(&[
-        "up", "--source", &spec, "--loop", "--rate", "50", "--until", "preprocess", "--prefix",
+        "up",
+        "--source",
+        &spec,
+        "--loop",
+        "--rate",
+        "50",
+        "--until",
+        "preprocess",
+        "--prefix",
         &prefix,
     ])
     .spawn()
@@ -235,7 +285,10 @@ fn sigterm_stops_every_stage_cleanly_and_leaves_no_service() {
     }
     assert_eq!(kids.len(), 2, "both stages started");
     std::thread::sleep(Duration::from_secs(2));
-    assert!(!services_with_prefix(&prefix).is_empty(), "services exist while running");
+    assert!(
+        !services_with_prefix(&prefix).is_empty(),
+        "services exist while running"
+    );
     // SAFETY: signalling our own child.
     unsafe { libc::kill(up.id() as i32, libc::SIGTERM) };
     let status = wait_timeout(&mut up, Duration::from_secs(30)).expect("up stops");
@@ -256,15 +309,29 @@ fn killed_stage_is_restarted_and_the_stream_resumes() {
     let summary = tmp.path().join("s.json");
     let prefix = unique_prefix("kill");
     let mut up = depthflow(&[
-        "up", "--source", &spec, "--loop", "--frames", "150", "--rate", "50", "--until",
-        "preprocess", "--prefix", &prefix, "--summary-json", summary.to_str().unwrap(),
+        "up",
+        "--source",
+        &spec,
+        "--loop",
+        "--frames",
+        "150",
+        "--rate",
+        "50",
+        "--until",
+        "preprocess",
+        "--prefix",
+        &prefix,
+        "--summary-json",
+        summary.to_str().unwrap(),
     ])
     .spawn()
     .unwrap();
     let start = Instant::now();
     let mut victim = None;
     while start.elapsed() < Duration::from_secs(30) && victim.is_none() {
-        victim = children_named(up.id(), "depthflow-preprocess").first().copied();
+        victim = children_named(up.id(), "depthflow-preprocess")
+            .first()
+            .copied();
         std::thread::sleep(Duration::from_millis(50));
     }
     let victim = victim.expect("preprocess started");

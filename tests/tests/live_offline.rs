@@ -21,7 +21,12 @@ fn tree(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 
 fn assert_same(a: &Path, b: &Path, min_files: usize) {
     let (ta, tb) = (tree(a), tree(b));
-    assert!(ta.len() >= min_files, "{} has {} files", a.display(), ta.len());
+    assert!(
+        ta.len() >= min_files,
+        "{} has {} files",
+        a.display(),
+        ta.len()
+    );
     assert_eq!(
         ta.keys().collect::<Vec<_>>(),
         tb.keys().collect::<Vec<_>>(),
@@ -32,17 +37,41 @@ fn assert_same(a: &Path, b: &Path, min_files: usize) {
     }
 }
 
-fn live_and_offline(tag: &str, spec: &str, until: &str, frames: &str, model: Option<&Path>) -> (tempfile::TempDir, usize) {
+fn live_and_offline(
+    tag: &str,
+    spec: &str,
+    until: &str,
+    frames: &str,
+    model: Option<&Path>,
+) -> (tempfile::TempDir, usize) {
     let tmp = tempfile::tempdir().unwrap();
     let live = tmp.path().join("live");
     let offline = tmp.path().join("offline");
     let prefix = unique_prefix(tag);
     let mut up = vec![
-        "up", "--source", spec, "--until", until, "--frames", frames, "--qos", "lossless",
-        "--prefix", &prefix, "--out", live.to_str().unwrap(),
+        "up",
+        "--source",
+        spec,
+        "--until",
+        until,
+        "--frames",
+        frames,
+        "--qos",
+        "lossless",
+        "--prefix",
+        &prefix,
+        "--out",
+        live.to_str().unwrap(),
     ];
     let mut pr = vec![
-        "process", "--source", spec, "--until", until, "--frames", frames, "--out",
+        "process",
+        "--source",
+        spec,
+        "--until",
+        until,
+        "--frames",
+        frames,
+        "--out",
         offline.to_str().unwrap(),
     ];
     let m;
@@ -63,12 +92,89 @@ fn segment_outputs_are_identical_live_and_offline() {
     live_and_offline("seg", "synthetic:21?frames=6", "segment", "6", None);
 }
 
+/// A small model trained once for this test binary.
+fn model() -> &'static Path {
+    static MODEL: std::sync::OnceLock<(tempfile::TempDir, std::path::PathBuf)> =
+        std::sync::OnceLock::new();
+    let (_, p) = MODEL.get_or_init(|| {
+        let tmp = tempfile::tempdir().unwrap();
+        let model = tmp.path().join("m.dfm");
+        run_ok(depthflow(&[
+            "train",
+            "--dataset",
+            "synthetic:5?frames=40",
+            "--out",
+            model.to_str().unwrap(),
+        ]));
+        (tmp, model)
+    });
+    p
+}
+
 #[test]
 fn full_graph_detections_are_identical_live_and_offline() {
-    let tmp = tempfile::tempdir().unwrap();
-    let model = tmp.path().join("m.dfm");
-    run_ok(depthflow(&[
-        "train", "--dataset", "synthetic:5?frames=40", "--out", model.to_str().unwrap(),
-    ]));
-    let (_t, _) = live_and_offline("full", "synthetic:22?frames=5", "classify", "5", Some(&model));
+    let (_t, _) = live_and_offline(
+        "full",
+        "synthetic:22?frames=5",
+        "classify",
+        "5",
+        Some(model()),
+    );
+}
+
+#[test]
+fn python_client_reads_detections_through_official_iceoryx2() {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", "import iceoryx2"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !ok {
+        println!(
+            "skipped: python3 with the iceoryx2 package (pip install iceoryx2==0.10.0) not found"
+        );
+        return;
+    }
+    let prefix = unique_prefix("py");
+    let m = model().to_str().unwrap().to_string();
+    let mut up = depthflow(&[
+        "up",
+        "--source",
+        "synthetic:23?frames=20",
+        "--loop",
+        "--rate",
+        "5",
+        "--frames",
+        "60",
+        "--prefix",
+        &prefix,
+        "--model",
+        &m,
+    ])
+    .spawn()
+    .unwrap();
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/python/subscribe_detections.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .args(["--prefix", &prefix, "--count", "5", "--timeout", "120"])
+        .output()
+        .unwrap();
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(up.id() as i32, libc::SIGTERM) };
+    let status = wait_timeout(&mut up, std::time::Duration::from_secs(30));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "python client failed: {}\n{text}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let frames = text.lines().filter(|l| l.starts_with("frame ")).count();
+    assert_eq!(frames, 5, "{text}");
+    assert!(text.contains("latency"), "{text}");
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "up did not stop cleanly"
+    );
 }

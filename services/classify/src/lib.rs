@@ -19,20 +19,22 @@ pub mod kernel;
 pub mod ksp;
 pub mod mlp;
 pub mod rf;
-pub mod standardize;
 pub mod stage;
+pub mod standardize;
 pub mod svm;
 
 use serde::{Deserialize, Serialize};
 
+pub use depthflow_model::{
+    FORMAT_VERSION, MAGIC, MAX_MODEL_BYTES, Model, ModelError, TrainingInfo,
+};
 pub use eval::{accuracy, confusion_matrix, kfold, leave_group_out};
 pub use kernel::Kernel;
 pub use ksp::{Ksp, KspConfig, KspStats};
 pub use mlp::{Mlp, MlpConfig};
-pub use depthflow_model::{FORMAT_VERSION, MAGIC, MAX_MODEL_BYTES, Model, ModelError, TrainingInfo};
 pub use rf::{Rf, RfConfig};
-pub use standardize::Standardizer;
 pub use stage::classify_into;
+pub use standardize::Standardizer;
 pub use svm::{Svm, SvmConfig};
 
 /// Errors of training and prediction.

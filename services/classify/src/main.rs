@@ -2,8 +2,8 @@
 
 use anyhow::Context;
 use clap::Parser;
-use depthflow_contract::{Detection, DetectionsHeader, Edge, StageId, VectorsHeader};
 use depthflow_classify::Classifier;
+use depthflow_contract::{Detection, DetectionsHeader, Edge, StageId, VectorsHeader};
 use depthflow_model::{Part, StageModelConfig};
 use depthflow_runtime::{Stage, StageArgs, init_tracing};
 
@@ -21,7 +21,9 @@ fn main() -> anyhow::Result<()> {
     let cfg: StageModelConfig = stage.config()?;
     let (meta, classifier): (_, Classifier) =
         cfg.load_part(Part::Classifier).context("classify stage")?;
-    classifier.validate().context("classify stage: the model's classifier")?;
+    classifier
+        .validate()
+        .context("classify stage: the model's classifier")?;
     if classifier.n_classes() != meta.class_names.len() {
         anyhow::bail!(
             "classify stage: the model has {} class names for {} classes",
@@ -34,9 +36,22 @@ fn main() -> anyhow::Result<()> {
     stage.run(&[input.listener()], |stage| {
         while let Some(frame) = input.receive(stage)? {
             let h = *frame.header();
-            output.send_with(stage, &h.frame, frame.received_ns, h.count as usize, |out, dets| {
-                depthflow_classify::classify_into(&classifier, &meta.class_names, &h, frame.payload(), out, dets)
-            })?;
+            output.send_with(
+                stage,
+                &h.frame,
+                frame.received_ns,
+                h.count as usize,
+                |out, dets| {
+                    depthflow_classify::classify_into(
+                        &classifier,
+                        &meta.class_names,
+                        &h,
+                        frame.payload(),
+                        out,
+                        dets,
+                    )
+                },
+            )?;
         }
         Ok(())
     })

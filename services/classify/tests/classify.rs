@@ -363,7 +363,9 @@ struct FakeDescriptor {
     codebook: Vec<f32>,
 }
 
-fn make_model(kind: ClassifierKind) -> (Model<FakeDescriptor, LandmarkIsomap, Classifier>, Vec<f32>) {
+fn make_model(
+    kind: ClassifierKind,
+) -> (Model<FakeDescriptor, LandmarkIsomap, Classifier>, Vec<f32>) {
     let (x, y) = blobs(150, 8, 3, 4.0, 51);
     let icfg = IsomapConfig {
         k: 8,
@@ -397,7 +399,10 @@ fn make_model(kind: ClassifierKind) -> (Model<FakeDescriptor, LandmarkIsomap, Cl
     (model, x)
 }
 
-fn predict_through(m: &Model<FakeDescriptor, LandmarkIsomap, Classifier>, x: &[f32]) -> Vec<Prediction> {
+fn predict_through(
+    m: &Model<FakeDescriptor, LandmarkIsomap, Classifier>,
+    x: &[f32],
+) -> Vec<Prediction> {
     x.chunks(8)
         .map(|r| {
             let e = m.isomap.transform(r).unwrap();
@@ -488,7 +493,9 @@ fn corrupt_model_files_give_clear_errors() {
         ));
     }
 
-    let missing = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::load(&dir.path().join("none.dfmodel")).unwrap_err();
+    let missing =
+        Model::<FakeDescriptor, LandmarkIsomap, Classifier>::load(&dir.path().join("none.dfmodel"))
+            .unwrap_err();
     println!("missing: {missing}");
     assert!(matches!(missing, ModelError::Io { .. }));
 
@@ -518,7 +525,8 @@ fn corrupt_model_files_give_clear_errors() {
 fn inconsistent_model_is_rejected() {
     let (mut m, _) = make_model(ClassifierKind::Rf);
     m.class_names.pop();
-    let e = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(&m.to_bytes().unwrap()).unwrap_err();
+    let e = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(&m.to_bytes().unwrap())
+        .unwrap_err();
     println!("{e}");
     assert!(matches!(e, ModelError::Invalid { .. }));
     let (mut m, _) = make_model(ClassifierKind::Mlp);
@@ -529,7 +537,8 @@ fn inconsistent_model_is_rejected() {
     if let Classifier::Ksp(k) = &mut m.classifier {
         k.sv_alpha[0] = f32::NAN;
     }
-    let e = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(&m.to_bytes().unwrap()).unwrap_err();
+    let e = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(&m.to_bytes().unwrap())
+        .unwrap_err();
     println!("{e}");
     assert!(e.to_string().contains("non-finite"));
 }

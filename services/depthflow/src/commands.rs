@@ -2,9 +2,9 @@
 
 use crate::launch::{self, UpOptions};
 use crate::learn::{self, MaskMode, Sample, Timings, TrainConfig};
+use crate::pipeline::DepthflowModel;
 use crate::pipeline::{Offline, frame_header, write_outputs};
 use anyhow::{Context, anyhow, bail};
-use crate::pipeline::DepthflowModel;
 use depthflow_classify::{ClassifierKind, TrainingInfo};
 use depthflow_contract::StageId;
 use depthflow_descriptor::{DescriptorModel, Extractor};
@@ -26,7 +26,8 @@ fn classifier_kind(name: &str) -> anyhow::Result<ClassifierKind> {
 fn train_config(path: Option<&Path>, classifier: &str) -> anyhow::Result<TrainConfig> {
     let mut cfg: TrainConfig = match path {
         Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("read {}", p.display()))?;
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("read {}", p.display()))?;
             toml::from_str(&text).with_context(|| format!("parse {}", p.display()))?
         }
         None => TrainConfig::default(),
@@ -120,20 +121,31 @@ pub fn features(
     }
     writeln!(f)?;
     for (s, row) in samples.iter().zip(x.chunks(dim.max(1))) {
-        write!(f, "{},{},{},{},{}", s.class, s.instance, s.video, s.frame, s.segment)?;
+        write!(
+            f,
+            "{},{},{},{},{}",
+            s.class, s.instance, s.video, s.frame, s.segment
+        )?;
         for v in row {
             write!(f, ",{v}")?;
         }
         writeln!(f)?;
     }
     f.flush()?;
-    eprintln!("{} rows of {dim} values to {}", samples.len(), out.display());
+    eprintln!(
+        "{} rows of {dim} values to {}",
+        samples.len(),
+        out.display()
+    );
     Ok(())
 }
 
 fn filter_classes(samples: Vec<Sample>, classes: &Option<Vec<String>>) -> Vec<Sample> {
     match classes {
-        Some(cs) => samples.into_iter().filter(|s| cs.contains(&s.class)).collect(),
+        Some(cs) => samples
+            .into_iter()
+            .filter(|s| cs.contains(&s.class))
+            .collect(),
         None => samples,
     }
 }
@@ -147,7 +159,10 @@ pub fn train_model(
 ) -> anyhow::Result<DepthflowModel> {
     let manifest = launch::default_manifest()?;
     let t0 = Instant::now();
-    let samples = filter_classes(learn::collect(datasets, classes.as_deref(), mask, &manifest)?, &classes);
+    let samples = filter_classes(
+        learn::collect(datasets, classes.as_deref(), mask, &manifest)?,
+        &classes,
+    );
     let names = learn::class_names(&samples);
     if names.len() < 2 {
         bail!("need objects of at least two classes, found {names:?}");
@@ -201,8 +216,14 @@ pub fn train(
 ) -> anyhow::Result<()> {
     let cfg = train_config(config.as_deref(), classifier)?;
     let model = train_model(datasets, classes, &cfg, mask)?;
-    model.save(out).with_context(|| format!("save {}", out.display()))?;
-    eprintln!("model with classes {:?} saved to {}", model.class_names, out.display());
+    model
+        .save(out)
+        .with_context(|| format!("save {}", out.display()))?;
+    eprintln!(
+        "model with classes {:?} saved to {}",
+        model.class_names,
+        out.display()
+    );
     Ok(())
 }
 
@@ -232,14 +253,22 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
 
     if let Some(path) = &a.model {
         let model = load_model(path)?;
-        let scenes = a.datasets.iter().any(|d| d.starts_with("washington-scenes:"));
+        let scenes = a
+            .datasets
+            .iter()
+            .any(|d| d.starts_with("washington-scenes:"));
         if scenes {
             let scene = scene_eval(&model, &a.datasets, &manifest)?;
             report.extend(scene);
         }
         // Classification of the labelled objects (masks or matched segments).
         let samples = filter_classes(
-            learn::collect(&a.datasets, a.classes.as_deref(), MaskMode::Dataset, &manifest)?,
+            learn::collect(
+                &a.datasets,
+                a.classes.as_deref(),
+                MaskMode::Dataset,
+                &manifest,
+            )?,
             &a.classes,
         );
         let known: Vec<&Sample> = samples
@@ -251,22 +280,49 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             let preds = learn::predict(&model, &known, &mut t)?;
             let truth: Vec<usize> = known
                 .iter()
-                .map(|s| model.class_names.iter().position(|c| *c == s.class).unwrap_or(0))
+                .map(|s| {
+                    model
+                        .class_names
+                        .iter()
+                        .position(|c| *c == s.class)
+                        .unwrap_or(0)
+                })
                 .collect();
-            add_classification(&mut report, &model.class_names, &truth, &preds, &t, &a.report)?;
+            add_classification(
+                &mut report,
+                &model.class_names,
+                &truth,
+                &preds,
+                &t,
+                &a.report,
+            )?;
         } else if !scenes {
-            bail!("no objects of the model's classes {:?} in the dataset", model.class_names);
+            bail!(
+                "no objects of the model's classes {:?} in the dataset",
+                model.class_names
+            );
         }
     } else {
         let samples = filter_classes(
-            learn::collect(&a.datasets, a.classes.as_deref(), MaskMode::Dataset, &manifest)?,
+            learn::collect(
+                &a.datasets,
+                a.classes.as_deref(),
+                MaskMode::Dataset,
+                &manifest,
+            )?,
             &a.classes,
         );
         let names = learn::class_names(&samples);
         if names.len() < 2 {
             bail!("need objects of at least two classes, found {names:?}");
         }
-        let splits = learn::splits(&samples, a.folds, a.leave_instance_out, a.leave_video_out, cfg.seed)?;
+        let splits = learn::splits(
+            &samples,
+            a.folds,
+            a.leave_instance_out,
+            a.leave_video_out,
+            cfg.seed,
+        )?;
         report.insert(
             "protocol".into(),
             json!(if a.leave_instance_out {
@@ -304,7 +360,11 @@ fn add_classification(
     let confusion = learn::confusion(truth, preds, names.len());
     let acc = accuracy_of(truth, preds);
     println!("{}", learn::confusion_table(names, &confusion));
-    println!("mean accuracy: {:.2} % over {} objects", 100.0 * acc, truth.len());
+    println!(
+        "mean accuracy: {:.2} % over {} objects",
+        100.0 * acc,
+        truth.len()
+    );
     report.insert("accuracy".into(), json!(acc));
     report.insert("samples".into(), json!(truth.len()));
     report.insert("classes".into(), json!(names));
@@ -322,7 +382,7 @@ fn run_sweep(
     base: &TrainConfig,
     samples: &[Sample],
     names: &[String],
-    splits: &[(String, Vec<usize>, Vec<usize>)],
+    splits: &[learn::Split],
     sweep: &[String],
 ) -> anyhow::Result<serde_json::Value> {
     let mut kernels = vec![5usize];
@@ -334,7 +394,10 @@ fn run_sweep(
                 .ok_or_else(|| anyhow!("--sweep `{part}`: expected name=v1,v2"))?;
             let vals: Vec<usize> = v
                 .split(',')
-                .map(|x| x.parse().map_err(|_| anyhow!("--sweep {k}: `{x}` is not a number")))
+                .map(|x| {
+                    x.parse()
+                        .map_err(|_| anyhow!("--sweep {k}: `{x}` is not a number"))
+                })
                 .collect::<Result<_, _>>()?;
             match k {
                 "kernels" => kernels = vals,
@@ -344,7 +407,10 @@ fn run_sweep(
         }
     }
     let mut cells = Vec::new();
-    println!("{:>8} {:>10} {:>10} {:>9}", "kernels", "iterations", "accuracy", "time s");
+    println!(
+        "{:>8} {:>10} {:>10} {:>9}",
+        "kernels", "iterations", "accuracy", "time s"
+    );
     for &k in &kernels {
         if !(1..=5).contains(&k) {
             bail!("kernels must be 1..=5 (descriptor families), got {k}");
@@ -382,7 +448,10 @@ fn scene_eval(
     let (mut unknown, mut unknown_found, mut unknown_rejected) = (0u64, 0u64, 0u64);
     let mut frames = 0u64;
     let t0 = Instant::now();
-    for spec in datasets.iter().filter(|d| d.starts_with("washington-scenes:")) {
+    for spec in datasets
+        .iter()
+        .filter(|d| d.starts_with("washington-scenes:"))
+    {
         let mut src = depthflow_ingest::open(spec, &Default::default())?;
         let mut seq = 0;
         while let Some(frame) = src.next_frame() {

@@ -53,7 +53,13 @@ where
         match tap.receive()? {
             Some(Ok(s)) => {
                 n += 1;
-                println!("{}", line(s.user_header().frame(), &describe(s.user_header(), s.payload())));
+                println!(
+                    "{}",
+                    line(
+                        s.user_header().frame(),
+                        &describe(s.user_header(), s.payload())
+                    )
+                );
             }
             Some(Err(e)) => println!("invalid: {e}"),
             None => {
@@ -85,7 +91,9 @@ pub fn run(service: &str, prefix: &str, qos: Qos, count: Option<u64>) -> anyhow:
         }
         Edge::Descriptors | Edge::Embeddings => {
             let tap = Tap::<f32, VectorsHeader>::open(&node, prefix, edge, qos, 8)?;
-            tap_loop(tap, count, |h, _| format!("| {} vectors of {}", h.count, h.dim))
+            tap_loop(tap, count, |h, _| {
+                format!("| {} vectors of {}", h.count, h.dim)
+            })
         }
         Edge::Detections => {
             let tap = Tap::<Detection, DetectionsHeader>::open(&node, prefix, edge, qos, 8)?;

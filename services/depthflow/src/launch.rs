@@ -68,7 +68,12 @@ impl Proc {
             .with_context(|| format!("start {} ({prog})", self.stage.name()))?;
         self.pid = child.id();
         self.child = Some(child);
-        tracing::debug!(stage = self.stage.name(), replica = self.replica, pid = self.pid, "started");
+        tracing::debug!(
+            stage = self.stage.name(),
+            replica = self.replica,
+            pid = self.pid,
+            "started"
+        );
         Ok(())
     }
 }
@@ -76,7 +81,9 @@ impl Proc {
 /// Where the stage programs are: beside this executable.
 fn stage_program(stage: StageId) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("locate the depthflow executable")?;
-    let dir = exe.parent().ok_or_else(|| anyhow!("executable has no folder"))?;
+    let dir = exe
+        .parent()
+        .ok_or_else(|| anyhow!("executable has no folder"))?;
     let p = dir.join(format!("depthflow-{}", stage.name()));
     if !p.exists() {
         bail!(
@@ -123,11 +130,14 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
     let last = manifest.last_stage();
     let last_edge = last.output().ok_or_else(|| anyhow!("no output edge"))?;
     let iox = manifest.pipeline.iceoryx2_config.clone();
-    let model = opts.model.clone().or_else(|| manifest.pipeline.model.clone());
+    let model = opts
+        .model
+        .clone()
+        .or_else(|| manifest.pipeline.model.clone());
 
     let node = depthflow_runtime::tool_node(&format!("up-{}", std::process::id()), iox.as_deref())?;
     let stats_sub = open_stats_subscriber(&node, &prefix)?;
-    let mut sink = outputs::Sink::open(
+    let sink = outputs::Sink::open(
         &node,
         &prefix,
         last_edge,
@@ -153,7 +163,10 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         let qos_out = manifest.qos(stage.output().unwrap_or(Edge::RawDepth));
         let mut config = spec.config.clone();
         if let Some(m) = &model
-            && matches!(stage, StageId::Descriptor | StageId::Reduce | StageId::Classify)
+            && matches!(
+                stage,
+                StageId::Descriptor | StageId::Reduce | StageId::Classify
+            )
         {
             config.insert("model".into(), toml::Value::String(m.display().to_string()));
         }
@@ -215,13 +228,12 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         }
     }
 
-    let started = Instant::now();
     let mut latest: BTreeMap<(u16, u16), StageStats> = BTreeMap::new();
     let ready_timeout = opts.ready_timeout.unwrap_or(Duration::from_secs(60));
     let result = (|| -> anyhow::Result<()> {
-        for i in 0..procs.len() {
-            procs[i].spawn()?;
-            wait_ready(&mut procs[i], &stats_sub, &mut latest, ready_timeout)?;
+        for p in procs.iter_mut() {
+            p.spawn()?;
+            wait_ready(p, &stats_sub, &mut latest, ready_timeout)?;
         }
         Ok(())
     })();
@@ -332,7 +344,6 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
     let clean = stop_all(&mut procs);
     drain_stats(&stats_sub, &mut latest);
     while let Ok(Some(_)) = sink.poll() {}
-    drop(started);
 
     if let Some(e) = failure {
         return Err(e);
@@ -437,6 +448,10 @@ fn supervise(
     procs: &mut [Proc],
     policy: &depthflow_runtime::manifest::RestartPolicy,
 ) -> anyhow::Result<()> {
+    if termination_requested() {
+        // Ctrl-C reaches the stages too (same process group); their exits are expected.
+        return Ok(());
+    }
     for p in procs.iter_mut() {
         if let Some(at) = p.restart_at {
             if Instant::now() >= at {

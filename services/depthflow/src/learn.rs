@@ -1,9 +1,9 @@
 //! `features`, `train` and `eval`: samples from datasets through the same preprocess,
 //! segment and descriptor code as the live graph, then codebooks, Isomap and the classifier.
 
+use crate::pipeline::DepthflowModel;
 use crate::pipeline::{Offline, frame_header, objects};
 use anyhow::{Context, anyhow, bail};
-use crate::pipeline::DepthflowModel;
 use depthflow_classify::{Classifier, ClassifierConfig, Model, TrainingInfo, confusion_matrix};
 use depthflow_contract::{PixelBox, StageId};
 use depthflow_descriptor::{
@@ -150,9 +150,16 @@ pub fn collect(
                         if let Some((score, i)) = best
                             && score >= 0.5
                         {
-                            let m: Vec<u8> =
-                                labels.iter().map(|&l| (l as usize == i + 1) as u8).collect();
-                            jobs.push((m, sh.segments()[i].bbox, o.class_name.clone(), i as u32 + 1));
+                            let m: Vec<u8> = labels
+                                .iter()
+                                .map(|&l| (l as usize == i + 1) as u8)
+                                .collect();
+                            jobs.push((
+                                m,
+                                sh.segments()[i].bbox,
+                                o.class_name.clone(),
+                                i as u32 + 1,
+                            ));
                         }
                     }
                 }
@@ -179,12 +186,12 @@ pub fn collect(
                     Ok(pf) => samples.push(Sample {
                         class,
                         instance: frame.meta.instance.clone().unwrap_or_default(),
-                        video: frame
+                        video: frame.meta.video.map(|v| v.to_string()).unwrap_or_default(),
+                        frame: frame
                             .meta
-                            .video
+                            .frame
                             .map(|v| v.to_string())
-                            .unwrap_or_default(),
-                        frame: frame.meta.frame.map(|v| v.to_string()).unwrap_or_else(|| h.stem()),
+                            .unwrap_or_else(|| h.stem()),
                         segment: seg,
                         pf,
                     }),
@@ -201,10 +208,7 @@ pub fn collect(
 }
 
 /// Codebooks from (a subset of) the samples; deterministic.
-pub fn learn_descriptor(
-    cfg: &TrainConfig,
-    samples: &[&Sample],
-) -> anyhow::Result<DescriptorModel> {
+pub fn learn_descriptor(cfg: &TrainConfig, samples: &[&Sample]) -> anyhow::Result<DescriptorModel> {
     let limit = cfg.codebook_samples.unwrap_or(1500).max(1);
     let step = samples.len().div_ceil(limit).max(1);
     let pfs: Vec<PatchFeatures> = samples.iter().step_by(step).map(|s| s.pf.clone()).collect();
@@ -269,7 +273,11 @@ pub fn fit(
     )?;
     pb.finish_and_clear();
     t.classifier_s += t0.elapsed().as_secs_f64();
-    let layout = dm.layout().iter().map(|f| (f.family, f.start, f.len)).collect();
+    let layout = dm
+        .layout()
+        .iter()
+        .map(|f| (f.family, f.start, f.len))
+        .collect();
     Ok(Model {
         created_by: format!("depthflow {}", env!("CARGO_PKG_VERSION")),
         training: info,
@@ -282,7 +290,11 @@ pub fn fit(
 }
 
 /// Predicted class index (-1 unknown) of each sample.
-pub fn predict(model: &DepthflowModel, samples: &[&Sample], t: &mut Timings) -> anyhow::Result<Vec<i32>> {
+pub fn predict(
+    model: &DepthflowModel,
+    samples: &[&Sample],
+    t: &mut Timings,
+) -> anyhow::Result<Vec<i32>> {
     let ex = Extractor::new(model.descriptor.clone())?;
     let t0 = Instant::now();
     let x = pool_all(&ex, samples)?;
@@ -320,9 +332,16 @@ pub fn confusion_table(classes: &[String], confusion: &[Vec<u64>]) -> String {
     s.push_str(&format!(" {:>w$}\n", "unknown"));
     for (i, row) in confusion.iter().enumerate() {
         let total: u64 = row.iter().sum();
-        s.push_str(&format!("{:>w$}", classes.get(i).map(String::as_str).unwrap_or("?")));
+        s.push_str(&format!(
+            "{:>w$}",
+            classes.get(i).map(String::as_str).unwrap_or("?")
+        ));
         for v in row {
-            let pct = if total > 0 { 100.0 * *v as f64 / total as f64 } else { 0.0 };
+            let pct = if total > 0 {
+                100.0 * *v as f64 / total as f64
+            } else {
+                0.0
+            };
             s.push_str(&format!(" {:>w$.1}", pct));
         }
         s.push('\n');
@@ -383,7 +402,11 @@ pub fn per_class(classes: &[String], confusion: &[Vec<u64>]) -> serde_json::Valu
     for (i, c) in classes.iter().enumerate() {
         let row = &confusion[i];
         let total: u64 = row.iter().sum();
-        let acc = if total > 0 { row[i] as f64 / total as f64 } else { 0.0 };
+        let acc = if total > 0 {
+            row[i] as f64 / total as f64
+        } else {
+            0.0
+        };
         m.insert(
             c.clone(),
             serde_json::json!({"accuracy": acc, "samples": total}),
@@ -392,6 +415,9 @@ pub fn per_class(classes: &[String], confusion: &[Vec<u64>]) -> serde_json::Valu
     serde_json::Value::Object(m)
 }
 
+/// One evaluation split: its name, training indices, test indices.
+pub type Split = (String, Vec<usize>, Vec<usize>);
+
 /// Folds: (name, train indices, test indices).
 pub fn splits(
     samples: &[Sample],
@@ -399,7 +425,7 @@ pub fn splits(
     leave_instance_out: bool,
     leave_video_out: bool,
     seed: u64,
-) -> anyhow::Result<Vec<(String, Vec<usize>, Vec<usize>)>> {
+) -> anyhow::Result<Vec<Split>> {
     if leave_instance_out || leave_video_out {
         let groups: Vec<String> = samples
             .iter()
@@ -422,8 +448,7 @@ pub fn splits(
     if f.is_empty() {
         bail!("not enough samples for {k} folds");
     }
-    Ok(f
-        .into_iter()
+    Ok(f.into_iter()
         .enumerate()
         .map(|(i, (a, b))| (format!("fold {}", i + 1), a, b))
         .collect())
@@ -434,7 +459,7 @@ pub fn cross_validate(
     cfg: &TrainConfig,
     samples: &[Sample],
     class_names: &[String],
-    splits: &[(String, Vec<usize>, Vec<usize>)],
+    splits: &[Split],
 ) -> anyhow::Result<(Vec<usize>, Vec<i32>, Timings)> {
     let mut truth = Vec::new();
     let mut preds = Vec::new();
@@ -452,11 +477,20 @@ pub fn cross_validate(
         let acc = p
             .iter()
             .zip(&te)
-            .filter(|(p, s)| usize::try_from(**p).ok().and_then(|c| class_names.get(c)) == Some(&s.class))
+            .filter(|(p, s)| {
+                usize::try_from(**p).ok().and_then(|c| class_names.get(c)) == Some(&s.class)
+            })
             .count() as f64
             / te.len().max(1) as f64;
-        eprintln!("{name}: {} test samples, accuracy {:.2} %", te.len(), 100.0 * acc);
-        truth.extend(te.iter().map(|s| class_names.iter().position(|c| *c == s.class).unwrap_or(0)));
+        eprintln!(
+            "{name}: {} test samples, accuracy {:.2} %",
+            te.len(),
+            100.0 * acc
+        );
+        truth.extend(
+            te.iter()
+                .map(|s| class_names.iter().position(|c| *c == s.class).unwrap_or(0)),
+        );
         preds.extend(p);
     }
     if truth.is_empty() {

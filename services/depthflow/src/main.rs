@@ -21,7 +21,11 @@ use depthflow_runtime::manifest::Manifest;
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "depthflow", version, about = "Depth frames to named objects, as a graph of processes over iceoryx2")]
+#[command(
+    name = "depthflow",
+    version,
+    about = "Depth frames to named objects, as a graph of processes over iceoryx2"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -291,7 +295,16 @@ fn main() -> anyhow::Result<()> {
                 Some(p) => Manifest::load(&p)?,
                 None => launch::default_manifest()?,
             };
-            let summary = launch::up(m, &up_options(&graph)?).context("depthflow up")?;
+            let mut opts = up_options(&graph)?;
+            // Stages past segment need a model: the manifest's, --model, or the default one.
+            let depth = opts
+                .until
+                .map(|u| m.stages.iter().take_while(|s| s.name != u.name()).count() + 1)
+                .unwrap_or(m.stages.len());
+            if depth > 3 && opts.model.is_none() && m.pipeline.model.is_none() {
+                opts.model = Some(commands::default_model()?);
+            }
+            let summary = launch::up(m, &opts).context("depthflow up")?;
             summary.print();
         }
         Cmd::Echo {

@@ -63,8 +63,14 @@ impl Collector for GraphCollector {
         };
         type Get = fn(&StageStats) -> u64;
         let counters: [(&str, &str, Get); 4] = [
-            ("depthflow_frames_in", "Frames received by the stage", |s| s.frames_in),
-            ("depthflow_frames_out", "Frames published by the stage", |s| s.frames_out),
+            ("depthflow_frames_in", "Frames received by the stage", |s| {
+                s.frames_in
+            }),
+            (
+                "depthflow_frames_out",
+                "Frames published by the stage",
+                |s| s.frames_out,
+            ),
             (
                 "depthflow_frames_dropped",
                 "Frames lost before the stage (latest QoS)",
@@ -119,8 +125,12 @@ impl Collector for GraphCollector {
             ),
         ];
         for (name, help, get) in hists {
-            let mut m =
-                encoder.encode_descriptor(name, help, Some(&Unit::Seconds), MetricType::Histogram)?;
+            let mut m = encoder.encode_descriptor(
+                name,
+                help,
+                Some(&Unit::Seconds),
+                MetricType::Histogram,
+            )?;
             for s in &snap.stats {
                 let l = labels(s);
                 histogram(&mut m.encode_family(&l)?, get(s))?;
@@ -140,7 +150,6 @@ impl Collector for GraphCollector {
 /// A small HTTP server answering `GET /metrics`.
 pub struct MetricsServer {
     snapshot: Arc<Mutex<Snapshot>>,
-    pub addr: SocketAddr,
 }
 
 impl MetricsServer {
@@ -162,7 +171,7 @@ impl MetricsServer {
                 }
             })?;
         tracing::info!("Prometheus metrics on http://{addr}/metrics");
-        Ok(MetricsServer { snapshot, addr })
+        Ok(MetricsServer { snapshot })
     }
 
     pub fn update(&mut self, stats: Vec<StageStats>, end_to_end: &LatencyHistogram) {
@@ -190,7 +199,8 @@ fn serve(stream: std::net::TcpStream, registry: &Registry) -> std::io::Result<()
     }
     let mut body = String::new();
     if prometheus_client::encoding::text::encode(&mut body, registry).is_err() {
-        return stream.write_all(b"HTTP/1.1 500 Internal Server Error\r\nContent-Length: 0\r\n\r\n");
+        return stream
+            .write_all(b"HTTP/1.1 500 Internal Server Error\r\nContent-Length: 0\r\n\r\n");
     }
     let head = format!(
         "HTTP/1.1 200 OK\r\nContent-Type: application/openmetrics-text; version=1.0.0; charset=utf-8\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",

@@ -9,6 +9,7 @@ use depthflow_contract::{
 };
 use depthflow_runtime::Tap;
 use serde_json::json;
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 
 /// File stem of a frame: its source name, or its sequence when the source gave none.
@@ -22,15 +23,26 @@ pub fn stem_of(f: &FrameHeader) -> String {
 }
 
 pub fn write_png16(path: &Path, width: u32, height: u32, data: &[u16]) -> anyhow::Result<()> {
-    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(width, height, data.to_vec())
-        .ok_or_else(|| anyhow!("{}: {} values for {width}x{height}", path.display(), data.len()))?;
+    let img =
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(width, height, data.to_vec())
+            .ok_or_else(|| {
+                anyhow!(
+                    "{}: {} values for {width}x{height}",
+                    path.display(),
+                    data.len()
+                )
+            })?;
     img.save(path)
         .with_context(|| format!("write {}", path.display()))
 }
 
 /// `<stem>_depth.png` (raw, ingest) or `<stem>_clean.png` (preprocess): 16-bit, same unit.
 pub fn write_depth(dir: &Path, edge: Edge, h: &FrameHeader, depth: &[u16]) -> anyhow::Result<()> {
-    let suffix = if edge == Edge::RawDepth { "depth" } else { "clean" };
+    let suffix = if edge == Edge::RawDepth {
+        "depth"
+    } else {
+        "clean"
+    };
     write_png16(
         &dir.join(format!("{}_{suffix}.png", stem_of(h))),
         h.width,
@@ -81,11 +93,19 @@ pub fn write_segments(dir: &Path, h: &SegmentsHeader, labels: &[u16]) -> anyhow:
         h.frame.height,
         labels,
     )?;
-    write_json(&dir.join(format!("{stem}_segments.json")), &segments_json(h))
+    write_json(
+        &dir.join(format!("{stem}_segments.json")),
+        &segments_json(h),
+    )
 }
 
 /// `<stem>_descriptors.json` or `<stem>_embeddings.json`: one vector per object segment.
-pub fn write_vectors(dir: &Path, edge: Edge, h: &VectorsHeader, data: &[f32]) -> anyhow::Result<()> {
+pub fn write_vectors(
+    dir: &Path,
+    edge: Edge,
+    h: &VectorsHeader,
+    data: &[f32],
+) -> anyhow::Result<()> {
     let kind = if edge == Edge::Descriptors {
         "descriptors"
     } else {
@@ -163,7 +183,14 @@ pub fn detections_line(h: &DetectionsHeader, d: &[Detection]) -> String {
         };
         s.push_str(&format!(
             " [{name} {:.2} box ({},{})-({},{}) at ({:.2}, {:.2}, {:.2}) m]",
-            x.score, x.bbox.x0, x.bbox.y0, x.bbox.x1, x.bbox.y1, x.centroid[0], x.centroid[1], x.centroid[2]
+            x.score,
+            x.bbox.x0,
+            x.bbox.y0,
+            x.bbox.x1,
+            x.bbox.y1,
+            x.centroid[0],
+            x.centroid[1],
+            x.centroid[2]
         ));
     }
     s
@@ -188,10 +215,10 @@ pub struct Sink {
     tap: SinkTap,
     out: Option<PathBuf>,
     print: bool,
-    frames: u64,
-    rejected: u64,
-    dropped: u64,
-    highest: Option<u64>,
+    frames: Cell<u64>,
+    rejected: Cell<u64>,
+    dropped: Cell<u64>,
+    highest: Cell<Option<u64>>,
     qos: Qos,
 }
 
@@ -209,7 +236,9 @@ impl Sink {
         }
         let n = 8;
         let tap = match edge {
-            Edge::RawDepth | Edge::CleanDepth => SinkTap::Depth(Tap::open(node, prefix, edge, qos, n)?),
+            Edge::RawDepth | Edge::CleanDepth => {
+                SinkTap::Depth(Tap::open(node, prefix, edge, qos, n)?)
+            }
             Edge::Segments => SinkTap::Segments(Tap::open(node, prefix, edge, qos, n)?),
             Edge::Descriptors | Edge::Embeddings => {
                 SinkTap::Vectors(Tap::open(node, prefix, edge, qos, n)?)
@@ -222,10 +251,10 @@ impl Sink {
             tap,
             out,
             print,
-            frames: 0,
-            rejected: 0,
-            dropped: 0,
-            highest: None,
+            frames: Cell::new(0),
+            rejected: Cell::new(0),
+            dropped: Cell::new(0),
+            highest: Cell::new(None),
             qos,
         })
     }
@@ -240,17 +269,17 @@ impl Sink {
     }
 
     pub fn frames(&self) -> u64 {
-        self.frames
+        self.frames.get()
     }
     pub fn rejected(&self) -> u64 {
-        self.rejected
+        self.rejected.get()
     }
     pub fn dropped(&self) -> u64 {
-        self.dropped
+        self.dropped.get()
     }
 
     /// Takes one sample off the last edge, if any.
-    pub fn poll(&mut self) -> anyhow::Result<Option<SinkEvent>> {
+    pub fn poll(&self) -> anyhow::Result<Option<SinkEvent>> {
         let out = self.out.clone();
         let edge = self.edge;
         let print = self.print;
@@ -281,19 +310,19 @@ impl Sink {
             None => None,
             Some(Err(e)) => {
                 tracing::warn!("rejected at the sink: {e}");
-                self.rejected += 1;
+                self.rejected.set(self.rejected.get() + 1);
                 Some(SinkEvent::Rejected)
             }
             Some(Ok(f)) => {
-                self.frames += 1;
+                self.frames.set(self.frames.get() + 1);
                 if self.qos == Qos::Latest {
-                    match self.highest {
+                    match self.highest.get() {
                         Some(h) if f.sequence > h => {
-                            self.dropped += f.sequence - h - 1;
-                            self.highest = Some(f.sequence);
+                            self.dropped.set(self.dropped.get() + f.sequence - h - 1);
+                            self.highest.set(Some(f.sequence));
                         }
-                        Some(_) => self.dropped = self.dropped.saturating_sub(1),
-                        None => self.highest = Some(f.sequence),
+                        Some(_) => self.dropped.set(self.dropped.get().saturating_sub(1)),
+                        None => self.highest.set(Some(f.sequence)),
                     }
                 }
                 Some(SinkEvent::Frame {

@@ -78,7 +78,12 @@ impl Offline {
     }
 
     /// Runs one frame up to `until`. Errors name the frame; the caller counts and goes on.
-    pub fn run(&mut self, header: &FrameHeader, depth: &[u16], until: StageId) -> anyhow::Result<FrameOutputs> {
+    pub fn run(
+        &mut self,
+        header: &FrameHeader,
+        depth: &[u16],
+        until: StageId,
+    ) -> anyhow::Result<FrameOutputs> {
         let stem = header.stem();
         let mut out = FrameOutputs::default();
         if until == StageId::Ingest {
@@ -97,8 +102,14 @@ impl Offline {
             ..Default::default()
         };
         let mut labels = vec![0u16; header.pixel_count()];
-        segment_into(&mut self.segmenter, header, &out.clean, &mut sh, &mut labels)
-            .map_err(|e| anyhow!("{stem}: segment: {e}"))?;
+        segment_into(
+            &mut self.segmenter,
+            header,
+            &out.clean,
+            &mut sh,
+            &mut labels,
+        )
+        .map_err(|e| anyhow!("{stem}: segment: {e}"))?;
         out.segments = Some((sh, labels));
         if until == StageId::Segment {
             return Ok(out);
@@ -107,7 +118,10 @@ impl Offline {
             .extractor
             .as_ref()
             .ok_or_else(|| anyhow!("the descriptor stage needs a model (--model FILE)"))?;
-        let (sh, labels) = out.segments.as_ref().ok_or_else(|| anyhow!("no segments"))?;
+        let (sh, labels) = out
+            .segments
+            .as_ref()
+            .ok_or_else(|| anyhow!("no segments"))?;
         let (refs, vectors) = describe_frame(ex, header, &out.clean, labels, sh.segments());
         let mut vh = VectorsHeader {
             frame: *header,
@@ -119,7 +133,10 @@ impl Offline {
             return Ok(out);
         }
         let model = self.model.as_ref().ok_or_else(|| anyhow!("no model"))?;
-        let (vh, vectors) = out.descriptors.as_ref().ok_or_else(|| anyhow!("no descriptors"))?;
+        let (vh, vectors) = out
+            .descriptors
+            .as_ref()
+            .ok_or_else(|| anyhow!("no descriptors"))?;
         let mut eh = VectorsHeader {
             frame: *header,
             ..Default::default()
@@ -131,14 +148,24 @@ impl Offline {
         if until == StageId::Reduce {
             return Ok(out);
         }
-        let (eh, emb) = out.embeddings.as_ref().ok_or_else(|| anyhow!("no embeddings"))?;
+        let (eh, emb) = out
+            .embeddings
+            .as_ref()
+            .ok_or_else(|| anyhow!("no embeddings"))?;
         let mut dh = DetectionsHeader {
             frame: *header,
             ..Default::default()
         };
         let mut dets = vec![Detection::default(); eh.count as usize];
-        classify_into(&model.classifier, &model.class_names, eh, emb, &mut dh, &mut dets)
-            .map_err(|e| anyhow!("{stem}: classify: {e}"))?;
+        classify_into(
+            &model.classifier,
+            &model.class_names,
+            eh,
+            emb,
+            &mut dh,
+            &mut dets,
+        )
+        .map_err(|e| anyhow!("{stem}: classify: {e}"))?;
         dets.truncate(dh.count as usize);
         out.detections = Some((dh, dets));
         Ok(out)
@@ -146,7 +173,12 @@ impl Offline {
 }
 
 /// Writes the outputs of the last stage run, in the files `up --out` writes.
-pub fn write_outputs(dir: &Path, header: &FrameHeader, until: StageId, o: &FrameOutputs) -> anyhow::Result<()> {
+pub fn write_outputs(
+    dir: &Path,
+    header: &FrameHeader,
+    until: StageId,
+    o: &FrameOutputs,
+) -> anyhow::Result<()> {
     match until {
         StageId::Ingest => outputs::write_depth(dir, Edge::RawDepth, header, &o.clean),
         StageId::Preprocess => outputs::write_depth(dir, Edge::CleanDepth, header, &o.clean),
@@ -155,15 +187,24 @@ pub fn write_outputs(dir: &Path, header: &FrameHeader, until: StageId, o: &Frame
             outputs::write_segments(dir, h, l)
         }
         StageId::Descriptor => {
-            let (h, v) = o.descriptors.as_ref().ok_or_else(|| anyhow!("no descriptors"))?;
+            let (h, v) = o
+                .descriptors
+                .as_ref()
+                .ok_or_else(|| anyhow!("no descriptors"))?;
             outputs::write_vectors(dir, Edge::Descriptors, h, v)
         }
         StageId::Reduce => {
-            let (h, v) = o.embeddings.as_ref().ok_or_else(|| anyhow!("no embeddings"))?;
+            let (h, v) = o
+                .embeddings
+                .as_ref()
+                .ok_or_else(|| anyhow!("no embeddings"))?;
             outputs::write_vectors(dir, Edge::Embeddings, h, v)
         }
         StageId::Classify | StageId::External => {
-            let (h, d) = o.detections.as_ref().ok_or_else(|| anyhow!("no detections"))?;
+            let (h, d) = o
+                .detections
+                .as_ref()
+                .ok_or_else(|| anyhow!("no detections"))?;
             outputs::write_detections(dir, h, d)
         }
     }

@@ -26,14 +26,21 @@ pub fn record(
     let node = tool_node(&format!("record-{}", std::process::id()), None)?;
     let depth = Tap::<u16, FrameHeader>::open(&node, prefix, Edge::RawDepth, qos, 8)?;
     let segments = Tap::<u16, SegmentsHeader>::open(&node, prefix, Edge::Segments, qos, 8)?;
-    let detections = Tap::<Detection, DetectionsHeader>::open(&node, prefix, Edge::Detections, qos, 8)?;
+    let detections =
+        Tap::<Detection, DetectionsHeader>::open(&node, prefix, Edge::Detections, qos, 8)?;
     let mut bag = BagWriter::create(out).with_context(|| format!("create {}", out.display()))?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .map_err(|e| anyhow!("waitset: {e:?}"))?;
-    let _g1 = waitset.attach_notification(&depth.listener).map_err(|e| anyhow!("{e:?}"))?;
-    let _g2 = waitset.attach_notification(&segments.listener).map_err(|e| anyhow!("{e:?}"))?;
-    let _g3 = waitset.attach_notification(&detections.listener).map_err(|e| anyhow!("{e:?}"))?;
+    let _g1 = waitset
+        .attach_notification(&depth.listener)
+        .map_err(|e| anyhow!("{e:?}"))?;
+    let _g2 = waitset
+        .attach_notification(&segments.listener)
+        .map_err(|e| anyhow!("{e:?}"))?;
+    let _g3 = waitset
+        .attach_notification(&detections.listener)
+        .map_err(|e| anyhow!("{e:?}"))?;
     let tick = waitset
         .attach_interval(Duration::from_millis(200))
         .map_err(|e| anyhow!("{e:?}"))?;
@@ -43,22 +50,56 @@ pub fn record(
     let _ = waitset.wait_and_process(|id| {
         let mut step = || -> anyhow::Result<bool> {
             while let Some(s) = depth.receive()? {
-                let Ok(s) = s.map_err(|e| tracing::warn!("{e}")) else { continue };
+                let Ok(s) = s.map_err(|e| tracing::warn!("{e}")) else {
+                    continue;
+                };
                 let f = s.user_header();
-                bag.write_camera_info("/depthflow/camera_info", stamp(f), FRAME_ID, f.width, f.height, f.intrinsics())?;
-                bag.write_depth("/depthflow/depth", stamp(f), FRAME_ID, f.width, f.height, f.depth_unit_m, s.payload())?;
+                bag.write_camera_info(
+                    "/depthflow/camera_info",
+                    stamp(f),
+                    FRAME_ID,
+                    f.width,
+                    f.height,
+                    f.intrinsics(),
+                )?;
+                bag.write_depth(
+                    "/depthflow/depth",
+                    stamp(f),
+                    FRAME_ID,
+                    f.width,
+                    f.height,
+                    f.depth_unit_m,
+                    s.payload(),
+                )?;
                 n_depth += 1;
             }
             while let Some(s) = segments.receive()? {
-                let Ok(s) = s.map_err(|e| tracing::warn!("{e}")) else { continue };
+                let Ok(s) = s.map_err(|e| tracing::warn!("{e}")) else {
+                    continue;
+                };
                 let f = &s.user_header().frame;
-                bag.write_labels("/depthflow/labels", stamp(f), FRAME_ID, f.width, f.height, s.payload())?;
+                bag.write_labels(
+                    "/depthflow/labels",
+                    stamp(f),
+                    FRAME_ID,
+                    f.width,
+                    f.height,
+                    s.payload(),
+                )?;
                 n_labels += 1;
             }
             while let Some(s) = detections.receive()? {
-                let Ok(s) = s.map_err(|e| tracing::warn!("{e}")) else { continue };
-                let recs: Vec<DetectionRecord> = s.payload().iter().map(DetectionRecord::from).collect();
-                bag.write_detections("/depthflow/detections", stamp(&s.user_header().frame), FRAME_ID, &recs)?;
+                let Ok(s) = s.map_err(|e| tracing::warn!("{e}")) else {
+                    continue;
+                };
+                let recs: Vec<DetectionRecord> =
+                    s.payload().iter().map(DetectionRecord::from).collect();
+                bag.write_detections(
+                    "/depthflow/detections",
+                    stamp(&s.user_header().frame),
+                    FRAME_ID,
+                    &recs,
+                )?;
                 n_dets += 1;
             }
             let _ = id.has_event_from(&tick);

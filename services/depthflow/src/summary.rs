@@ -71,7 +71,9 @@ impl StageSummary {
 
     pub fn order_key(&self) -> (u16, u16) {
         (
-            StageId::from_name(&self.name).map(|s| s as u16).unwrap_or(u16::MAX),
+            StageId::from_name(&self.name)
+                .map(|s| s as u16)
+                .unwrap_or(u16::MAX),
             self.replica,
         )
     }

@@ -3,7 +3,6 @@
 //! Every stage replica publishes a [`StageStats`] sample once a second on `<prefix>/stats`.
 //! The stats service has no event service, so both views poll it on a short timer (200 ms);
 //! for a viewer that is cheap and the added delay is invisible.
-#![allow(dead_code)]
 
 use anyhow::Context;
 use depthflow_contract::{

@@ -22,7 +22,6 @@
 //! same across threads as across processes (the kernel copies, context switches and wake-ups
 //! are identical); what a thread peer saves is only the page-table difference of a separate
 //! address space, which iceoryx2 pays once when it maps the segment (covered by warm-up).
-#![allow(dead_code)]
 
 use anyhow::{Context, anyhow, bail};
 use depthflow_runtime::mono_ns;
@@ -36,7 +35,7 @@ use std::time::{Duration, Instant};
 type Ipc = ipc::Service;
 
 /// One frame size, both transports side by side. Latencies are one way, microseconds.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TransportRow {
     pub megapixels: f64,
     pub width: u32,

@@ -40,6 +40,7 @@ mod emk;
 mod extract;
 mod kernels;
 mod prep;
+mod stage;
 
 use depthflow_contract::{
     FAMILY_GRADIENT, FAMILY_KPCA, FAMILY_LBP, FAMILY_SHAPE, FAMILY_SIZE, FamilyRange, FrameHeader,
@@ -51,6 +52,7 @@ use thiserror::Error;
 
 pub use emk::Codebook;
 pub use kernels::{KDES_DIM, SIZE_DIM};
+pub use stage::describe_frame;
 
 /// Number of kernel-PCA eigenvalues in the kpca family.
 pub const KPCA_COUNT: usize = 25;
@@ -186,7 +188,8 @@ impl DescriptorConfig {
             return bad(format!("pyramid {:?}", self.pyramid));
         }
         if !(KPCA_COUNT + 1..=1000).contains(&self.kpca_points)
-            || !(self.kpca_sigma_m.is_finite() && self.kpca_sigma_m > 0.0)
+            || !self.kpca_sigma_m.is_finite()
+            || self.kpca_sigma_m <= 0.0
         {
             return bad(format!(
                 "kpca_points {} / kpca_sigma_m {}",

@@ -323,8 +323,8 @@ impl Integral {
         let c1 = (c + NORMAL_HALF + 1).min(p.w);
         let at = |rr: usize, cc: usize| &self.s[rr * self.w1 + cc];
         let mut t = [0f64; 10];
-        for k in 0..10 {
-            t[k] = at(r1, c1)[k] - at(r0, c1)[k] - at(r1, c0)[k] + at(r0, c0)[k];
+        for (k, tk) in t.iter_mut().enumerate() {
+            *tk = at(r1, c1)[k] - at(r0, c1)[k] - at(r1, c0)[k] + at(r0, c0)[k];
         }
         let n = t[0];
         if n < NORMAL_MIN_POINTS {

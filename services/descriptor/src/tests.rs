@@ -1,4 +1,5 @@
 //! Unit tests: fast paths against the literal kernel formulas, invariances, errors.
+#![allow(clippy::type_complexity, clippy::approx_constant)]
 
 use super::*;
 use crate::basis::{KronProjection, dot, gauss};

@@ -26,8 +26,8 @@ use thiserror::Error;
 
 pub mod depth_io;
 pub mod images;
-pub mod mcap;
 pub mod mat;
+pub mod mcap;
 pub mod nyu;
 pub mod synthetic;
 pub mod tum;

@@ -191,7 +191,7 @@ impl LandmarkIsomap {
         if data.is_empty() {
             return Err(ReduceError::EmptyData);
         }
-        if data.len() % dim != 0 {
+        if !data.len().is_multiple_of(dim) {
             return Err(ReduceError::RaggedData {
                 len: data.len(),
                 dim,
@@ -394,7 +394,7 @@ impl LandmarkIsomap {
 
     /// Embeds many vectors (n x dim, row-major) in parallel; returns n x components.
     pub fn transform_batch(&self, data: &[f32]) -> Result<Vec<f32>, ReduceError> {
-        if data.len() % self.dim != 0 {
+        if !data.len().is_multiple_of(self.dim) {
             return Err(ReduceError::RaggedData {
                 len: data.len(),
                 dim: self.dim,

@@ -20,7 +20,9 @@ fn main() -> anyhow::Result<()> {
     let mut stage = Stage::new(StageId::Reduce, &args.stage)?;
     let cfg: StageModelConfig = stage.config()?;
     let (_, isomap): (_, LandmarkIsomap) = cfg.load_part(Part::Isomap).context("reduce stage")?;
-    isomap.validate().context("reduce stage: the model's isomap")?;
+    isomap
+        .validate()
+        .context("reduce stage: the model's isomap")?;
     let isomap = &isomap;
     let input = stage.input::<f32, VectorsHeader>(Edge::Descriptors)?;
     let output = stage.output::<f32, VectorsHeader>(Edge::Embeddings, 64 * isomap.components())?;

@@ -21,8 +21,10 @@ pub fn embed_into(
         });
     }
     for i in 0..n {
-        let (Some(x), Some(y)) = (data.get(i * d..(i + 1) * d), out_data.get_mut(i * k..(i + 1) * k))
-        else {
+        let (Some(x), Some(y)) = (
+            data.get(i * d..(i + 1) * d),
+            out_data.get_mut(i * k..(i + 1) * k),
+        ) else {
             return Err(ReduceError::DimMismatch {
                 expected: n * d,
                 got: data.len(),

@@ -3,8 +3,13 @@
 //! Planes (floor, table, walls) are peeled off a downsampled point cloud with a modified
 //! MLESAC ([`PlaneMethod::Mmlesac`], the paper's Algorithm 1; MLESAC and RANSAC are there
 //! for comparison, see `PLANES.md`), then the remaining full-resolution pixels are cut into
-//! objects by image-grid connected components with a depth-continuity test. Each object is
-//! given the plane it rests on.
+//! objects by image-grid connected components with a depth-continuity test. Components are
+//! then joined where one object was cut in pieces: pieces closer in 3-D than the continuity
+//! tolerance (within a few pixels; Kinect edge dropouts), and pieces that rest on no plane
+//! and overlap in height above the dominant plane with nearly touching footprints
+//! (self-occlusion: a bowl's front wall hides the rim from its inside while the bowl stands
+//! on a turntable too small to be a plane). Dropouts enclosed by one object are given to it.
+//! Each object is given the plane it rests on.
 //!
 //! [`Segmenter::segment`] is the one entry point of both the live stage and the offline
 //! tool: it is deterministic (the RNG is reseeded from [`SegmentConfig::seed`] every frame,
@@ -124,6 +129,14 @@ pub struct SegmentConfig {
     pub depth_continuity_m: f64,
     /// An object rests on a plane if its lowest point is within this height above it.
     pub support_gap_m: f64,
+    /// Plane-band pixels next to an object, depth continuous with it, more than one noise
+    /// sigma above the plane and on a surface steeper than 30 degrees to it are given to the
+    /// object, up to this many pixels deep (0: off, the default). On the synthetic scenes
+    /// (exact ground truth) 8 raises the mean object IoU from 0.86 to 0.89 (the objects'
+    /// bottom rims); on the real Washington frames it only adds pixels outside the masks
+    /// (0.878 -> 0.834 with 8): real Kinect depth silhouettes are already about a pixel
+    /// wider than the objects, so the band next to them is sensor bleed, not object.
+    pub reclaim_steps: usize,
     /// Turntable mode: keep only the object cluster nearest the image centre (the larger on ties).
     pub single_object: bool,
     pub max_iterations: usize,
@@ -149,6 +162,7 @@ impl Default for SegmentConfig {
             min_cluster_pixels: 150,
             depth_continuity_m: 0.02,
             support_gap_m: 0.03,
+            reclaim_steps: 0,
             single_object: false,
             max_iterations: 500,
             confidence: 0.99,
@@ -189,6 +203,12 @@ impl SegmentConfig {
         }
         if self.max_iterations == 0 {
             return bad("max_iterations must be >= 1".into());
+        }
+        if self.reclaim_steps > 64 {
+            return bad(format!(
+                "reclaim_steps {} must be <= 64",
+                self.reclaim_steps
+            ));
         }
         for (name, v) in [
             ("min_plane_fraction", self.min_plane_fraction),

@@ -22,9 +22,21 @@ fn main() -> anyhow::Result<()> {
     stage.run(&[input.listener()], |stage| {
         while let Some(frame) = input.receive(stage)? {
             let h = *frame.frame();
-            output.send_with(stage, &h, frame.received_ns, h.pixel_count(), |out, labels| {
-                depthflow_segment::segment_into(&mut segmenter, &h, frame.payload(), out, labels)
-            })?;
+            output.send_with(
+                stage,
+                &h,
+                frame.received_ns,
+                h.pixel_count(),
+                |out, labels| {
+                    depthflow_segment::segment_into(
+                        &mut segmenter,
+                        &h,
+                        frame.payload(),
+                        out,
+                        labels,
+                    )
+                },
+            )?;
         }
         Ok(())
     })

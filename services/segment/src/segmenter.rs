@@ -38,8 +38,6 @@ struct Acc {
     sum: [f64; 3],
     lo: [f32; 3],
     hi: [f32; 3],
-    /// Squared pixel distance of the nearest pixel to the image centre.
-    centre_d2: f64,
     /// Per plane: lowest signed height above it.
     min_h: Vec<f32>,
     /// Pixels without depth given to the segment.
@@ -59,7 +57,6 @@ impl Acc {
             sum: [0.0; 3],
             lo: [f32::MAX; 3],
             hi: [f32::MIN; 3],
-            centre_d2: f64::MAX,
             min_h: vec![f32::MAX; planes],
             holes: 0,
         }
@@ -75,6 +72,23 @@ impl Acc {
             self.lo[k] = self.lo[k].min(p[k]);
             self.hi[k] = self.hi[k].max(p[k]);
         }
+    }
+    /// Absorbs `o` (both over the same planes).
+    fn merge(&mut self, o: &Acc) {
+        self.count += o.count;
+        self.bbox.x0 = self.bbox.x0.min(o.bbox.x0);
+        self.bbox.y0 = self.bbox.y0.min(o.bbox.y0);
+        self.bbox.x1 = self.bbox.x1.max(o.bbox.x1);
+        self.bbox.y1 = self.bbox.y1.max(o.bbox.y1);
+        for k in 0..3 {
+            self.sum[k] += o.sum[k];
+            self.lo[k] = self.lo[k].min(o.lo[k]);
+            self.hi[k] = self.hi[k].max(o.hi[k]);
+        }
+        for (a, b) in self.min_h.iter_mut().zip(&o.min_h) {
+            *a = a.min(*b);
+        }
+        self.holes += o.holes;
     }
     fn record(&self, kind: u8, support: u32, plane: [f32; 4]) -> SegmentRecord {
         let n = self.count.max(1) as f64;
@@ -287,9 +301,6 @@ impl Segmenter {
                 let z = self.zbuf[i];
                 let p = [ax[u] * z, ((v as f64 - cy) / fy) as f32 * z, z];
                 acc.add(u as u32, v as u32, p);
-                let du = u as f64 + 0.5 - cu;
-                let dv = v as f64 + 0.5 - cv;
-                acc.centre_d2 = acc.centre_d2.min(du * du + dv * dv);
                 for (k, c) in pf.iter().enumerate() {
                     let hgt = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3];
                     acc.min_h[k] = acc.min_h[k].min(hgt);
@@ -318,9 +329,33 @@ impl Segmenter {
             objs.push(acc);
         }
 
+        // 4b. Components that come within the continuity tolerance of each other in 3-D
+        // (within a few pixels in the image) are one object: Kinect edge dropouts and
+        // self-occlusion (a bowl's rim in front of its inside) break 4-connectivity.
+        merge_near(
+            &mut objs,
+            &mut self.comp,
+            &self.zbuf,
+            &ax,
+            frame,
+            cfg.depth_continuity_m,
+        );
+
+        // 4b'. Parts of one object split by self-occlusion (a bowl's front wall hides the
+        // rim from its inside) overlap in height above the dominant plane with nearly
+        // touching footprints; stacked parts (a bowl on a turntable) do not overlap in height.
+        merge_overlapping(&mut objs, &mut self.comp, &self.zbuf, &ax, frame, &pf, &cfg);
+
+        // 4c. Optionally (`reclaim_steps`, off by default) plane-band pixels attached to a
+        // sizeable object, above the plane and on a steep surface go to the object.
+        self.reclaim(&mut objs, labels, &pf, &ax, frame, &cfg);
+
         // 5. Keep sizeable components, find the plane each rests on.
         let mut kept: Vec<(usize, u32)> = Vec::new(); // (component index, support label)
         for (ci, o) in objs.iter().enumerate() {
+            if o.count == 0 {
+                continue; // merged into another component
+            }
             if (o.count as usize) < cfg.min_cluster_pixels {
                 self.stats.small_clusters += 1;
                 continue;
@@ -328,15 +363,22 @@ impl Segmenter {
             kept.push((ci, support_of(o, &pf, &cfg)));
         }
         if cfg.single_object {
-            // The cluster nearest the image centre (turntable data is framed on the object);
-            // ties go to the larger one. Support is not required: when the turntable top is
+            // The cluster whose box centre is nearest the image centre (turntable data is
+            // framed on the object); ties go to the larger one. The box centre, not the
+            // nearest pixel: large turntable or table-edge clusters reach into the centre
+            // without being centred there. Support is not required: when the turntable top is
             // too small to pass as a plane, the object has no support yet is still the one.
             let pick = kept
                 .iter()
                 .min_by(|a, b| {
                     let (oa, ob) = (&objs[a.0], &objs[b.0]);
-                    oa.centre_d2
-                        .total_cmp(&ob.centre_d2)
+                    let d = |o: &Acc| {
+                        let du = (o.bbox.x0 + o.bbox.x1) as f64 * 0.5 - cu;
+                        let dv = (o.bbox.y0 + o.bbox.y1) as f64 * 0.5 - cv;
+                        du * du + dv * dv
+                    };
+                    d(oa)
+                        .total_cmp(&d(ob))
                         .then(ob.count.cmp(&oa.count))
                         .then(a.0.cmp(&b.0))
                 })
@@ -366,6 +408,8 @@ impl Segmenter {
         }
         // Holes (no depth reading) inside an object, up to `MAX_HOLE` pixels across.
         fill_holes(labels, depth, w, h, np);
+        // Larger dropouts (specular or dark patches) enclosed by one object alone.
+        fill_enclosed(labels, depth, w, h, np, &mut self.comp, &mut self.stack);
 
         // 7. The table, from the final labels.
         let mut acc: Vec<Acc> = (0..np + kept.len()).map(|_| Acc::new(0)).collect();
@@ -487,4 +531,481 @@ fn support_of(o: &crate::segmenter::Acc, planes: &[[f32; 4]], cfg: &SegmentConfi
         }
     }
     best.map_or(0, |(_, k)| k as u32 + 1)
+}
+
+/// Pixel radius of the 3-D proximity test between components ([`merge_near`]).
+const MERGE_RADIUS: isize = 3;
+
+/// Half baseline (pixels) of the local surface normal [`Segmenter::reclaim`] tests.
+const NORMAL_STEP: usize = 2;
+
+/// [`Segmenter::reclaim`] takes a pixel only where the surface is steeper than 30 degrees to
+/// the plane (`|cos| < cos 30`): table next to an object is parallel to it, an object's
+/// bottom rim is not.
+const RECLAIM_MAX_COS: f32 = 0.866;
+
+fn find(parent: &mut [u32], mut a: u32) -> u32 {
+    while parent[a as usize] != a {
+        let g = parent[parent[a as usize] as usize];
+        parent[a as usize] = g;
+        a = g;
+    }
+    a
+}
+
+/// Unites components whose pixels, within [`MERGE_RADIUS`] pixels of each other, are closer
+/// in 3-D than the depth-continuity tolerance, and folds their accumulators into the lowest
+/// id (so the result does not depend on scan order). Merged-away components keep count 0.
+fn merge_near(
+    objs: &mut [Acc],
+    comp: &mut [u32],
+    zbuf: &[f32],
+    ax: &[f32],
+    frame: &FrameHeader,
+    continuity_m: f64,
+) {
+    let n = objs.len();
+    if n < 2 {
+        return;
+    }
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let ay: Vec<f32> = (0..h)
+        .map(|v| ((v as f64 - frame.cy) / frame.fy) as f32)
+        .collect();
+    let mut parent: Vec<u32> = (0..=n as u32).collect();
+    let mut any = false;
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let a = comp[i];
+            if a == 0 {
+                continue;
+            }
+            // Only boundary pixels can be near another component.
+            if u > 0
+                && u + 1 < w
+                && v > 0
+                && v + 1 < h
+                && comp[i - 1] == a
+                && comp[i + 1] == a
+                && comp[i - w] == a
+                && comp[i + w] == a
+            {
+                continue;
+            }
+            let z = zbuf[i];
+            let p = [ax[u] * z, ay[v] * z, z];
+            let zz = (z as f64).max(0.5);
+            let tol = (continuity_m * zz * zz) as f32;
+            let tol2 = tol * tol;
+            // Pixels closer than `tol` in 3-D are at most `tol f / z` pixels apart.
+            let r = ((tol as f64 * frame.fx.max(frame.fy) / z as f64).ceil() as isize)
+                .clamp(1, MERGE_RADIUS);
+            for dv in 0..=r {
+                let vv = v as isize + dv;
+                if vv >= h as isize {
+                    break;
+                }
+                let vv = vv as usize;
+                for du in -r..=r {
+                    if dv == 0 && du <= 0 {
+                        continue;
+                    }
+                    let uu = u as isize + du;
+                    if uu < 0 || uu >= w as isize {
+                        continue;
+                    }
+                    let uu = uu as usize;
+                    let j = vv * w + uu;
+                    let b = comp[j];
+                    if b == 0 || b == a {
+                        continue;
+                    }
+                    let zj = zbuf[j];
+                    let d = [ax[uu] * zj - p[0], ay[vv] * zj - p[1], zj - p[2]];
+                    if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < tol2 {
+                        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                        if ra != rb {
+                            parent[ra.max(rb) as usize] = ra.min(rb);
+                            any = true;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    if !any {
+        return;
+    }
+    let root: Vec<u32> = (0..=n as u32).map(|c| find(&mut parent, c)).collect();
+    for c in 1..=n {
+        let r = root[c] as usize;
+        if r != c {
+            let o = objs[c - 1].clone();
+            objs[r - 1].merge(&o);
+            objs[c - 1].count = 0;
+            objs[c - 1].holes = 0;
+        }
+    }
+    for c in comp.iter_mut() {
+        *c = root[*c as usize];
+    }
+}
+
+impl Segmenter {
+    /// Grows sizeable object components into adjacent plane-band pixels that are depth
+    /// continuous with them and more than one noise sigma ([`kinect_sigma`]) above their
+    /// plane, at most [`RECLAIM_STEPS`] pixels deep. The plane's band is symmetric, but
+    /// next to an object a pixel above the plane is far more likely the object's bottom rim
+    /// (or a thin object such as a phone) than table noise.
+    fn reclaim(
+        &mut self,
+        objs: &mut [Acc],
+        labels: &mut [u16],
+        pf: &[[f32; 4]],
+        ax: &[f32],
+        frame: &FrameHeader,
+        cfg: &SegmentConfig,
+    ) {
+        let np = pf.len();
+        if np == 0 || cfg.reclaim_steps == 0 {
+            return;
+        }
+        let (w, h) = (frame.width as usize, frame.height as usize);
+        let is_plane = |l: u16| l >= 1 && (l as usize) <= np;
+        let mut queue: Vec<(u32, u16)> = Vec::new();
+        for i in 0..w * h {
+            let c = self.comp[i] as usize;
+            if c == 0 || (objs[c - 1].count as usize) < cfg.min_cluster_pixels {
+                continue;
+            }
+            let (u, v) = (i % w, i / w);
+            if (u > 0 && is_plane(labels[i - 1]))
+                || (u + 1 < w && is_plane(labels[i + 1]))
+                || (v > 0 && is_plane(labels[i - w]))
+                || (v + 1 < h && is_plane(labels[i + w]))
+            {
+                queue.push((i as u32, 0));
+            }
+        }
+        let mut head = 0;
+        while head < queue.len() {
+            let (i, lvl) = queue[head];
+            head += 1;
+            if lvl as usize >= cfg.reclaim_steps {
+                continue;
+            }
+            let i = i as usize;
+            let c = self.comp[i];
+            let z = self.zbuf[i];
+            let zz = (z as f64).max(0.5);
+            let tol = (cfg.depth_continuity_m * zz * zz) as f32;
+            let (u, v) = (i % w, i / w);
+            let mut nb = [usize::MAX; 4];
+            if u > 0 {
+                nb[0] = i - 1;
+            }
+            if u + 1 < w {
+                nb[1] = i + 1;
+            }
+            if v > 0 {
+                nb[2] = i - w;
+            }
+            if v + 1 < h {
+                nb[3] = i + w;
+            }
+            for j in nb {
+                if j == usize::MAX || !is_plane(labels[j]) {
+                    continue;
+                }
+                let zj = self.zbuf[j];
+                if zj <= 0.0 || (zj - z).abs() > tol {
+                    continue;
+                }
+                let (uj, vj) = (j % w, j / w);
+                let p = [
+                    ax[uj] * zj,
+                    ((vj as f64 - frame.cy) / frame.fy) as f32 * zj,
+                    zj,
+                ];
+                let k = labels[j] as usize - 1;
+                let c4 = pf[k];
+                let hgt = c4[0] * p[0] + c4[1] * p[1] + c4[2] * p[2] + c4[3];
+                if hgt <= kinect_sigma(zj as f64) as f32 {
+                    continue;
+                }
+                // Table next to an object is parallel to the plane; the object's rim is not.
+                let kk = NORMAL_STEP;
+                if uj < kk || uj + kk >= w || vj < kk || vj + kk >= h {
+                    continue;
+                }
+                let pt = |uu: usize, vv: usize| {
+                    let zq = self.zbuf[vv * w + uu];
+                    [
+                        ax[uu] * zq,
+                        ((vv as f64 - frame.cy) / frame.fy) as f32 * zq,
+                        zq,
+                    ]
+                };
+                let (pl, pr, pu, pd) = (
+                    pt(uj - kk, vj),
+                    pt(uj + kk, vj),
+                    pt(uj, vj - kk),
+                    pt(uj, vj + kk),
+                );
+                if pl[2] <= 0.0 || pr[2] <= 0.0 || pu[2] <= 0.0 || pd[2] <= 0.0 {
+                    continue;
+                }
+                let a = [pr[0] - pl[0], pr[1] - pl[1], pr[2] - pl[2]];
+                let b = [pd[0] - pu[0], pd[1] - pu[1], pd[2] - pu[2]];
+                let nn = [
+                    a[1] * b[2] - a[2] * b[1],
+                    a[2] * b[0] - a[0] * b[2],
+                    a[0] * b[1] - a[1] * b[0],
+                ];
+                let ln = (nn[0] * nn[0] + nn[1] * nn[1] + nn[2] * nn[2]).sqrt();
+                let cosang = (nn[0] * c4[0] + nn[1] * c4[1] + nn[2] * c4[2]).abs() / ln.max(1e-12);
+                if cosang > RECLAIM_MAX_COS {
+                    continue;
+                }
+                labels[j] = CANDIDATE;
+                self.comp[j] = c;
+                let acc = &mut objs[c as usize - 1];
+                acc.add(uj as u32, vj as u32, p);
+                for (m, q) in pf.iter().enumerate() {
+                    let hq = q[0] * p[0] + q[1] * p[1] + q[2] * p[2] + q[3];
+                    acc.min_h[m] = acc.min_h[m].min(hq);
+                }
+                queue.push((j as u32, lvl + 1));
+            }
+        }
+    }
+}
+
+/// Smallest component [`merge_overlapping`] considers (pixels).
+const OVERLAP_MIN_PIXELS: u32 = 20;
+
+/// Largest object [`merge_overlapping`] builds: footprint diagonal (m).
+const MAX_OBJECT_M: f32 = 0.6;
+
+/// Unites components that rest on no plane ([`support_of`]) and, in the frame of the first
+/// (dominant) plane — two in-plane axes and the height above it — have footprint boxes
+/// within the continuity tolerance of each other and height ranges overlapping by half the
+/// lower one (1 cm at least), as long as the union stays object-sized ([`MAX_OBJECT_M`]).
+/// Greedy to a fixed point, lower ids absorbing higher ones (deterministic).
+///
+/// Why unsupported only: objects standing on a found plane are separated by it already,
+/// and two objects side by side on one table always overlap in height, so the rule would
+/// join them; the pieces a self-occluded object (a bowl) breaks into hang above the plane
+/// together. Stacked parts (bowl on turntable) touch but do not overlap in height.
+fn merge_overlapping(
+    objs: &mut [Acc],
+    comp: &mut [u32],
+    zbuf: &[f32],
+    ax: &[f32],
+    frame: &FrameHeader,
+    planes: &[[f32; 4]],
+    cfg: &SegmentConfig,
+) {
+    let n = objs.len();
+    let Some(&plane) = planes.first() else {
+        return;
+    };
+    if n < 2 {
+        return;
+    }
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let nrm = [plane[0], plane[1], plane[2]];
+    // In-plane axes: the camera x axis with its normal part removed, and n x e1.
+    let mut e1 = [1.0 - nrm[0] * nrm[0], -nrm[0] * nrm[1], -nrm[0] * nrm[2]];
+    let l1 = (e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]).sqrt();
+    if l1 < 1e-3 {
+        e1 = [0.0, 1.0 - nrm[1] * nrm[1], -nrm[1] * nrm[2]];
+    }
+    let l1 = (e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+        .sqrt()
+        .max(1e-6);
+    let e1 = [e1[0] / l1, e1[1] / l1, e1[2] / l1];
+    let e2 = [
+        nrm[1] * e1[2] - nrm[2] * e1[1],
+        nrm[2] * e1[0] - nrm[0] * e1[2],
+        nrm[0] * e1[1] - nrm[1] * e1[0],
+    ];
+    let mut lo = vec![[f32::MAX; 3]; n];
+    let mut hi = vec![[f32::MIN; 3]; n];
+    for v in 0..h {
+        let ay = ((v as f64 - frame.cy) / frame.fy) as f32;
+        for u in 0..w {
+            let i = v * w + u;
+            let c = comp[i] as usize;
+            if c == 0 || objs[c - 1].count < OVERLAP_MIN_PIXELS {
+                continue;
+            }
+            let z = zbuf[i];
+            let p = [ax[u] * z, ay * z, z];
+            let q = [
+                e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2],
+                e2[0] * p[0] + e2[1] * p[1] + e2[2] * p[2],
+                nrm[0] * p[0] + nrm[1] * p[1] + nrm[2] * p[2] + plane[3],
+            ];
+            for k in 0..3 {
+                lo[c - 1][k] = lo[c - 1][k].min(q[k]);
+                hi[c - 1][k] = hi[c - 1][k].max(q[k]);
+            }
+        }
+    }
+    let big: Vec<usize> = (0..n)
+        .filter(|&c| objs[c].count >= OVERLAP_MIN_PIXELS && lo[c][2] > 0.0)
+        .collect();
+    let pad = |c: usize| {
+        let m = objs[c].sum[2] / objs[c].count.max(1) as f64;
+        let zz = m.max(0.5);
+        (cfg.depth_continuity_m * zz * zz) as f32
+    };
+    let supported: Vec<bool> = objs
+        .iter()
+        .map(|o| support_of(o, planes, cfg) != 0)
+        .collect();
+    let mut parent: Vec<u32> = (0..=n as u32).collect();
+    let mut any = false;
+    // Greedy to a fixed point: a merged box can reach parts its pieces did not.
+    let mut alive: Vec<usize> = big.into_iter().filter(|&c| !supported[c]).collect();
+    loop {
+        let mut changed = false;
+        let mut x = 0;
+        while x < alive.len() {
+            let a = alive[x];
+            let mut y = x + 1;
+            while y < alive.len() {
+                let b = alive[y];
+                let (pa, pb) = (pad(a), pad(b));
+                // Footprints within the tolerance of each other...
+                let near = (0..2)
+                    .all(|k| lo[a][k] - pa <= hi[b][k] + pb && lo[b][k] - pb <= hi[a][k] + pa);
+                // ...and heights overlapping by half the lower range (1 cm at least).
+                let ov = hi[a][2].min(hi[b][2]) - lo[a][2].max(lo[b][2]);
+                let ra = (hi[a][2] - lo[a][2]).max(0.01);
+                let rb = (hi[b][2] - lo[b][2]).max(0.01);
+                let ext = |k: usize| hi[a][k].max(hi[b][k]) - lo[a][k].min(lo[b][k]);
+                if near && ov >= 0.5 * ra.min(rb) && ext(0).hypot(ext(1)) <= MAX_OBJECT_M {
+                    // `a < b`: the lower id absorbs the higher.
+                    parent[b + 1] = a as u32 + 1;
+                    for k in 0..3 {
+                        lo[a][k] = lo[a][k].min(lo[b][k]);
+                        hi[a][k] = hi[a][k].max(hi[b][k]);
+                    }
+                    alive.remove(y);
+                    any = true;
+                    changed = true;
+                } else {
+                    y += 1;
+                }
+            }
+            x += 1;
+        }
+        if !changed {
+            break;
+        }
+    }
+    if !any {
+        return;
+    }
+    let root: Vec<u32> = (0..=n as u32).map(|c| find(&mut parent, c)).collect();
+    for c in 1..=n {
+        let r = root[c] as usize;
+        if r != c {
+            let o = objs[c - 1].clone();
+            objs[r - 1].merge(&o);
+            objs[c - 1].count = 0;
+            objs[c - 1].holes = 0;
+        }
+    }
+    for c in comp.iter_mut() {
+        *c = root[*c as usize];
+    }
+}
+
+/// Largest enclosed dropout [`fill_enclosed`] gives to an object, as a fraction of the
+/// object's own pixels.
+const MAX_ENCLOSED_FRACTION: f64 = 0.5;
+
+/// Gives each 4-connected region of pixels without depth (and without label) to the object
+/// that alone surrounds it: every labelled or measured 4-neighbour of the region is that
+/// object, the region does not touch the image border, and it is smaller than
+/// [`MAX_ENCLOSED_FRACTION`] of the object. Nothing was measured there, so an enclosed
+/// dropout can only be the object's own surface (or a hole through it, which a depth
+/// sensor cannot tell apart).
+fn fill_enclosed(
+    labels: &mut [u16],
+    depth: &[u16],
+    w: usize,
+    h: usize,
+    np: usize,
+    seen: &mut Vec<u32>,
+    stack: &mut Vec<u32>,
+) {
+    let npix = w * h;
+    let mut sizes: Vec<u32> = Vec::new();
+    for &l in labels.iter() {
+        let l = l as usize;
+        if l > np {
+            if sizes.len() < l + 1 {
+                sizes.resize(l + 1, 0);
+            }
+            sizes[l] += 1;
+        }
+    }
+    seen.clear();
+    seen.resize(npix, 0);
+    let mut region: Vec<u32> = Vec::new();
+    for s0 in 0..npix {
+        if depth[s0] != 0 || labels[s0] != 0 || seen[s0] != 0 {
+            continue;
+        }
+        region.clear();
+        stack.clear();
+        stack.push(s0 as u32);
+        seen[s0] = 1;
+        let mut owner: Option<u16> = None;
+        let mut ok = true;
+        while let Some(i) = stack.pop() {
+            let i = i as usize;
+            region.push(i as u32);
+            let (u, v) = (i % w, i / w);
+            if u == 0 || v == 0 || u + 1 == w || v + 1 == h {
+                ok = false;
+            }
+            for j in [
+                if u > 0 { i - 1 } else { usize::MAX },
+                if u + 1 < w { i + 1 } else { usize::MAX },
+                if v > 0 { i - w } else { usize::MAX },
+                if v + 1 < h { i + w } else { usize::MAX },
+            ] {
+                if j == usize::MAX {
+                    continue;
+                }
+                if depth[j] == 0 && labels[j] == 0 {
+                    if seen[j] == 0 {
+                        seen[j] = 1;
+                        stack.push(j as u32);
+                    }
+                    continue;
+                }
+                let l = labels[j];
+                if (l as usize) <= np || owner.is_some_and(|o| o != l) {
+                    ok = false;
+                } else {
+                    owner = Some(l);
+                }
+            }
+        }
+        if let (true, Some(o)) = (ok, owner) {
+            let size = sizes.get(o as usize).copied().unwrap_or(0) as f64;
+            if (region.len() as f64) <= MAX_ENCLOSED_FRACTION * size {
+                for &i in &region {
+                    labels[i as usize] = o;
+                }
+            }
+        }
+    }
 }

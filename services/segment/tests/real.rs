@@ -21,6 +21,29 @@ fn washington_mean_iou(single_object: bool) -> Option<f64> {
         let mut labels = vec![0u16; d.len()];
         let segs = seg.segment(&f, &d, &mut labels).unwrap();
         let iou = best_object_iou(&labels, &segs, &m);
+        {
+            let best = (0..segs.len())
+                .filter(|&k| segs[k].kind == depthflow_contract::SEGMENT_OBJECT)
+                .max_by(|&a, &b| {
+                    common::iou(&labels, a as u16 + 1, &m).total_cmp(&common::iou(
+                        &labels,
+                        b as u16 + 1,
+                        &m,
+                    ))
+                });
+            if let Some(k) = best {
+                let l = k as u16 + 1;
+                let pred = labels.iter().filter(|&&a| a == l).count();
+                let mask = m.iter().filter(|&&a| a).count();
+                let inter = labels
+                    .iter()
+                    .zip(&m)
+                    .filter(|(a, b)| **a == l && **b)
+                    .count();
+                let nodepth = m.iter().zip(&d).filter(|(a, b)| **a && **b == 0).count();
+                println!("   pred {pred} mask {mask} inter {inter} mask-without-depth {nodepth}");
+            }
+        }
         if let Some(dir) = std::env::var_os("SEGMENT_DUMP") {
             // Debug view: planes grey levels, objects coloured, mask outline red.
             let mut img = image::RgbImage::new(w, h);
@@ -41,7 +64,26 @@ fn washington_mean_iou(single_object: bool) -> Option<f64> {
                 .unwrap()
                 .to_string_lossy()
                 .replace("_depth", &format!("_seg{}", single_object as u8));
-            img.save(std::path::Path::new(&dir).join(name)).unwrap();
+            img.save(std::path::Path::new(&dir).join(&name)).unwrap();
+            // Zoom on the mask's box.
+            let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
+            for (i, &b) in m.iter().enumerate() {
+                if b {
+                    let (u, v) = (i as u32 % w, i as u32 / w);
+                    (x0, y0, x1, y1) = (x0.min(u), y0.min(v), x1.max(u), y1.max(v));
+                }
+            }
+            let (x0, y0) = (x0.saturating_sub(20), y0.saturating_sub(20));
+            let (cw, ch) = ((x1 + 20).min(w - 1) - x0, (y1 + 20).min(h - 1) - y0);
+            let crop = image::imageops::crop_imm(&img, x0, y0, cw, ch).to_image();
+            let big = image::imageops::resize(
+                &crop,
+                cw * 4,
+                ch * 4,
+                image::imageops::FilterType::Nearest,
+            );
+            big.save(std::path::Path::new(&dir).join(format!("zoom_{name}")))
+                .unwrap();
         }
         println!(
             "{} single={single_object}: planes {} objects {} best IoU {iou:.3} stats {:?}",
@@ -73,24 +115,17 @@ fn washington_mean_iou(single_object: bool) -> Option<f64> {
     Some(mean)
 }
 
-/// Regression bound at the measured level (0.808 mean best-object IoU, default config).
+/// Default config, the check that matters: measured 0.878 (apple 0.930 0.919, ball 0.829
+/// 0.831 0.834, bowl 0.940 0.947 0.952, cell phone 0.823 0.805 0.846).
 #[test]
 fn washington_default_mode_iou() {
-    if let Some(mean) = washington_mean_iou(false) {
-        assert!(mean >= 0.78, "mean IoU {mean:.3}");
-    }
-}
-
-#[test]
-#[ignore = "target not reached yet: default mode measures 0.808 (bowl split in 3 components, thin phone partly cut by the plane band)"]
-fn washington_default_mode_iou_target() {
     if let Some(mean) = washington_mean_iou(false) {
         assert!(mean >= 0.85, "mean IoU {mean:.3}");
     }
 }
 
+/// Turntable mode: measured 0.878 (the same segment is picked on every frame).
 #[test]
-#[ignore = "target not reached yet: single-object mode measures 0.737 (bowl split; on cell_phone_1_1_2 a turntable cluster is nearer the centre than the phone)"]
 fn washington_single_object_iou() {
     if let Some(mean) = washington_mean_iou(true) {
         assert!(mean >= 0.85, "mean IoU {mean:.3}");

@@ -453,7 +453,10 @@ mod tests {
         assert!(matches!(h.validate(), Err(ContractError::Version { .. })));
         let mut h = header();
         h.width = 0;
-        assert!(matches!(h.validate(), Err(ContractError::Dimensions { .. })));
+        assert!(matches!(
+            h.validate(),
+            Err(ContractError::Dimensions { .. })
+        ));
         let mut h = header();
         h.hop_count = 200;
         assert!(matches!(h.validate(), Err(ContractError::HopCount(200))));
@@ -462,7 +465,10 @@ mod tests {
         assert!(matches!(h.validate(), Err(ContractError::DepthUnit(_))));
         let mut h = header();
         h.fx = -1.0;
-        assert!(matches!(h.validate(), Err(ContractError::Intrinsics { .. })));
+        assert!(matches!(
+            h.validate(),
+            Err(ContractError::Intrinsics { .. })
+        ));
     }
 
     #[test]

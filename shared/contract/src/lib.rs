@@ -59,7 +59,11 @@ pub enum ContractError {
     #[error("segment {index}: {reason}")]
     Segment { index: usize, reason: String },
     #[error("label {label} at pixel {pixel} names no segment (count {count})")]
-    Label { label: u16, pixel: usize, count: u32 },
+    Label {
+        label: u16,
+        pixel: usize,
+        count: u32,
+    },
     #[error("vector dimension {0} is out of range")]
     VectorDim(u32),
     #[error("vector layout: {0}")]
@@ -88,23 +92,6 @@ pub fn read_fixed_str(src: &[u8]) -> String {
     String::from_utf8_lossy(&src[..end]).into_owned()
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn fixed_strings_round_trip_and_truncate() {
-        let mut b = [0u8; 8];
-        write_fixed_str(&mut b, "apple");
-        assert_eq!(read_fixed_str(&b), "apple");
-        write_fixed_str(&mut b, "cereal_box_1");
-        assert_eq!(read_fixed_str(&b), "cereal_b");
-        // multi-byte char not split
-        write_fixed_str(&mut b, "aaaaaaaé");
-        assert_eq!(read_fixed_str(&b), "aaaaaaa");
-    }
-}
-
 /// The real-data folder for tests and benchmarks: `$DEPTHFLOW_DATA`, else `../shared/data`
 /// beside the checkout. `None` (and a printed "skipped: no data") when it is absent, so a
 /// user's clone passes its tests without it.
@@ -128,5 +115,22 @@ pub fn data_or_skip(sub: &str) -> Option<std::path::PathBuf> {
             println!("skipped: no data ({sub} not found; set DEPTHFLOW_DATA)");
             None
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fixed_strings_round_trip_and_truncate() {
+        let mut b = [0u8; 8];
+        write_fixed_str(&mut b, "apple");
+        assert_eq!(read_fixed_str(&b), "apple");
+        write_fixed_str(&mut b, "cereal_box_1");
+        assert_eq!(read_fixed_str(&b), "cereal_b");
+        // multi-byte char not split
+        write_fixed_str(&mut b, "aaaaaaaé");
+        assert_eq!(read_fixed_str(&b), "aaaaaaa");
     }
 }

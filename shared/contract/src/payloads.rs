@@ -9,7 +9,9 @@ pub const SEGMENT_PLANE: u8 = 1;
 pub const SEGMENT_OBJECT: u8 = 2;
 
 /// Axis-aligned pixel box, `x0..x1` by `y0..y1` (end exclusive).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 #[repr(C)]
 #[type_name("depthflow::PixelBox")]
 pub struct PixelBox {
@@ -325,7 +327,12 @@ impl Detection {
         if !(self.score.is_finite() && self.margin.is_finite()) {
             return Err("non-finite score".into());
         }
-        if !self.centroid.iter().chain(&self.extent).all(|v| v.is_finite()) {
+        if !self
+            .centroid
+            .iter()
+            .chain(&self.extent)
+            .all(|v| v.is_finite())
+        {
             return Err("non-finite geometry".into());
         }
         Ok(())
@@ -500,12 +507,19 @@ mod tests {
         labels[5] = 2;
         assert!(matches!(
             h.validate_labels(&labels),
-            Err(ContractError::Label { label: 2, pixel: 5, .. })
+            Err(ContractError::Label {
+                label: 2,
+                pixel: 5,
+                ..
+            })
         ));
         h.segments[0].bbox.x1 = 9;
         assert!(matches!(h.validate(32), Err(ContractError::Segment { .. })));
         h.count = 65;
-        assert!(matches!(h.validate(32), Err(ContractError::SegmentCount { .. })));
+        assert!(matches!(
+            h.validate(32),
+            Err(ContractError::SegmentCount { .. })
+        ));
     }
 
     #[test]

@@ -63,13 +63,13 @@ impl StageArgs {
         if let Some(path) = &self.config_file {
             let text = std::fs::read_to_string(path)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-            let t: toml::Table = toml::from_str(&text)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            let t: toml::Table =
+                toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
             table.extend(t);
         }
         if !self.config.trim().is_empty() {
-            let t: toml::Table = toml::from_str(&self.config)
-                .map_err(|e| anyhow::anyhow!("--config: {e}"))?;
+            let t: toml::Table =
+                toml::from_str(&self.config).map_err(|e| anyhow::anyhow!("--config: {e}"))?;
             table.extend(t);
         }
         toml::Value::Table(table)

@@ -53,7 +53,11 @@ impl EdgeSizing {
 /// or another process is creating it.
 const OPEN_RETRY: Duration = Duration::from_secs(10);
 
-fn retry<T, E: Debug>(what: &str, node: &Node<Ipc>, mut f: impl FnMut() -> Result<T, E>) -> anyhow::Result<T> {
+fn retry<T, E: Debug>(
+    what: &str,
+    node: &Node<Ipc>,
+    mut f: impl FnMut() -> Result<T, E>,
+) -> anyhow::Result<T> {
     let start = std::time::Instant::now();
     let mut delay = Duration::from_millis(5);
     loop {
@@ -95,19 +99,23 @@ where
     H: Debug + ZeroCopySend + Default + 'static,
 {
     let name = service_name(prefix, edge)?;
-    retry(&format!("open service {}", edge.service_name(prefix)), node, || {
-        node.service_builder(&name)
-            .publish_subscribe::<[T]>()
-            .user_header::<H>()
-            .enable_safe_overflow(qos == Qos::Latest)
-            .history_size(0)
-            .subscriber_max_buffer_size(sizing.buffer)
-            .subscriber_max_borrowed_samples(sizing.borrowed)
-            .max_publishers(sizing.max_publishers)
-            .max_subscribers(sizing.max_subscribers)
-            .max_nodes(sizing.max_publishers + sizing.max_subscribers + 4)
-            .open_or_create()
-    })
+    retry(
+        &format!("open service {}", edge.service_name(prefix)),
+        node,
+        || {
+            node.service_builder(&name)
+                .publish_subscribe::<[T]>()
+                .user_header::<H>()
+                .enable_safe_overflow(qos == Qos::Latest)
+                .history_size(0)
+                .subscriber_max_buffer_size(sizing.buffer)
+                .subscriber_max_borrowed_samples(sizing.borrowed)
+                .max_publishers(sizing.max_publishers)
+                .max_subscribers(sizing.max_subscribers)
+                .max_nodes(sizing.max_publishers + sizing.max_subscribers + 4)
+                .open_or_create()
+        },
+    )
 }
 
 pub(crate) fn open_event(
@@ -117,14 +125,18 @@ pub(crate) fn open_event(
     sizing: EdgeSizing,
 ) -> anyhow::Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
     let name = service_name(prefix, edge)?;
-    retry(&format!("open event {}", edge.service_name(prefix)), node, || {
-        node.service_builder(&name)
-            .event()
-            .max_notifiers(sizing.max_publishers + 2)
-            .max_listeners(sizing.max_subscribers + 2)
-            .max_nodes(sizing.max_publishers + sizing.max_subscribers + 4)
-            .open_or_create()
-    })
+    retry(
+        &format!("open event {}", edge.service_name(prefix)),
+        node,
+        || {
+            node.service_builder(&name)
+                .event()
+                .max_notifiers(sizing.max_publishers + 2)
+                .max_listeners(sizing.max_subscribers + 2)
+                .max_nodes(sizing.max_publishers + sizing.max_subscribers + 4)
+                .open_or_create()
+        },
+    )
 }
 
 /// A validated sample this replica is responsible for, with the time it was taken.
@@ -165,7 +177,11 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader + Default> Input<T, H> {
         let sizing = EdgeSizing::for_edge(edge, args.max_subscribers);
         let pubsub = open_pubsub::<T, H>(stage.node(), &args.prefix, edge, args.qos_in, sizing)?;
         let event = open_event(stage.node(), &args.prefix, edge, sizing)?;
-        let buffer = if args.qos_in == Qos::Latest { 1 } else { sizing.buffer };
+        let buffer = if args.qos_in == Qos::Latest {
+            1
+        } else {
+            sizing.buffer
+        };
         let subscriber = retry("create subscriber", stage.node(), || {
             pubsub.subscriber_builder().buffer_size(buffer).create()
         })?;
@@ -410,7 +426,10 @@ fn lossless_backpressure(info: &iceoryx2::port::BackpressureInfo) -> Backpressur
         return BackpressureAction::DiscardData;
     }
     let blocked = info.elapsed_time;
-    if blocked > Duration::from_secs(1) && info.retries.is_multiple_of(50) && cleanup_dead_nodes() > 0 {
+    if blocked > Duration::from_secs(1)
+        && info.retries.is_multiple_of(50)
+        && cleanup_dead_nodes() > 0
+    {
         tracing::warn!("a peer died while it held a full queue; skipping it");
         return BackpressureAction::DiscardData;
     }
@@ -437,7 +456,8 @@ pub(crate) fn cleanup_dead_nodes() -> usize {
     removed
 }
 
-type StatsService = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, StageStats, ()>;
+type StatsService =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, StageStats, ()>;
 
 /// The stats service: latest-only (a stale stats sample is worth nothing), many publishers.
 fn open_stats_service(node: &Node<Ipc>, prefix: &str) -> anyhow::Result<StatsService> {
@@ -508,7 +528,9 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader + Default> Tap<T, H> {
         let subscriber = retry("create subscriber", node, || {
             pubsub.subscriber_builder().buffer_size(buffer).create()
         })?;
-        let listener = retry("create listener", node, || event.listener_builder().create())?;
+        let listener = retry("create listener", node, || {
+            event.listener_builder().create()
+        })?;
         Ok(Self {
             edge,
             subscriber,
@@ -539,7 +561,10 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader + Default> Tap<T, H> {
 }
 
 /// Creates a node for a tool process (launcher, echo, record), cleaning up dead nodes.
-pub fn tool_node(name: &str, iceoryx2_config: Option<&std::path::Path>) -> anyhow::Result<Node<Ipc>> {
+pub fn tool_node(
+    name: &str,
+    iceoryx2_config: Option<&std::path::Path>,
+) -> anyhow::Result<Node<Ipc>> {
     let args = crate::StageArgs {
         iceoryx2_config: iceoryx2_config.map(|p| p.to_path_buf()),
         ..Default::default()

@@ -117,7 +117,8 @@ impl Manifest {
         if let Some(c) = &m.pipeline.model {
             m.pipeline.model = Some(base.join(c));
         }
-        m.check().with_context(|| format!("manifest {}", path.display()))?;
+        m.check()
+            .with_context(|| format!("manifest {}", path.display()))?;
         Ok(m)
     }
 
@@ -133,8 +134,8 @@ impl Manifest {
             return Err(anyhow!("no [[stage]]"));
         }
         for (i, s) in self.stages.iter().enumerate() {
-            let id = StageId::from_name(&s.name)
-                .ok_or_else(|| anyhow!("unknown stage `{}`", s.name))?;
+            let id =
+                StageId::from_name(&s.name).ok_or_else(|| anyhow!("unknown stage `{}`", s.name))?;
             if StageId::PIPELINE.get(i) != Some(&id) {
                 return Err(anyhow!(
                     "stage {} is `{}`, expected `{}` (stages run in graph order)",
@@ -148,7 +149,9 @@ impl Manifest {
             }
         }
         if self.stages[0].replicas != 1 {
-            return Err(anyhow!("ingest cannot be replicated (it assigns the sequence)"));
+            return Err(anyhow!(
+                "ingest cannot be replicated (it assigns the sequence)"
+            ));
         }
         for k in self.edges.keys() {
             if Edge::from_name(k).is_none() {
@@ -211,7 +214,10 @@ cutoff = 0.5
         assert_eq!(m.stages[1].replicas, 2);
         assert_eq!(m.qos(Edge::RawDepth), Qos::Lossless);
         assert_eq!(m.qos(Edge::CleanDepth), Qos::Latest);
-        assert_eq!(m.stages[1].config.get("cutoff").and_then(|v| v.as_float()), Some(0.5));
+        assert_eq!(
+            m.stages[1].config.get("cutoff").and_then(|v| v.as_float()),
+            Some(0.5)
+        );
         assert_eq!(m.last_stage(), StageId::Preprocess);
     }
 
@@ -221,7 +227,10 @@ cutoff = 0.5
         assert!(Manifest::parse(&bad).is_err());
         let bad = TEXT.replace("raw_depth", "raw_dept");
         assert!(Manifest::parse(&bad).is_err());
-        let bad = TEXT.replace("[[stage]]\nname = \"ingest\"", "[[stage]]\nname = \"ingest\"\nreplicas = 2");
+        let bad = TEXT.replace(
+            "[[stage]]\nname = \"ingest\"",
+            "[[stage]]\nname = \"ingest\"\nreplicas = 2",
+        );
         assert!(Manifest::parse(&bad).is_err());
     }
 }

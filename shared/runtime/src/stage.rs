@@ -285,9 +285,11 @@ pub(crate) fn create_node(name: &str, args: &StageArgs) -> anyhow::Result<Node<I
     let config;
     if let Some(path) = &args.iceoryx2_config {
         let p = path.to_string_lossy();
-        let file = FilePath::new(p.as_bytes())
-            .map_err(|e| anyhow!("iceoryx2 config path {p}: {e:?}"))?;
+        let file =
+            FilePath::new(p.as_bytes()).map_err(|e| anyhow!("iceoryx2 config path {p}: {e:?}"))?;
         config = Config::from_file(&file).map_err(|e| anyhow!("iceoryx2 config {p}: {e:?}"))?;
+        // WaitSets and node listings use the global config: make it the same file.
+        let _ = Config::setup_global_config_from_file(&file);
         builder = builder.config(&config);
     }
     builder

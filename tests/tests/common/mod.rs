@@ -73,7 +73,7 @@ pub fn generated_frames(dir: &Path, n: usize) {
             if (40..80).contains(&x) && (30..70).contains(&y) {
                 z -= 150.0;
             }
-            let hole = (x * 7 + y * 13 + k as u32) % 29 == 0;
+            let hole = (x * 7 + y * 13 + k as u32).is_multiple_of(29);
             p.0[0] = if hole { 0 } else { z as u16 };
         }
         img.save(dir.join(format!("{k:04}.png"))).unwrap();
@@ -94,7 +94,9 @@ pub fn children_named(pid: u32, comm: &str) -> Vec<u32> {
             continue;
         };
         // pid (comm) state ppid ...
-        let Some(close) = stat.rfind(')') else { continue };
+        let Some(close) = stat.rfind(')') else {
+            continue;
+        };
         let name = &stat[stat.find('(').map(|i| i + 1).unwrap_or(0)..close];
         let ppid: u32 = stat[close + 2..]
             .split_whitespace()
