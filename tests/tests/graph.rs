@@ -65,8 +65,10 @@ fn generated_frames_flow_lossless_and_bit_exact() {
     let summary = tmp.path().join("s.json");
     let spec = format!("images:{}", frames.display());
     let prefix = unique_prefix("gen");
+    let manifest = preprocess_manifest(tmp.path(), 1);
     run_ok(depthflow(&[
         "up",
+        manifest.to_str().unwrap(),
         "--source",
         &spec,
         "--until",
@@ -95,8 +97,10 @@ fn real_tum_frames_flow_lossless_and_bit_exact() {
     let summary = tmp.path().join("s.json");
     let spec = format!("tum:{}", dir.display());
     let prefix = unique_prefix("tum");
+    let manifest = preprocess_manifest(tmp.path(), 1);
     run_ok(depthflow(&[
         "up",
+        manifest.to_str().unwrap(),
         "--source",
         &spec,
         "--loop",
@@ -123,12 +127,7 @@ fn two_preprocess_replicas_share_the_frames() {
     let tmp = tempfile::tempdir().unwrap();
     let frames = tmp.path().join("frames");
     generated_frames(&frames, 20);
-    let manifest = tmp.path().join("replicas.toml");
-    std::fs::write(
-        &manifest,
-        "[pipeline]\nqos = \"lossless\"\n[[stage]]\nname = \"ingest\"\n[[stage]]\nname = \"preprocess\"\nreplicas = 2\n",
-    )
-    .unwrap();
+    let manifest = preprocess_manifest(tmp.path(), 2);
     let out = tmp.path().join("out");
     let summary = tmp.path().join("s.json");
     let spec = format!("images:{}", frames.display());

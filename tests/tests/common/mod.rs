@@ -141,3 +141,17 @@ pub fn services_with_prefix(prefix: &str) -> Vec<String> {
     });
     names
 }
+
+/// A manifest of ingest + preprocess with the preprocess library's default configuration
+/// (the paper's hole filling and low-pass filter), `replicas` preprocess processes.
+pub fn preprocess_manifest(dir: &Path, replicas: u16) -> PathBuf {
+    let p = dir.join(format!("pre{replicas}.toml"));
+    std::fs::write(
+        &p,
+        format!(
+            "[pipeline]\nqos = \"lossless\"\n[[stage]]\nname = \"ingest\"\n[[stage]]\nname = \"preprocess\"\nreplicas = {replicas}\n"
+        ),
+    )
+    .unwrap();
+    p
+}
