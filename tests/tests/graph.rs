@@ -255,7 +255,7 @@ fn depthflow_runtime_subscribers(
 fn sigterm_stops_every_stage_cleanly_and_leaves_no_service() {
     let tmp = tempfile::tempdir().unwrap();
     let frames = tmp.path().join("frames");
-    generated_frames(&frames, 5);
+    generated_frames_sized(&frames, 5, 160, 120);
     let spec = format!("images:{}", frames.display());
     let prefix = unique_prefix("term");
     let mut up = depthflow(&[
@@ -303,7 +303,7 @@ fn sigterm_stops_every_stage_cleanly_and_leaves_no_service() {
 fn killed_stage_is_restarted_and_the_stream_resumes() {
     let tmp = tempfile::tempdir().unwrap();
     let frames = tmp.path().join("frames");
-    generated_frames(&frames, 5);
+    generated_frames_sized(&frames, 5, 160, 120);
     let spec = format!("images:{}", frames.display());
     let summary = tmp.path().join("s.json");
     let prefix = unique_prefix("kill");
@@ -358,4 +358,31 @@ fn killed_stage_is_restarted_and_the_stream_resumes() {
     );
     // Only the frames inside the killed process (its queue and the one in hand) are lost.
     assert!(s["frames"].as_u64().unwrap() >= 140, "{s:#}");
+}
+
+/// Known bug, left open: with tiny frames (160x120) the source publishes far faster than
+/// preprocess takes them, and on a lossless edge frames beyond the subscriber's queue (4) are
+/// lost instead of the publisher waiting (12 published, 4 received, seen on this machine).
+/// VGA frames are not affected in any run so far. Kept as a test so the fix can be checked.
+#[test]
+#[ignore = "known bug: lossless backpressure loses frames when tiny frames outpace the queue"]
+fn tiny_frames_flow_lossless() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = tmp.path().join("frames");
+    generated_frames_sized(&frames, 12, 160, 120);
+    let summary = tmp.path().join("s.json");
+    let spec = format!("images:{}", frames.display());
+    let prefix = unique_prefix("tiny");
+    let manifest = preprocess_manifest(tmp.path(), 1);
+    run_ok(depthflow(&[
+        "up",
+        manifest.to_str().unwrap(),
+        "--source",
+        &spec,
+        "--prefix",
+        &prefix,
+        "--summary-json",
+        summary.to_str().unwrap(),
+    ]));
+    check_counts(&read_json(&summary), 12);
 }

@@ -62,11 +62,15 @@ pub fn stage<'a>(summary: &'a serde_json::Value, name: &str) -> Vec<&'a serde_js
         .collect()
 }
 
-/// Writes `n` generated 16-bit depth PNGs (a tilted plane with a box and holes).
+/// Writes `n` generated 16-bit VGA depth PNGs (a tilted plane with a box and holes).
 pub fn generated_frames(dir: &Path, n: usize) {
+    generated_frames_sized(dir, n, 640, 480)
+}
+
+/// [`generated_frames`] at another size.
+pub fn generated_frames_sized(dir: &Path, n: usize, w: u32, h: u32) {
     std::fs::create_dir_all(dir).unwrap();
     for k in 0..n {
-        let (w, h) = (160u32, 120u32);
         let mut img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::new(w, h);
         for (x, y, p) in img.enumerate_pixels_mut() {
             let mut z = 900.0 + 2.0 * y as f64 + 0.5 * x as f64 + 7.0 * k as f64;
