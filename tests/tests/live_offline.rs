@@ -112,7 +112,6 @@ fn model() -> &'static Path {
 }
 
 #[test]
-#[ignore = "not yet run to completion on this machine (session ran out of time)"]
 fn full_graph_detections_are_identical_live_and_offline() {
     let (_t, _) = live_and_offline(
         "full",
@@ -124,7 +123,6 @@ fn full_graph_detections_are_identical_live_and_offline() {
 }
 
 #[test]
-#[ignore = "not yet run to completion on this machine (session ran out of time)"]
 fn python_client_reads_detections_through_official_iceoryx2() {
     let ok = std::process::Command::new("python3")
         .args(["-c", "import iceoryx2"])
