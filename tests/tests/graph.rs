@@ -61,28 +61,9 @@ fn generated_frames_flow_lossless_and_bit_exact() {
     let tmp = tempfile::tempdir().unwrap();
     let frames = tmp.path().join("frames");
     generated_frames(&frames, 12);
-    let out = tmp.path().join("out");
-    let summary = tmp.path().join("s.json");
     let spec = format!("images:{}", frames.display());
-    let prefix = unique_prefix("gen");
-    let manifest = preprocess_manifest(tmp.path(), 1);
-    run_ok(depthflow(&[
-        "up",
-        manifest.to_str().unwrap(),
-        "--source",
-        &spec,
-        "--until",
-        "preprocess",
-        "--qos",
-        "lossless",
-        "--prefix",
-        &prefix,
-        "--out",
-        out.to_str().unwrap(),
-        "--summary-json",
-        summary.to_str().unwrap(),
-    ]));
-    let s = read_json(&summary);
+    let lossless = ["--until", "preprocess", "--qos", "lossless"];
+    let (out, s) = up_preprocess(tmp.path(), &spec, "gen", 1, &lossless);
     check_counts(&s, 12);
     assert_eq!(assert_bit_exact(&spec, &out), 12);
 }
@@ -93,16 +74,8 @@ fn real_tum_frames_flow_lossless_and_bit_exact() {
         return;
     };
     let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("out");
-    let summary = tmp.path().join("s.json");
     let spec = format!("tum:{}", dir.display());
-    let prefix = unique_prefix("tum");
-    let manifest = preprocess_manifest(tmp.path(), 1);
-    run_ok(depthflow(&[
-        "up",
-        manifest.to_str().unwrap(),
-        "--source",
-        &spec,
+    let extra = [
         "--loop",
         "--frames",
         "10",
@@ -110,14 +83,8 @@ fn real_tum_frames_flow_lossless_and_bit_exact() {
         "preprocess",
         "--qos",
         "lossless",
-        "--prefix",
-        &prefix,
-        "--out",
-        out.to_str().unwrap(),
-        "--summary-json",
-        summary.to_str().unwrap(),
-    ]));
-    let s = read_json(&summary);
+    ];
+    let (out, s) = up_preprocess(tmp.path(), &spec, "tum", 1, &extra);
     check_counts(&s, 10);
     assert_eq!(assert_bit_exact(&spec, &out), 2);
 }
@@ -127,24 +94,8 @@ fn two_preprocess_replicas_share_the_frames() {
     let tmp = tempfile::tempdir().unwrap();
     let frames = tmp.path().join("frames");
     generated_frames(&frames, 20);
-    let manifest = preprocess_manifest(tmp.path(), 2);
-    let out = tmp.path().join("out");
-    let summary = tmp.path().join("s.json");
     let spec = format!("images:{}", frames.display());
-    let prefix = unique_prefix("rep");
-    run_ok(depthflow(&[
-        "up",
-        manifest.to_str().unwrap(),
-        "--source",
-        &spec,
-        "--prefix",
-        &prefix,
-        "--out",
-        out.to_str().unwrap(),
-        "--summary-json",
-        summary.to_str().unwrap(),
-    ]));
-    let s = read_json(&summary);
+    let (out, s) = up_preprocess(tmp.path(), &spec, "rep", 2, &[]);
     check_counts(&s, 20);
     let pre = stage(&s, "preprocess");
     assert_eq!(pre.len(), 2, "{s:#}");
@@ -156,6 +107,37 @@ fn two_preprocess_replicas_share_the_frames() {
     }
     assert_ne!(pre[0]["pid"], pre[1]["pid"]);
     assert_eq!(assert_bit_exact(&spec, &out), 20);
+}
+
+/// `depthflow up MANIFEST --source SPEC --prefix P --out DIR/out --summary-json DIR/s.json
+/// EXTRA...` with `replicas` preprocess processes; returns (out dir, summary).
+fn up_preprocess(
+    dir: &Path,
+    spec: &str,
+    tag: &str,
+    replicas: u16,
+    extra: &[&str],
+) -> (std::path::PathBuf, serde_json::Value) {
+    let out = dir.join("out");
+    let summary = dir.join("s.json");
+    let manifest = preprocess_manifest(dir, replicas);
+    let prefix = unique_prefix(tag);
+    let mut args = vec![
+        "up",
+        manifest.to_str().unwrap(),
+        "--source",
+        spec,
+        "--prefix",
+        &prefix,
+        "--out",
+        out.to_str().unwrap(),
+        "--summary-json",
+        summary.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    run_ok(depthflow(&args));
+    let s = read_json(&summary);
+    (out, s)
 }
 
 #[test]
@@ -371,19 +353,7 @@ fn tiny_frames_flow_lossless() {
     let tmp = tempfile::tempdir().unwrap();
     let frames = tmp.path().join("frames");
     generated_frames_sized(&frames, 12, 160, 120);
-    let summary = tmp.path().join("s.json");
     let spec = format!("images:{}", frames.display());
-    let prefix = unique_prefix("tiny");
-    let manifest = preprocess_manifest(tmp.path(), 1);
-    run_ok(depthflow(&[
-        "up",
-        manifest.to_str().unwrap(),
-        "--source",
-        &spec,
-        "--prefix",
-        &prefix,
-        "--summary-json",
-        summary.to_str().unwrap(),
-    ]));
-    check_counts(&read_json(&summary), 12);
+    let (_, s) = up_preprocess(tmp.path(), &spec, "tiny", 1, &[]);
+    check_counts(&s, 12);
 }
