@@ -338,22 +338,22 @@ fn killed_stage_is_restarted_and_the_stream_resumes() {
         pre[0]["frames_out"].as_u64().unwrap() > 20,
         "the restarted stage processed frames: {s:#}"
     );
-    // Frames inside the killed process are lost, and (known bug, see tiny_frames_flow_lossless)
-    // more can be lost around the restart; the stream must go on.
+    // Frames inside the killed process are lost, and so are those the source publishes while
+    // no preprocess is subscribed (cleanup of the dead one, backoff, start-up); the stream
+    // must go on.
     assert!(s["frames"].as_u64().unwrap() >= 100, "{s:#}");
 }
 
-/// Known bug, left open: with tiny frames (160x120) the source publishes far faster than
-/// preprocess takes them, and on a lossless edge frames beyond the subscriber's queue (4) are
-/// lost instead of the publisher waiting (12 published, 4 received, seen on this machine).
-/// VGA frames are not affected in any run so far. Kept as a test so the fix can be checked.
+/// Tiny frames (160x120) leave the source far faster than preprocess takes them: the lossless
+/// edge must hold the source back instead of dropping what does not fit in the queue. (Before
+/// the start gate, iceoryx2 dropped frames for a subscriber that had not yet connected to
+/// the new publisher: 12 published, 9 received.)
 #[test]
-#[ignore = "known bug: lossless backpressure loses frames when tiny frames outpace the queue"]
 fn tiny_frames_flow_lossless() {
     let tmp = tempfile::tempdir().unwrap();
     let frames = tmp.path().join("frames");
-    generated_frames_sized(&frames, 12, 160, 120);
+    generated_frames_sized(&frames, 200, 160, 120);
     let spec = format!("images:{}", frames.display());
     let (_, s) = up_preprocess(tmp.path(), &spec, "tiny", 1, &[]);
-    check_counts(&s, 12);
+    check_counts(&s, 200);
 }

@@ -137,23 +137,18 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
 
     let node = depthflow_runtime::tool_node(&format!("up-{}", std::process::id()), iox.as_deref())?;
     let stats_sub = open_stats_subscriber(&node, &prefix)?;
-    let sink = outputs::Sink::open(
-        &node,
-        &prefix,
-        last_edge,
-        manifest.qos(last_edge),
-        opts.out.clone(),
-        opts.print_detections,
-    )?;
     let mut metrics = match opts.metrics {
         Some(addr) => Some(crate::observe::MetricsServer::start(addr)?),
         None => None,
     };
 
-    // Build the processes, downstream first so every subscriber exists before its publisher
-    // sends (a lossless edge only holds back for subscribers it knows).
+    // Build the processes upstream first: a subscriber created after its publisher is
+    // connected from the start, whereas one created before stays unconnected until it next
+    // looks at its queue (and iceoryx2 drops what does not fit meanwhile, even on a lossless
+    // edge). The source waits at the start gate until everything, the launcher's tap
+    // included, is up.
     let mut procs: Vec<Proc> = Vec::new();
-    for (i, spec) in manifest.stages.iter().enumerate().rev() {
+    for (i, spec) in manifest.stages.iter().enumerate() {
         let stage = StageId::from_name(&spec.name).ok_or_else(|| anyhow!("stage {}", spec.name))?;
         let qos_in = if i == 0 {
             Qos::Lossless
@@ -196,6 +191,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                 args.push(c.display().to_string());
             }
             if stage == StageId::Ingest {
+                args.push("--wait-start".into());
                 args.extend(["--source".into(), source.clone()]);
                 if let Some(n) = opts.frames {
                     args.extend(["--frames".into(), n.to_string()]);
@@ -237,10 +233,29 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         }
         Ok(())
     })();
-    if let Err(e) = result {
-        let _ = stop_all(&mut procs);
-        return Err(e);
-    }
+    let result = result.and_then(|()| {
+        let sink = outputs::Sink::open(
+            &node,
+            &prefix,
+            last_edge,
+            manifest.qos(last_edge),
+            opts.out.clone(),
+            opts.print_detections,
+        )?;
+        depthflow_runtime::open_start_gate(&node, &prefix)?;
+        // A restarted source must not wait for a start event that was sent long ago.
+        for p in procs.iter_mut() {
+            p.args.retain(|a| a != "--wait-start");
+        }
+        Ok(sink)
+    });
+    let sink = match result {
+        Ok(sink) => sink,
+        Err(e) => {
+            let _ = stop_all(&mut procs);
+            return Err(e);
+        }
+    };
     tracing::info!(
         "graph up: {} processes, source {source}, last stage {}",
         procs.len(),
@@ -326,6 +341,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
             Ok(true)
         };
         match step() {
+            Ok(true) if termination_requested() => iceoryx2::prelude::CallbackProgression::Stop,
             Ok(true) => iceoryx2::prelude::CallbackProgression::Continue,
             Ok(false) => iceoryx2::prelude::CallbackProgression::Stop,
             Err(e) => {
@@ -334,6 +350,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
             }
         }
     });
+    depthflow_runtime::note_waitset_result(&run);
     let wall_s = wall_start.elapsed().as_secs_f64();
     if termination_requested() {
         tracing::info!("interrupted: stopping the graph");
@@ -503,15 +520,15 @@ fn supervise(
 /// exited with status 0.
 fn stop_all(procs: &mut [Proc]) -> bool {
     let mut clean = true;
-    // procs are stored downstream-first; stop the source first so nothing new flows.
-    for p in procs.iter_mut().rev() {
+    // procs are stored upstream-first; stop the source first so nothing new flows.
+    for p in procs.iter_mut() {
         if let Some(child) = p.child.as_ref() {
             // SAFETY: kill(2) on the pid of a child we own.
             unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
         }
     }
     let deadline = Instant::now() + Duration::from_secs(10);
-    for p in procs.iter_mut().rev() {
+    for p in procs.iter_mut() {
         let Some(child) = p.child.as_mut() else {
             continue;
         };

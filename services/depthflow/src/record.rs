@@ -47,7 +47,7 @@ pub fn record(
     let start = Instant::now();
     let (mut n_depth, mut n_labels, mut n_dets) = (0u64, 0u64, 0u64);
     let mut failure = None;
-    let _ = waitset.wait_and_process(|id| {
+    let run = waitset.wait_and_process(|id| {
         let mut step = || -> anyhow::Result<bool> {
             while let Some(s) = depth.receive()? {
                 let Ok(s) = s.map_err(|e| tracing::warn!("{e}")) else {
@@ -116,6 +116,7 @@ pub fn record(
             }
         }
     });
+    depthflow_runtime::note_waitset_result(&run);
     bag.finish()?;
     if let Some(e) = failure {
         return Err(e);

@@ -386,8 +386,7 @@ pub fn stats(prefix: &str, json: bool, once: bool) -> anyhow::Result<()> {
             print(&view);
             last_print = Instant::now();
         }
-        // `Node::wait` returns an error on SIGINT/SIGTERM.
-        if node.wait(POLL).is_err() || termination_requested() {
+        if !depthflow_runtime::node_wait(&node, POLL) {
             return Ok(());
         }
     }

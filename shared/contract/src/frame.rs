@@ -129,6 +129,22 @@ impl Edge {
     }
 }
 
+/// Event ids on an edge's event service. A publisher notifies [`EVENT_SAMPLE`] after each
+/// send; the service emits [`EVENT_PUBLISHER_CREATED`] by itself when a publisher's notifier
+/// appears, which wakes idle subscribers so they connect to the new publisher before its
+/// queue to them fills (iceoryx2 drops a sample for a subscriber that has not yet connected
+/// once its queue is full, even on a lossless edge).
+pub const EVENT_SAMPLE: usize = 0;
+pub const EVENT_PUBLISHER_CREATED: usize = 1;
+
+/// The launcher's control event service, `<prefix>/control`: a source started with
+/// `--wait-start` publishes nothing until it sees [`EVENT_START`] there, so every stage and
+/// the launcher's own tap are connected before the first frame.
+pub fn control_service_name(prefix: &str) -> String {
+    format!("{prefix}/control")
+}
+pub const EVENT_START: usize = 1;
+
 /// Delivery policy of one edge. Both ends of an edge must agree (it is a property of the
 /// iceoryx2 service), so the launcher hands the same value to publisher and subscribers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]

@@ -36,6 +36,10 @@ pub struct StageArgs {
     /// `echo`, `record` and the launcher).
     #[arg(long, default_value_t = 8)]
     pub max_subscribers: usize,
+    /// Source stages only: publish nothing until the launcher's start event (so every
+    /// downstream process is connected before the first frame).
+    #[arg(long)]
+    pub wait_start: bool,
 }
 
 impl Default for StageArgs {
@@ -51,6 +55,7 @@ impl Default for StageArgs {
             stats_interval_ms: 1000,
             iceoryx2_config: None,
             max_subscribers: 8,
+            wait_start: false,
         }
     }
 }

@@ -1,7 +1,10 @@
 use crate::clock::mono_ns;
 use crate::stage::{Stage, termination_requested};
 use anyhow::{Context, anyhow};
-use depthflow_contract::{Edge, EdgeHeader, FrameHeader, HopStamp, Qos, StageStats};
+use depthflow_contract::{
+    EVENT_PUBLISHER_CREATED, EVENT_START, Edge, EdgeHeader, FrameHeader, HopStamp, Qos, StageStats,
+    control_service_name,
+};
 use iceoryx2::port::BackpressureAction;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -131,6 +134,7 @@ pub(crate) fn open_event(
         || {
             node.service_builder(&name)
                 .event()
+                .notifier_created_event(EventId::new(EVENT_PUBLISHER_CREATED))
                 .max_notifiers(sizing.max_publishers + 2)
                 .max_listeners(sizing.max_subscribers + 2)
                 .max_nodes(sizing.max_publishers + sizing.max_subscribers + 4)
@@ -284,8 +288,12 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> Input<T, H> {
 /// One output edge: publisher and the notifier that wakes subscribers.
 pub struct Output<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> {
     edge: Edge,
+    qos: Qos,
+    service: PubSub<T, H>,
     publisher: Publisher<Ipc, [T], H>,
     notifier: Notifier<Ipc>,
+    /// Samples a lossless edge could not deliver to every subscriber (see `send_impl`).
+    undelivered: std::cell::Cell<u64>,
 }
 
 impl<T, H> Output<T, H>
@@ -318,8 +326,11 @@ where
         })?;
         Ok(Self {
             edge,
+            qos,
+            service: pubsub,
             publisher,
             notifier,
+            undelivered: std::cell::Cell::new(0),
         })
     }
 
@@ -346,9 +357,11 @@ where
             received_ns,
             sent_ns: 0,
         };
+        let before = self.undelivered.get();
         match self.send_impl(upstream, len, Some(hop), fill)? {
             Ok(sent_ns) => {
                 stage.record_sent(received_ns, sent_ns, upstream.capture_mono_ns);
+                stage.stats_mut().dropped += self.undelivered.get() - before;
                 Ok(true)
             }
             Err(e) => {
@@ -403,9 +416,24 @@ where
             header.frame_mut().push_hop(hop);
         }
         *sample.user_header_mut() = header;
-        sample
+        let subscribers = self.service.dynamic_config().number_of_subscribers();
+        let recipients = sample
             .send()
             .map_err(|e| anyhow!("send on {}: {e:?}", self.edge.name()))?;
+        // iceoryx2 skips a subscriber whose queue is full while it has not yet connected to
+        // this publisher (it has not looked at its queue since the publisher appeared), even
+        // with backpressure. The start gate and the publisher-created event make that rare;
+        // when it happens anyway, it is said and counted, never silent.
+        if self.qos == Qos::Lossless && recipients < subscribers {
+            self.undelivered.set(self.undelivered.get() + 1);
+            tracing::warn!(
+                edge = self.edge.name(),
+                sequence = upstream.sequence,
+                recipients,
+                subscribers,
+                "lossless edge: sample not delivered to every subscriber"
+            );
+        }
         let _ = self.notifier.notify();
         Ok(Ok(sent_ns))
     }
@@ -572,4 +600,74 @@ pub fn tool_node(
     let node = crate::stage::create_node(name, &args)?;
     let _ = node.blocking_cleanup_dead_nodes(Duration::from_millis(500));
     Ok(node)
+}
+
+type ControlService = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
+
+fn open_control(node: &Node<Ipc>, prefix: &str) -> anyhow::Result<ControlService> {
+    let name = control_service_name(prefix);
+    let service_name: ServiceName = name
+        .as_str()
+        .try_into()
+        .map_err(|e| anyhow!("service name `{name}`: {e:?}"))?;
+    retry(&format!("open event {name}"), node, || {
+        node.service_builder(&service_name)
+            .event()
+            .max_notifiers(8)
+            .max_listeners(16)
+            .max_nodes(24)
+            .open_or_create()
+    })
+}
+
+/// The listening end of the start gate: created before a source reports ready, so the
+/// launcher's start event (sent after it has seen every stage ready) cannot be missed.
+pub struct StartGate {
+    _service: ControlService,
+    listener: Listener<Ipc>,
+}
+
+impl StartGate {
+    pub fn open(node: &Node<Ipc>, prefix: &str) -> anyhow::Result<Self> {
+        let service = open_control(node, prefix)?;
+        let listener = retry("create control listener", node, || {
+            service.listener_builder().create()
+        })?;
+        Ok(Self {
+            _service: service,
+            listener,
+        })
+    }
+
+    /// Blocks until the start event; false on SIGINT/SIGTERM.
+    pub fn wait(&self) -> anyhow::Result<bool> {
+        loop {
+            if termination_requested() {
+                return Ok(false);
+            }
+            let mut started = false;
+            self.listener
+                .timed_wait(
+                    |a| started |= a.id.as_value() == EVENT_START,
+                    Duration::from_millis(100),
+                )
+                .map_err(|e| anyhow!("wait for the start event: {e:?}"))?;
+            if started {
+                return Ok(true);
+            }
+        }
+    }
+}
+
+/// Opens the start gate of every source waiting on `prefix` (the launcher calls this once
+/// all stages and its own tap are up).
+pub fn open_start_gate(node: &Node<Ipc>, prefix: &str) -> anyhow::Result<()> {
+    let service = open_control(node, prefix)?;
+    let notifier = retry("create control notifier", node, || {
+        service.notifier_builder().create()
+    })?;
+    notifier
+        .notify_with_custom_event_id(EventId::new(EVENT_START))
+        .map_err(|e| anyhow!("send the start event: {e:?}"))?;
+    Ok(())
 }

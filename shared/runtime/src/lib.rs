@@ -41,9 +41,12 @@ mod stats;
 
 pub use args::StageArgs;
 pub use clock::{mono_ns, wall_ns};
-pub use edge::{EdgeSizing, Input, Output, Received, Tap, open_stats_subscriber, tool_node};
+pub use edge::{
+    EdgeSizing, Input, Output, Received, StartGate, Tap, open_start_gate, open_stats_subscriber,
+    tool_node,
+};
 pub use pacing::Pacer;
-pub use stage::{Stage, termination_requested};
+pub use stage::{Stage, node_wait, note_termination, note_waitset_result, termination_requested};
 pub use stats::{LatencyHistogram, process_cpu_ns, process_rss_bytes};
 
 /// Starts `tracing` output on stderr, filtered by `DEPTHFLOW_LOG` (default `info`).

@@ -10,14 +10,56 @@ use depthflow_contract::{
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
+use iceoryx2::waitset::{WaitSetRunError, WaitSetRunResult};
 use std::fmt::Debug;
 use std::time::Duration;
 
 type Ipc = ipc::Service;
 
-/// SIGINT or SIGTERM has arrived (iceoryx2's node installs the handler).
+static TERMINATION: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// SIGINT or SIGTERM has arrived (iceoryx2's node installs the handler). iceoryx2's flag is
+/// consumed by whoever reads it first (`Node::wait`, a WaitSet, this function), so the answer
+/// is kept here and every later caller sees it too.
 pub fn termination_requested() -> bool {
-    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+    use std::sync::atomic::Ordering::Relaxed;
+    if TERMINATION.load(Relaxed) {
+        return true;
+    }
+    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+        TERMINATION.store(true, Relaxed);
+        return true;
+    }
+    false
+}
+
+/// Records a termination that iceoryx2 reported (and consumed) itself.
+pub fn note_termination() {
+    TERMINATION.store(true, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Notes a WaitSet run that ended on SIGINT/SIGTERM.
+pub fn note_waitset_result(result: &Result<WaitSetRunResult, WaitSetRunError>) {
+    if matches!(
+        result,
+        Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt)
+    ) {
+        note_termination();
+    }
+}
+
+/// `Node::wait` that keeps the termination flag: false once SIGINT/SIGTERM has arrived.
+pub fn node_wait(node: &Node<Ipc>, d: Duration) -> bool {
+    if termination_requested() {
+        return false;
+    }
+    match node.wait(d) {
+        Ok(()) => !termination_requested(),
+        Err(_) => {
+            note_termination();
+            false
+        }
+    }
 }
 
 /// One stage process: its node, its counters and histograms, its stats publisher.
@@ -211,6 +253,9 @@ impl Stage {
                 let _ = l.try_wait(|_| {});
             }
             match on_input(self) {
+                // A signal seen inside the callback (e.g. by the backpressure handler) is no
+                // longer visible to the WaitSet: stop here.
+                Ok(()) if termination_requested() => CallbackProgression::Stop,
                 Ok(()) => CallbackProgression::Continue,
                 Err(e) => {
                     failure = Some(e);
@@ -218,6 +263,7 @@ impl Stage {
                 }
             }
         });
+        note_waitset_result(&result);
         drop(guards);
         self.state = STATE_STOPPED;
         self.publish_stats();
@@ -237,14 +283,23 @@ impl Stage {
         &mut self,
         mut produce: impl FnMut(&mut Stage) -> anyhow::Result<bool>,
     ) -> anyhow::Result<()> {
+        let gate = if self.args.wait_start {
+            Some(crate::StartGate::open(&self.node, &self.args.prefix)?)
+        } else {
+            None
+        };
         self.state = STATE_RUNNING;
         self.publish_stats();
         tracing::info!(stage = %self.name, "ready");
         let interval = self.stats_interval();
         let mut last = std::time::Instant::now();
         let mut more = true;
-        while more {
-            if termination_requested() || self.node.wait(Duration::ZERO).is_err() {
+        let started = match gate {
+            Some(gate) => gate.wait()?,
+            None => true,
+        };
+        while more && started {
+            if !node_wait(&self.node, Duration::ZERO) {
                 break;
             }
             more = produce(self)?;
@@ -253,7 +308,7 @@ impl Stage {
                 last = std::time::Instant::now();
             }
         }
-        if !more {
+        if !more && started && !termination_requested() {
             tracing::info!(
                 stage = %self.name,
                 frames = self.stats.frames_out,
@@ -261,7 +316,7 @@ impl Stage {
                 "source exhausted"
             );
             self.set_finished();
-            while self.node.wait(interval).is_ok() {
+            while node_wait(&self.node, interval) {
                 self.publish_stats();
             }
         }
@@ -272,7 +327,7 @@ impl Stage {
 
     /// Sleeps up to `d`, waking early on SIGINT/SIGTERM (returns false then).
     pub fn sleep(&self, d: Duration) -> bool {
-        self.node.wait(d).is_ok()
+        node_wait(&self.node, d)
     }
 }
 
