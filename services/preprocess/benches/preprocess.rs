@@ -69,5 +69,24 @@ fn bench(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, bench);
+fn bench_fill(c: &mut Criterion) {
+    let (w, h, input) = frame();
+    let mut out = vec![0u16; input.len()];
+    for (name, m) in [
+        ("none", HoleFill::None),
+        ("nearest", HoleFill::Nearest),
+        ("push_pull", HoleFill::PushPull),
+    ] {
+        let mut p = Preprocessor::new(PreprocessConfig {
+            hole_fill: m,
+            cutoff: f64::INFINITY,
+            ..Default::default()
+        });
+        c.bench_function(&format!("vga_fill_{name}"), |b| {
+            b.iter(|| p.process(w, h, &input, &mut out).unwrap())
+        });
+    }
+}
+
+criterion_group!(benches, bench, bench_fill);
 criterion_main!(benches);

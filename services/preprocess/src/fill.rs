@@ -37,6 +37,9 @@ pub enum HoleFill {
     PushPull,
 }
 
+/// Largest fill radius (px): squared distances are kept in i16.
+pub(crate) const MAX_FILL_RADIUS: usize = 127;
+
 /// Pixel state after filling.
 pub(crate) const HOLE: u8 = 0;
 pub(crate) const VALID: u8 = 1;
@@ -45,17 +48,17 @@ pub(crate) const FILLED: u8 = 2;
 /// Reusable buffers for one frame size (no allocation per frame once warm).
 #[derive(Default)]
 pub(crate) struct FillScratch {
-    /// Nearest valid row in the same column, per pixel (`u32::MAX` = none).
+    /// Column of the nearest valid pixel in the same row (`u32::MAX` = none).
     col_near: Vec<u32>,
     /// Index of the nearest valid pixel (`u32::MAX` = none, i.e. no valid pixel at all).
     pub(crate) near: Vec<u32>,
     /// Squared distance to `near`.
     pub(crate) d2: Vec<u64>,
-    last: Vec<u32>,
-    f: Vec<u64>,
-    frow: Vec<u32>,
-    v: Vec<usize>,
-    z: Vec<f64>,
+    gx: Vec<u32>,
+    g2: Vec<i16>,
+    best: Vec<i16>,
+    best_row: Vec<u16>,
+    runs: Vec<(usize, usize)>,
     frontier: Vec<u32>,
     next: Vec<u32>,
     stamp: Vec<u32>,
@@ -107,12 +110,15 @@ pub(crate) fn fill(
             unfilled: n - valid,
         };
     }
-    nearest_valid(w, h, input, s);
+    nearest_valid(w, h, input, max_iter, s);
     let r2 = u64::from(max_iter) * u64::from(max_iter);
-    // Placeholder for every hole first; fillable ones are overwritten below.
-    for i in 0..n {
-        if state[i] == HOLE {
-            vals[i] = f64::from(input[s.near[i] as usize]);
+    // Placeholder for every hole first; fillable ones are overwritten below. (Push-pull
+    // writes every hole itself.)
+    if method != HoleFill::PushPull {
+        for i in 0..n {
+            if state[i] == HOLE {
+                vals[i] = f64::from(input[s.near[i] as usize]);
+            }
         }
     }
     let fillable = |s: &FillScratch, i: usize| s.d2[i] <= r2;
@@ -156,91 +162,153 @@ pub(crate) fn fill(
     }
 }
 
-/// Exact Euclidean nearest valid pixel (Felzenszwalb & Huttenlocher 2012 lower envelope,
-/// tracking the argmin): column pass (as two row-order sweeps for cache friendliness), then a
-/// 1-D parabola envelope per row. Requires at least one valid pixel.
-fn nearest_valid(w: usize, h: usize, input: &[u16], s: &mut FillScratch) {
+/// Nearest valid pixel of every pixel within Euclidean distance `r` (exact: `d2` and `near`),
+/// separably: per row the horizontal distance to the nearest valid pixel (capped at `r + 1`),
+/// then per pixel the minimum of `gx(y + dy)^2 + dy^2` over the `2r + 1` rows around it.
+/// The row-major loops vectorise and keep the rows they touch in cache; a full distance
+/// transform was most of the stage's time on VGA frames. Pixels farther than `r`
+/// (unfillable) get `d2 = u64::MAX` and, in `near`, a valid pixel of their row (the nearer
+/// of left and right) or, in a row with none, the `near` of the closest row above or below:
+/// only a placeholder for the FFT, so it need not be the Euclidean nearest. Requires at least
+/// one valid pixel.
+fn nearest_valid(w: usize, h: usize, input: &[u16], r: u32, s: &mut FillScratch) {
+    const NONE: u32 = u32::MAX;
     let n = w * h;
-    s.col_near.resize(n, u32::MAX);
-    s.near.resize(n, u32::MAX);
+    // Distances beyond `cap` are all "too far"; u32 arithmetic cannot overflow below it.
+    // i16 squared distances (8 SIMD lanes): the radius is capped at MAX_FILL_RADIUS.
+    let r = (r as usize).min(w.max(h)).min(MAX_FILL_RADIUS);
+    let cap = r as u32 + 1;
+    s.col_near.resize(n, NONE); // column of the nearest valid pixel in the row
+    s.gx.resize(n, cap); // its horizontal distance, capped
+    s.g2.resize(n, 0);
+    s.best.resize(n, 0);
+    s.best_row.resize(n, 0);
+    s.near.resize(n, NONE);
     s.d2.resize(n, u64::MAX);
-    s.last.clear();
-    s.last.resize(w, u32::MAX);
-    // Downward sweep: nearest valid row at or above.
-    for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            if input[i] != 0 {
-                s.last[x] = y as u32;
+    for ((row, col), gx) in input
+        .chunks_exact(w)
+        .zip(s.col_near.chunks_exact_mut(w))
+        .zip(s.gx.chunks_exact_mut(w))
+    {
+        let mut l = NONE;
+        for (x, ((&d, c), g)) in row
+            .iter()
+            .zip(col.iter_mut())
+            .zip(gx.iter_mut())
+            .enumerate()
+        {
+            if d != 0 {
+                l = x as u32;
             }
-            s.col_near[i] = s.last[x];
+            *c = l;
+            *g = if l == NONE {
+                cap
+            } else {
+                (x as u32 - l).min(cap)
+            };
+        }
+        let mut rt = NONE;
+        for (x, ((&d, c), g)) in row
+            .iter()
+            .zip(col.iter_mut())
+            .zip(gx.iter_mut())
+            .enumerate()
+            .rev()
+        {
+            if d != 0 {
+                rt = x as u32;
+            }
+            if rt != NONE && (*c == NONE || rt - (x as u32) < x as u32 - *c) {
+                *g = (rt - x as u32).min(cap);
+                *c = rt;
+            }
         }
     }
-    // Upward sweep: keep the nearer of above / below.
-    s.last.fill(u32::MAX);
-    for y in (0..h).rev() {
-        for x in 0..w {
-            let i = y * w + x;
-            if input[i] != 0 {
-                s.last[x] = y as u32;
-            }
-            let below = s.last[x];
-            if below != u32::MAX {
-                let above = s.col_near[i];
-                if above == u32::MAX || (below as usize - y) < (y - above as usize) {
-                    s.col_near[i] = below;
-                }
-            }
-        }
+    // Squared horizontal distances; "too far" stays too far after adding any dy^2 <= r^2.
+    let far = (cap * cap) as i16;
+    for (o, &g) in s.g2.iter_mut().zip(&s.gx) {
+        *o = if g >= cap { far } else { (g * g) as i16 };
     }
-    s.f.resize(w, 0);
-    s.frow.resize(w, 0);
-    s.v.resize(w, 0);
-    s.z.resize(w + 1, 0.0);
     for y in 0..h {
-        let row = y * w;
-        let mut k: isize = -1;
-        for q in 0..w {
-            let r = s.col_near[row + q];
-            if r == u32::MAX {
+        let (best, best_row) = (
+            &mut s.best[y * w..(y + 1) * w],
+            &mut s.best_row[y * w..(y + 1) * w],
+        );
+        best.copy_from_slice(&s.g2[y * w..(y + 1) * w]);
+        best_row.fill(y as u16);
+        // Only holes can improve: work on the row's runs of invalid pixels.
+        s.runs.clear();
+        let row = &input[y * w..(y + 1) * w];
+        let mut x = 0;
+        while x < w {
+            if row[x] != 0 {
+                x += 1;
                 continue;
             }
-            let dy = (r as i64 - y as i64).unsigned_abs();
-            s.f[q] = dy * dy;
-            s.frow[q] = r;
-            let fq = (s.f[q] + (q * q) as u64) as f64;
-            loop {
-                if k < 0 {
-                    k = 0;
-                    s.v[0] = q;
-                    s.z[0] = f64::NEG_INFINITY;
-                    s.z[1] = f64::INFINITY;
-                    break;
-                }
-                let vk = s.v[k as usize];
-                let fv = (s.f[vk] + (vk * vk) as u64) as f64;
-                let sx = (fq - fv) / (2.0 * (q as f64 - vk as f64));
-                if sx <= s.z[k as usize] {
-                    k -= 1;
-                    continue;
-                }
-                k += 1;
-                s.v[k as usize] = q;
-                s.z[k as usize] = sx;
-                s.z[k as usize + 1] = f64::INFINITY;
+            let start = x;
+            while x < w && row[x] == 0 {
+                x += 1;
+            }
+            s.runs.push((start, x));
+        }
+        for dy in 1..=r {
+            let dy2 = (dy * dy) as i16;
+            // Runs none of whose pixels can improve any more are done.
+            s.runs.retain(|&(a, b)| best[a..b].iter().any(|&v| v > dy2));
+            if s.runs.is_empty() {
                 break;
             }
-        }
-        // Every row has a finite parabola: some column holds a valid pixel.
-        let mut k = 0usize;
-        for q in 0..w {
-            while s.z[k + 1] < q as f64 {
-                k += 1;
+            for yy in [y.checked_sub(dy), Some(y + dy).filter(|&v| v < h)]
+                .into_iter()
+                .flatten()
+            {
+                let g2 = &s.g2[yy * w..(yy + 1) * w];
+                let yy = yy as u16;
+                for &(a, b) in &s.runs {
+                    // Branch-free so that it vectorises.
+                    for ((b, br), &g) in best[a..b]
+                        .iter_mut()
+                        .zip(best_row[a..b].iter_mut())
+                        .zip(&g2[a..b])
+                    {
+                        let c = g + dy2;
+                        let less = c < *b;
+                        *b = (*b).min(c);
+                        *br = if less { yy } else { *br };
+                    }
+                }
             }
-            let vk = s.v[k];
-            let dx = (q as i64 - vk as i64).unsigned_abs();
-            s.d2[row + q] = dx * dx + s.f[vk];
-            s.near[row + q] = s.frow[vk] * w as u32 + vk as u32;
+        }
+    }
+    let r2 = (r * r) as i16;
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if s.best[i] <= r2 {
+                let yy = s.best_row[i] as usize;
+                s.d2[i] = s.best[i] as u64;
+                s.near[i] = (yy * w) as u32 + s.col_near[yy * w + x];
+            } else {
+                s.d2[i] = u64::MAX;
+                let c = s.col_near[i];
+                s.near[i] = if c == NONE { NONE } else { (y * w) as u32 + c };
+            }
+        }
+    }
+    // Rows without any valid pixel: placeholders from the nearest row that has one (down,
+    // then up for the rows above the first such row).
+    for y in 1..h {
+        for x in 0..w {
+            if s.near[y * w + x] == NONE {
+                s.near[y * w + x] = s.near[(y - 1) * w + x];
+            }
+        }
+    }
+    for y in (0..h.saturating_sub(1)).rev() {
+        for x in 0..w {
+            if s.near[y * w + x] == NONE {
+                s.near[y * w + x] = s.near[(y + 1) * w + x];
+            }
         }
     }
 }
@@ -352,18 +420,31 @@ fn push_pull(w: usize, h: usize, vals: &mut [f64], state: &[u8], s: &mut FillScr
         }
     }
     // Pull: weighted 2x2 average; a coarse pixel with any fully known child counts as known.
+    // (Rows and columns of an odd-sized level's last coarse pixel have one child.)
     for l in 1..s.levels.len() {
         let (lo, hi) = s.levels.split_at_mut(l);
         let (f, c) = (&lo[l - 1], &mut hi[0]);
         for cy in 0..c.h {
+            let r0 = 2 * cy * f.w;
+            let r1 = if 2 * cy + 1 < f.h { r0 + f.w } else { r0 };
+            let two_rows = r1 != r0;
             for cx in 0..c.w {
-                let (mut sw, mut sv) = (0.0, 0.0);
-                for fy in (2 * cy)..(2 * cy + 2).min(f.h) {
-                    for fx in (2 * cx)..(2 * cx + 2).min(f.w) {
-                        let j = fy * f.w + fx;
-                        sw += f.wt[j];
-                        sv += f.wt[j] * f.val[j];
+                let x0 = 2 * cx;
+                let x1 = if x0 + 1 < f.w { x0 + 1 } else { x0 };
+                let mut idx = [r0 + x0, r0 + x1, r1 + x0, r1 + x1];
+                let k = match (x1 != x0, two_rows) {
+                    (true, true) => 4,
+                    (true, false) => 2,
+                    (false, true) => {
+                        idx[1] = r1 + x0;
+                        2
                     }
+                    (false, false) => 1,
+                };
+                let (mut sw, mut sv) = (0.0, 0.0);
+                for &j in &idx[..k] {
+                    sw += f.wt[j];
+                    sv += f.wt[j] * f.val[j];
                 }
                 let i = cy * c.w + cx;
                 c.val[i] = if sw > 0.0 { sv / sw } else { 0.0 };
@@ -372,26 +453,33 @@ fn push_pull(w: usize, h: usize, vals: &mut [f64], state: &[u8], s: &mut FillScr
         }
     }
     // Push: blend each partly known pixel with the bilinear upsample of the coarser level.
+    // Fine coordinate f maps to coarse (f - 0.5) / 2: the same two taps and weight for every
+    // row (column) of a level, so they are tabulated once per level.
+    let taps = |n_fine: usize, n_coarse: usize, out: &mut Vec<(usize, usize, f64)>| {
+        out.clear();
+        for f in 0..n_fine {
+            let cf = ((f as f64 - 0.5) / 2.0).clamp(0.0, (n_coarse - 1) as f64);
+            let c0 = cf.floor() as usize;
+            out.push((c0, (c0 + 1).min(n_coarse - 1), cf - c0 as f64));
+        }
+    };
+    let (mut tx_tab, mut ty_tab) = (Vec::new(), Vec::new());
     for l in (0..s.levels.len() - 1).rev() {
         let (lo, hi) = s.levels.split_at_mut(l + 1);
         let (f, c) = (&mut lo[l], &hi[0]);
-        for fy in 0..f.h {
-            let cyf = ((fy as f64 - 0.5) / 2.0).clamp(0.0, (c.h - 1) as f64);
-            let cy0 = cyf.floor() as usize;
-            let cy1 = (cy0 + 1).min(c.h - 1);
-            let ty = cyf - cy0 as f64;
-            for fx in 0..f.w {
-                let i = fy * f.w + fx;
+        taps(f.w, c.w, &mut tx_tab);
+        taps(f.h, c.h, &mut ty_tab);
+        for (fy, &(cy0, cy1, ty)) in ty_tab.iter().enumerate() {
+            let (c0, c1) = (&c.val[cy0 * c.w..][..c.w], &c.val[cy1 * c.w..][..c.w]);
+            let frow = fy * f.w;
+            for (fx, &(cx0, cx1, tx)) in tx_tab.iter().enumerate() {
+                let i = frow + fx;
                 let wt = f.wt[i];
                 if wt >= 1.0 {
                     continue;
                 }
-                let cxf = ((fx as f64 - 0.5) / 2.0).clamp(0.0, (c.w - 1) as f64);
-                let cx0 = cxf.floor() as usize;
-                let cx1 = (cx0 + 1).min(c.w - 1);
-                let tx = cxf - cx0 as f64;
-                let a = c.val[cy0 * c.w + cx0] * (1.0 - tx) + c.val[cy0 * c.w + cx1] * tx;
-                let b = c.val[cy1 * c.w + cx0] * (1.0 - tx) + c.val[cy1 * c.w + cx1] * tx;
+                let a = c0[cx0] * (1.0 - tx) + c0[cx1] * tx;
+                let b = c1[cx0] * (1.0 - tx) + c1[cx1] * tx;
                 let up = a * (1.0 - ty) + b * ty;
                 f.val[i] = wt * f.val[i] + (1.0 - wt) * up;
             }

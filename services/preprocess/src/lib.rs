@@ -45,17 +45,17 @@
 //!
 //! | frame | shape | knocked px | Nearest | Dilation (median) | DilationMax | PushPull |
 //! |---|---|---:|---:|---:|---:|---:|
-//! | tum-fr1-desk/1 | blobs | 9037 | 136.3 | 111.8 | 132.3 | 93.1 |
-//! | tum-fr1-desk/1 | shadows | 1937 | 443.4 | 493.7 | 342.2 | 357.3 |
-//! | tum-fr1-desk/2 | blobs | 9322 | 109.4 | 105.8 | 140.8 | 98.1 |
-//! | tum-fr1-desk/2 | shadows | 1774 | 437.0 | 468.4 | 332.5 | 345.6 |
-//! | kinect-room/1 | blobs | 8673 | 119.9 | 118.7 | 182.9 | 134.3 |
-//! | kinect-room/1 | shadows | 3994 | 663.3 | 726.7 | 596.9 | 555.5 |
-//! | washington-full/bowl_1_1_1 | blobs | 9287 | 256.7 | 297.0 | 235.9 | 267.7 |
-//! | washington-full/bowl_1_1_1 | shadows | 1112 | 1065.0 | 1142.6 | 1112.7 | 902.3 |
-//! | **all frames** | blobs | | 167.3 | 178.6 | 177.9 | **165.1** |
-//! | **all frames** | shadows | | 651.1 | 708.2 | 604.6 | **542.7** |
-//! | **all frames** | both | | 324.5 | 351.6 | 311.3 | **281.9** |
+//! | tum-fr1-desk/1 | blobs | 9037 | 127.8 | 111.8 | 132.3 | 93.1 |
+//! | tum-fr1-desk/1 | shadows | 1937 | 473.0 | 493.7 | 342.2 | 357.3 |
+//! | tum-fr1-desk/2 | blobs | 9322 | 105.0 | 105.8 | 140.8 | 98.1 |
+//! | tum-fr1-desk/2 | shadows | 1774 | 472.0 | 468.4 | 332.5 | 345.6 |
+//! | kinect-room/1 | blobs | 8673 | 119.7 | 118.7 | 182.9 | 134.3 |
+//! | kinect-room/1 | shadows | 3994 | 710.7 | 726.7 | 596.9 | 555.5 |
+//! | washington-full/bowl_1_1_1 | blobs | 9287 | 233.7 | 297.0 | 235.9 | 267.7 |
+//! | washington-full/bowl_1_1_1 | shadows | 1112 | 1188.3 | 1142.6 | 1112.7 | 902.3 |
+//! | **all frames** | blobs | | 155.9 | 178.6 | 177.9 | **165.1** |
+//! | **all frames** | shadows | | 707.7 | 708.2 | 604.6 | **542.7** |
+//! | **all frames** | both | | 342.6 | 351.6 | 311.3 | **281.9** |
 //!
 //! The RMSE is dominated by the few holes that straddle a depth edge (a wrong side costs up
 //! to metres); push-pull is lowest overall and on both shapes in total, so it is the
@@ -65,26 +65,32 @@
 //!
 //! | pad (px/side) | RMS vs full mirror, 16-px border band | interior |
 //! |---:|---:|---:|
-//! | 0 | 93.4 mm | 8.9 mm |
-//! | 8 | 29.5 mm | 7.4 mm |
-//! | 16 (default) | 22.4 mm | 6.5 mm |
-//! | 32 | 12.2 mm | 6.0 mm |
+//! | 0 | 63.3 mm | 5.7 mm |
+//! | 8 | 17.8 mm | 4.6 mm |
+//! | 16 (default) | 13.4 mm | 3.8 mm |
+//! | 32 | 8.1 mm | 4.0 mm |
 //!
 //! | D0 (cycles/px) | RMS change of valid depth | pixels moved > 2 % |
 //! |---:|---:|---:|
-//! | 0.10 | 113.5 mm | 20.9 % |
-//! | 0.20 | 77.5 mm | 9.6 % |
-//! | 0.25 | 67.6 mm | 7.5 % |
-//! | 0.30 (default) | 59.5 mm | 6.3 % |
-//! | 0.40 | 45.1 mm | 5.1 % |
-//! | 0.50 | 27.4 mm | 2.7 % |
+//! | 0.10 | 68.3 mm | 13.1 % |
+//! | 0.20 | 42.1 mm | 5.0 % |
+//! | 0.25 | 36.0 mm | 3.9 % |
+//! | 0.30 (default) | 31.3 mm | 3.1 % |
+//! | 0.40 | 22.7 mm | 2.5 % |
+//! | 0.50 | 11.6 mm | 1.0 % |
 //!
 //! The pixels that move are almost all at depth edges (Gibbs ringing); 0.3 keeps that to
-//! ~6 % of the frame while still removing frequencies above 0.3 cycles/px.
+//! ~3 % of the frame while still removing frequencies above 0.3 cycles/px. (Nearest's ties
+//! between equidistant pixels are broken by row scan order, hence its own column.)
 //!
 //! # Speed
 //!
-//! `benches/preprocess.rs`, VGA TUM frame, one core, shared machine (noisy): see report.
+//! `benches/preprocess.rs` (criterion), the VGA TUM fr1/desk frame, defaults (push-pull,
+//! pad 16, D0 0.3), one core of the 2-core AMD EPYC CI machine: 7.69 ms mean
+//! (7.61-7.79). What made it fit in 8 ms: the nearest-valid search only within the fill
+//! radius and only over hole runs (a full distance transform cost 5 ms), the FFT in f32 with
+//! the mean removed first (the round-off stays < 0.01 counts), table-driven push-pull taps,
+//! and rounding without a libm call.
 
 mod fill;
 mod lpf;
@@ -269,13 +275,13 @@ impl Preprocessor {
             return Ok(stats);
         }
         if lp.all_pass {
-            write_out(&self.vals, w, &self.state, w, output);
+            write_out(&self.vals, 0.0, w, &self.state, w, output);
             return Ok(stats);
         }
         stats.fft_size = (lp.wp, lp.hp);
         lp.load(&self.vals);
         lp.run().map_err(|e| PreprocessError::Fft(e.to_string()))?;
-        write_out(&lp.real, lp.wp, &self.state, w, output);
+        write_out(&lp.real, lp.offset, lp.wp, &self.state, w, output);
         Ok(stats)
     }
 }
@@ -305,7 +311,7 @@ pub fn fill_holes(
         &mut state,
         &mut s,
     );
-    write_out(&vals, w, &state, w, output);
+    write_out(&vals, 0.0, w, &state, w, output);
     Ok(ProcessStats {
         valid_in: c.valid,
         filled: c.filled,
@@ -341,19 +347,26 @@ fn check_size(
     Ok(n)
 }
 
-/// Crop rows of `src` (stride `stride`) to the frame and round; HOLE pixels become 0.
-fn write_out(src: &[f64], stride: usize, state: &[u8], w: usize, output: &mut [u16]) {
+/// Crop rows of `src` (stride `stride`) to the frame, add `offset` and round; HOLE pixels
+/// become 0.
+fn write_out<T: Copy + Into<f64>>(
+    src: &[T],
+    offset: f64,
+    stride: usize,
+    state: &[u8],
+    w: usize,
+    output: &mut [u16],
+) {
     for ((orow, srow), strow) in output
         .chunks_exact_mut(w)
         .zip(src.chunks_exact(stride))
         .zip(state.chunks_exact(w))
     {
         for ((o, &v), &st) in orow.iter_mut().zip(srow).zip(strow) {
-            *o = if st == fill::HOLE {
-                0
-            } else {
-                v.round().clamp(1.0, 65535.0) as u16
-            };
+            // Round half away from zero on a value clamped to >= 1 (what `f64::round` does
+            // there), without the libm call: `as` truncates and saturates.
+            let c = ((v.into() + offset).clamp(1.0, 65535.0) + 0.5) as u16;
+            *o = if st == fill::HOLE { 0 } else { c };
         }
     }
 }

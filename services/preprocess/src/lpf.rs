@@ -81,16 +81,20 @@ pub(crate) struct LowPass {
     active: usize,
     /// Every bin passes: the filter is the identity and the FFT is skipped.
     pub all_pass: bool,
-    r2c: Arc<dyn RealToComplex<f64>>,
-    c2r: Arc<dyn ComplexToReal<f64>>,
-    fwd: Arc<dyn Fft<f64>>,
-    inv: Arc<dyn Fft<f64>>,
-    /// Padded real image, `hp` rows of `wp`.
-    pub real: Vec<f64>,
-    spec: Vec<Complex<f64>>,
-    cols: Vec<Complex<f64>>,
-    rscratch: Vec<Complex<f64>>,
-    cscratch: Vec<Complex<f64>>,
+    r2c: Arc<dyn RealToComplex<f32>>,
+    c2r: Arc<dyn ComplexToReal<f32>>,
+    fwd: Arc<dyn Fft<f32>>,
+    inv: Arc<dyn Fft<f32>>,
+    /// Padded real image minus `offset`, `hp` rows of `wp`. f32: half the memory traffic
+    /// and twice the SIMD lanes of f64; with the mean taken out first, the round-off stays
+    /// far below one depth count (`matches_naive_dft_reference`).
+    pub real: Vec<f32>,
+    /// Mean of the loaded image (the DC term passes the filter unchanged).
+    pub offset: f64,
+    spec: Vec<Complex<f32>>,
+    cols: Vec<Complex<f32>>,
+    rscratch: Vec<Complex<f32>>,
+    cscratch: Vec<Complex<f32>>,
     pub key: (usize, usize, u64, CutoffMode, u32),
 }
 
@@ -115,10 +119,10 @@ impl LowPass {
         }
         let active = keep.iter().take_while(|k| k.is_some()).count();
         let all_pass = active == wc && keep.iter().all(|k| *k == Some(hp / 2));
-        let mut rp = RealFftPlanner::<f64>::new();
+        let mut rp = RealFftPlanner::<f32>::new();
         let r2c = rp.plan_fft_forward(wp);
         let c2r = rp.plan_fft_inverse(wp);
-        let mut cp = FftPlanner::<f64>::new();
+        let mut cp = FftPlanner::<f32>::new();
         let fwd = cp.plan_fft_forward(hp);
         let inv = cp.plan_fft_inverse(hp);
         let rs = r2c.get_scratch_len().max(c2r.get_scratch_len());
@@ -139,6 +143,7 @@ impl LowPass {
             fwd,
             inv,
             real: vec![0.0; wp * hp],
+            offset: 0.0,
             spec: vec![Complex::default(); wc * hp],
             cols: vec![Complex::default(); active * hp],
             rscratch: vec![Complex::default(); rs],
@@ -150,13 +155,17 @@ impl LowPass {
     /// Fill `real` from the `w*h` image `src` with mirror padding.
     pub fn load(&mut self, src: &[f64]) {
         let (w, h, wp, hp) = (self.w, self.h, self.wp, self.hp);
+        let mean = src.iter().sum::<f64>() / src.len().max(1) as f64;
+        self.offset = mean;
         for y in 0..hp {
             let sy = pad_source(y, h, hp);
             let srow = &src[sy * w..sy * w + w];
             let drow = &mut self.real[y * wp..y * wp + wp];
-            drow[..w].copy_from_slice(srow);
+            for (d, &v) in drow[..w].iter_mut().zip(srow) {
+                *d = (v - mean) as f32;
+            }
             for (x, d) in drow.iter_mut().enumerate().skip(w) {
-                *d = srow[pad_source(x, w, wp)];
+                *d = (srow[pad_source(x, w, wp)] - mean) as f32;
             }
         }
     }
@@ -184,7 +193,7 @@ impl LowPass {
         if active > 0 {
             self.fwd
                 .process_with_scratch(&mut self.cols, &mut self.cscratch);
-            let scale = 1.0 / (wp * hp) as f64;
+            let scale = 1.0 / (wp * hp) as f32;
             for (col, k) in self.cols.chunks_exact_mut(hp).zip(&self.keep) {
                 // `k` is Some for every active column.
                 let k = k.unwrap_or(0);

@@ -105,9 +105,10 @@ fn matches_naive_dft_reference() {
         lp.run().unwrap();
         for y in 0..h {
             for x in 0..w {
-                let d = (lp.real[y * lp.wp + x] - want[y * w + x]).abs();
+                let d = (f64::from(lp.real[y * lp.wp + x]) + lp.offset - want[y * w + x]).abs();
                 worst = worst.max(d);
-                assert!(d < 1e-6, "case {i} ({x},{y}): diff {d}");
+                // f32 transform: round-off well below a count.
+                assert!(d < 0.01, "case {i} ({x},{y}): diff {d}");
             }
         }
         // Public API: rounded counts, tolerance < 1 count (rounding at .5 may differ by 1).
@@ -126,7 +127,7 @@ fn matches_naive_dft_reference() {
             .zip(&want)
             .map(|(&o, &r)| (f64::from(o) - r.round().clamp(1.0, 65535.0)).abs())
             .fold(0.0, f64::max);
-        assert!(max_count_diff < 1.0, "case {i}: {max_count_diff}");
+        assert!(max_count_diff <= 1.0, "case {i}: {max_count_diff}");
     }
     println!("max |FFT - naive DFT| before rounding: {worst:.3e} counts");
 }
@@ -433,4 +434,38 @@ fn config_serde_defaults() {
     let back: PreprocessConfig =
         serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
     assert_eq!(back, cfg);
+}
+
+#[test]
+fn rows_without_valid_pixels_get_placeholders_from_neighbour_rows() {
+    // Rows 0-4 and 9-11 have no valid pixel; with r = 1 most of them are unfillable.
+    let (w, h) = (9usize, 12usize);
+    let img: Vec<u16> = (0..w * h)
+        .map(|i| {
+            if (5..9).contains(&(i / w)) {
+                1000 + (i % w) as u16
+            } else {
+                0
+            }
+        })
+        .collect();
+    let mut vals = vec![0.0; w * h];
+    let mut state = vec![0u8; w * h];
+    let mut s = fill::FillScratch::default();
+    let c = fill::fill(
+        HoleFill::Nearest,
+        1,
+        w,
+        h,
+        &img,
+        &mut vals,
+        &mut state,
+        &mut s,
+    );
+    assert_eq!(c.filled, 2 * w);
+    for i in 0..w * h {
+        assert_ne!(img[s.near[i] as usize], 0, "pixel {i}");
+        // Placeholders come from the same column of the nearest row with data.
+        assert_eq!(vals[i], f64::from(1000 + (i % w) as u16), "pixel {i}");
+    }
 }

@@ -1,10 +1,10 @@
-//! Rough wall-clock of one VGA frame in the test profile (crate at opt-level 1, FFT crates at
-//! opt 3). Prints only; real numbers come from `benches/preprocess.rs`.
+//! Rough wall-clock of one VGA frame: the minimum over repeated runs (robust to a noisy,
+//! shared machine). Prints only; the reported numbers come from `benches/preprocess.rs`.
 
-use depthflow_preprocess::{PreprocessConfig, Preprocessor};
+use depthflow_preprocess::{HoleFill, PreprocessConfig, Preprocessor};
 
 #[test]
-#[ignore = "timing printout only; run with --ignored --nocapture"]
+#[ignore = "timing printout only; run with --release --ignored --nocapture"]
 fn rough_vga_timing() {
     let Some(dir) = depthflow_contract::data_or_skip("tum-fr1-desk") else {
         return;
@@ -13,14 +13,39 @@ fn rough_vga_timing() {
     let (w, h) = img.dimensions();
     let input = img.into_raw();
     let mut out = vec![0u16; input.len()];
-    let mut p = Preprocessor::new(PreprocessConfig::default());
-    p.process(w, h, &input, &mut out).unwrap();
-    let t = std::time::Instant::now();
-    for _ in 0..10 {
+    for (name, cfg) in [
+        ("default", PreprocessConfig::default()),
+        (
+            "fill none, no filter",
+            PreprocessConfig {
+                hole_fill: HoleFill::None,
+                cutoff: f64::INFINITY,
+                ..Default::default()
+            },
+        ),
+        (
+            "push-pull, no filter",
+            PreprocessConfig {
+                cutoff: f64::INFINITY,
+                ..Default::default()
+            },
+        ),
+        (
+            "fill none + filter",
+            PreprocessConfig {
+                hole_fill: HoleFill::None,
+                ..Default::default()
+            },
+        ),
+    ] {
+        let mut p = Preprocessor::new(cfg);
         p.process(w, h, &input, &mut out).unwrap();
+        let mut best = f64::MAX;
+        for _ in 0..40 {
+            let t = std::time::Instant::now();
+            p.process(w, h, &input, &mut out).unwrap();
+            best = best.min(t.elapsed().as_secs_f64() * 1e3);
+        }
+        println!("VGA {name}: min {best:.2} ms/frame");
     }
-    println!(
-        "VGA default: {:.2} ms/frame",
-        t.elapsed().as_secs_f64() * 100.0
-    );
 }
