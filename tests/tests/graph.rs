@@ -357,3 +357,78 @@ fn tiny_frames_flow_lossless() {
     let (_, s) = up_preprocess(tmp.path(), &spec, "tiny", 1, &[]);
     check_counts(&s, 200);
 }
+
+/// Writes a ROS 2 bag with the official Python writer (`mcap-ros2-support`); false when
+/// python3 or the packages are missing (the caller skips).
+fn python_bag(path: &Path, frames: usize, encoding: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", "import mcap_ros2.writer, numpy"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !ok {
+        println!("skipped: python3 with mcap, mcap-ros2-support and numpy not found");
+        return false;
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/python/write_ros2_bag.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .args(["--out", path.to_str().unwrap()])
+        .args(["--frames", &frames.to_string(), "--encoding", encoding])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "write_ros2_bag.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    true
+}
+
+/// The pattern `write_ros2_bag.py` writes, in millimetres.
+fn bag_depth_mm(x: u32, y: u32, i: u32) -> u16 {
+    if (x + 2 * y + i).is_multiple_of(41) {
+        0
+    } else {
+        (400 + (7 * x + 3 * y + 13 * i) % 3600) as u16
+    }
+}
+
+#[test]
+fn ros2_bag_from_the_official_python_writer_replays_through_the_graph() {
+    let tmp = tempfile::tempdir().unwrap();
+    for encoding in ["16UC1", "32FC1"] {
+        let bag = tmp.path().join(format!("{encoding}.mcap"));
+        if !python_bag(&bag, 8, encoding) {
+            return;
+        }
+        // Every value, the stamps and the camera info come through the mcap source.
+        let spec = format!("mcap:{}", bag.display());
+        let mut source = depthflow_ingest::open(&spec, &Default::default()).expect("open bag");
+        let mut i = 0u32;
+        while let Some(frame) = source.next_frame() {
+            let frame = frame.unwrap_or_else(|e| panic!("{encoding} frame {i}: {e}"));
+            let h = frame.header;
+            assert_eq!((h.width, h.height, h.depth_unit_m), (640, 480, 0.001));
+            assert_eq!((h.fx, h.fy, h.cx, h.cy), (570.3, 570.3, 319.5, 239.5));
+            let t = 1_700_000_000_000_000_000 + (i as u64 * 1_000_000_000) / 30;
+            assert_eq!(frame.meta.timestamp_ns, Some(t), "{encoding} frame {i}");
+            for (k, &d) in frame.depth.iter().enumerate() {
+                let (x, y) = (k as u32 % 640, k as u32 / 640);
+                assert_eq!(
+                    d,
+                    bag_depth_mm(x, y, i),
+                    "{encoding} frame {i} at ({x}, {y})"
+                );
+            }
+            i += 1;
+        }
+        assert_eq!(i, 8, "{encoding}: frames read");
+    }
+    // And through the graph: every frame arrives, preprocessed as the library does it.
+    let spec = format!("mcap:{}", tmp.path().join("16UC1.mcap").display());
+    let lossless = ["--until", "preprocess", "--qos", "lossless"];
+    let (out, s) = up_preprocess(tmp.path(), &spec, "bag", 1, &lossless);
+    check_counts(&s, 8);
+    assert_eq!(assert_bit_exact(&spec, &out), 8);
+}
