@@ -24,9 +24,14 @@
 //!   by default and worth enabling when the window rarely fills (or `budget = 0`).
 //! * Epochs (the paper's "iterations") visit the samples in a seeded ChaCha8 shuffle.
 //! * Features are standardised inside the model (mean/std stored).
-//! * Output scores are divided by `Σ_j |a_j|`, which leaves the decision unchanged but makes
-//!   RBF scores lie in `[-1, 1]` regardless of the number of support vectors, so one reject
-//!   threshold works for models of different sizes.
+//! * Output scores are class probabilities: the dual scores divided by `Σ_j |a_j|` (RBF: in
+//!   `[-1, 1]` whatever the number of support vectors), then a softmax with a temperature
+//!   fitted after training by minimising the log loss on the training set (temperature
+//!   scaling, Guo et al. 2017; on training data it is somewhat over-confident). Neither step
+//!   changes the decision. Raw normalised scores are tiny (a typical winner scores ~0.01,
+//!   because every support vector far from x adds ~0), so without it every detection would
+//!   print "0.00"; a point far from all training data gets ~`1/classes` for every class, so a
+//!   reject threshold above that marks it unknown.
 
 use std::collections::VecDeque;
 
@@ -106,6 +111,8 @@ pub struct Ksp {
     pub sv_alpha: Vec<f32>,
     /// `Σ |alpha|` used to normalise scores (1 when there are no vectors).
     pub norm: f32,
+    /// Softmax temperature of the normalised scores (fitted on the training set).
+    pub temperature: f32,
     /// Training statistics.
     pub stats: KspStats,
     /// Best score below this gives class -1 (set by [`crate::Classifier`]).
@@ -248,7 +255,7 @@ impl Ksp {
             sv_alpha.push(a as f32);
         }
         let norm: f32 = sv_alpha.iter().map(|a| a.abs()).sum();
-        Ok(Self {
+        let mut model = Self {
             config: cfg,
             standardizer,
             dim,
@@ -258,9 +265,12 @@ impl Ksp {
             sv_neg,
             sv_alpha,
             norm: if norm > 0.0 { norm } else { 1.0 },
+            temperature: 1.0,
             stats,
             reject_threshold: 0.0,
-        })
+        };
+        model.temperature = model.fit_temperature(&xs, y);
+        Ok(model)
     }
 
     /// Number of support vectors kept.
@@ -291,13 +301,52 @@ impl Ksp {
         scores
     }
 
-    /// Normalised class scores of a raw (unstandardised) sample of length `dim`.
+    /// Class probabilities of a raw (unstandardised) sample of length `dim`.
     pub fn scores(&self, x: &[f32]) -> Vec<f32> {
         let mut xs = Vec::with_capacity(self.dim);
         self.standardizer.apply_into(x, &mut xs);
         let mut s = self.raw_scores_standardized(&xs);
-        s.iter_mut().for_each(|v| *v /= self.norm);
+        softmax(&mut s, self.norm * self.temperature);
         s
+    }
+
+    /// Temperature minimising the mean log loss of the training set (golden-section search
+    /// over log T; the loss is convex in 1/T).
+    fn fit_temperature(&self, xs: &[f32], y: &[usize]) -> f32 {
+        let d = self.dim.max(1);
+        let raw: Vec<Vec<f32>> = xs
+            .chunks_exact(d)
+            .map(|r| {
+                let mut s = self.raw_scores_standardized(r);
+                s.iter_mut().for_each(|v| *v /= self.norm);
+                s
+            })
+            .collect();
+        if raw.is_empty() || self.n_classes < 2 {
+            return 1.0;
+        }
+        let loss = |log_t: f64| -> f64 {
+            let t = log_t.exp() as f32;
+            let mut total = 0f64;
+            let mut p = vec![0f32; self.n_classes];
+            for (s, &yi) in raw.iter().zip(y) {
+                p.copy_from_slice(s);
+                softmax(&mut p, t);
+                total -= f64::from(p.get(yi).copied().unwrap_or(0.0).max(1e-12)).ln();
+            }
+            total / raw.len() as f64
+        };
+        let (mut a, mut b) = ((1e-5f64).ln(), (10f64).ln());
+        let g = (5f64.sqrt() - 1.0) / 2.0;
+        for _ in 0..40 {
+            let (c, e) = (b - g * (b - a), a + g * (b - a));
+            if loss(c) < loss(e) {
+                b = e;
+            } else {
+                a = c;
+            }
+        }
+        ((a + b) / 2.0).exp() as f32
     }
 
     /// Primal weights `w_c = Σ_j a_jc x_j` (standardised space); meaningful for the linear
@@ -366,6 +415,22 @@ impl Ksp {
         {
             return bad("non-finite support vector values".into());
         }
+        if !(self.temperature.is_finite() && self.temperature > 0.0) {
+            return bad(format!("temperature {} is not positive", self.temperature));
+        }
         Ok(())
+    }
+}
+
+/// `s <- softmax(s / t)` in place (max subtracted first, so it cannot overflow).
+fn softmax(s: &mut [f32], t: f32) {
+    let m = s.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut sum = 0f32;
+    for v in s.iter_mut() {
+        *v = ((*v - m) / t).exp();
+        sum += *v;
+    }
+    if sum > 0.0 && sum.is_finite() {
+        s.iter_mut().for_each(|v| *v /= sum);
     }
 }

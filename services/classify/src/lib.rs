@@ -8,8 +8,8 @@
 //! * [`eval`]: confusion matrix, accuracy, k-fold and leave-group-out splits.
 //!
 //! **Scores and rejection.** Every classifier produces one score per class where larger is
-//! better: KSP dual scores normalised by `Σ|alpha|` (RBF: in `[-1, 1]`, the winner's is
-//! `>= 0`), SVM pairwise-vote fractions, RF tree-vote fractions, MLP softmax probabilities.
+//! better: KSP temperature-scaled softmax probabilities of its normalised dual scores (see
+//! [`ksp`]), SVM pairwise-vote fractions, RF tree-vote fractions, MLP softmax probabilities.
 //! The prediction is the highest score (lowest index on ties); `margin` is its distance to the
 //! runner-up. A sample is "unknown" (class `-1`) when its best score is below
 //! `reject_threshold` (default 0: never rejects, since all winning scores are `>= 0`).

@@ -279,11 +279,12 @@ fn ksp_reject_threshold() {
     let far = [40.0, -40.0, 40.0, 40.0];
     let p = c.predict(&far).unwrap();
     println!("far point: {p:?}");
-    assert!(p.score < 0.01);
-    c.set_reject_threshold(0.05);
+    // Far from every support vector all RBF terms vanish: probabilities ~1/3 each.
+    assert!((p.score - 1.0 / 3.0).abs() < 0.01, "{p:?}");
+    c.set_reject_threshold(0.5);
     assert_eq!(c.predict(&far).unwrap().class, -1);
     let kept = predict_all(&c, &x).iter().filter(|&&p| p >= 0).count();
-    println!("with threshold 0.05: {kept}/300 training points accepted");
+    println!("with threshold 0.5: {kept}/300 training points accepted");
     assert!(kept >= 290);
 }
 

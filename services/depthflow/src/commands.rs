@@ -334,8 +334,22 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             }),
         );
         if a.sweep.is_empty() {
-            let (truth, preds, t) = learn::cross_validate(&cfg, &samples, &names, &splits)?;
-            add_classification(&mut report, &names, &truth, &preds, &t, &a.report)?;
+            let cv = learn::cross_validate(&cfg, &samples, &names, &splits)?;
+            add_classification(
+                &mut report,
+                &names,
+                &cv.truth,
+                &cv.preds,
+                &cv.timings,
+                &a.report,
+            )?;
+            if !cv.not_evaluable.is_empty() {
+                println!(
+                    "not evaluated (class absent from the split's training part): {:?}",
+                    cv.not_evaluable
+                );
+            }
+            report.insert("not_evaluable".into(), json!(cv.not_evaluable));
         } else {
             let sweep = run_sweep(&cfg, &samples, &names, &splits, &a.sweep)?;
             report.insert("sweep".into(), sweep);
@@ -426,7 +440,8 @@ fn run_sweep(
             f.kpca = k >= 5;
             cfg.classifier.ksp.epochs = it;
             let t0 = Instant::now();
-            let (truth, preds, _) = learn::cross_validate(&cfg, samples, names, splits)?;
+            let learn::CvResult { truth, preds, .. } =
+                learn::cross_validate(&cfg, samples, names, splits)?;
             let acc = accuracy_of(&truth, &preds);
             let secs = t0.elapsed().as_secs_f64();
             println!("{k:>8} {it:>10} {:>9.2}% {secs:>9.1}", 100.0 * acc);

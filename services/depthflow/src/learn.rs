@@ -14,7 +14,7 @@ use depthflow_runtime::manifest::Manifest;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::time::Instant;
 
 /// Where a sample's object mask comes from.
@@ -253,6 +253,8 @@ pub fn fit(
     let dim = ex.model().dim();
     let t0 = Instant::now();
     let (isomap, emb) = LandmarkIsomap::fit(&x, dim, &cfg.isomap)?;
+    let isomap = isomap.with_passthrough(dm.global_indices())?;
+    let emb = isomap.extend_embedding(&x, &emb);
     t.isomap_s += t0.elapsed().as_secs_f64();
     let y: Vec<usize> = train
         .iter()
@@ -262,7 +264,7 @@ pub fn fit(
     let pb = progress(0, "classifier");
     let classifier = Classifier::train(
         &emb,
-        isomap.components(),
+        isomap.out_dim(),
         &y,
         class_names.len(),
         &cfg.classifier,
@@ -454,22 +456,48 @@ pub fn splits(
         .collect())
 }
 
-/// Evaluates by cross-validation; returns (truth, predictions, timings).
+/// Cross-validation results: truth and predictions of the evaluated test samples.
+#[derive(Debug, Default)]
+pub struct CvResult {
+    pub truth: Vec<usize>,
+    pub preds: Vec<i32>,
+    pub timings: Timings,
+    /// Test samples left out per class because the split's training part has no sample of
+    /// their class (e.g. the only video of a class, held out): no classifier can name a
+    /// class it was never shown, so counting them would measure the split, not the model.
+    pub not_evaluable: BTreeMap<String, usize>,
+}
+
+/// Evaluates by cross-validation.
 pub fn cross_validate(
     cfg: &TrainConfig,
     samples: &[Sample],
     class_names: &[String],
     splits: &[Split],
-) -> anyhow::Result<(Vec<usize>, Vec<i32>, Timings)> {
+) -> anyhow::Result<CvResult> {
     let mut truth = Vec::new();
     let mut preds = Vec::new();
     let mut t = Timings::default();
+    let mut not_evaluable = BTreeMap::new();
     for (name, train, test) in splits {
         let tr: Vec<&Sample> = train.iter().filter_map(|&i| samples.get(i)).collect();
-        let te: Vec<&Sample> = test.iter().filter_map(|&i| samples.get(i)).collect();
         let classes_in_train: BTreeSet<&str> = tr.iter().map(|s| s.class.as_str()).collect();
-        if classes_in_train.len() < 2 {
-            tracing::warn!("{name}: fewer than two classes in training; skipped");
+        let mut te: Vec<&Sample> = Vec::new();
+        for s in test.iter().filter_map(|&i| samples.get(i)) {
+            if classes_in_train.contains(s.class.as_str()) {
+                te.push(s);
+            } else {
+                *not_evaluable.entry(s.class.clone()).or_insert(0) += 1;
+            }
+        }
+        if te.len() < test.len() {
+            eprintln!(
+                "{name}: {} test samples of classes absent from its training part are not evaluated",
+                test.len() - te.len()
+            );
+        }
+        if classes_in_train.len() < 2 || te.is_empty() {
+            tracing::warn!("{name}: fewer than two classes in training or no test sample; skipped");
             continue;
         }
         let model = fit(cfg, &tr, class_names, TrainingInfo::default(), &mut t)?;
@@ -496,7 +524,12 @@ pub fn cross_validate(
     if truth.is_empty() {
         return Err(anyhow!("no fold could be evaluated"));
     }
-    Ok((truth, preds, t))
+    Ok(CvResult {
+        truth,
+        preds,
+        timings: t,
+        not_evaluable,
+    })
 }
 
 pub fn confusion(truth: &[usize], preds: &[i32], n: usize) -> Vec<Vec<u64>> {

@@ -141,7 +141,7 @@ impl Offline {
             frame: *header,
             ..Default::default()
         };
-        let mut emb = vec![0f32; vh.count as usize * model.isomap.components()];
+        let mut emb = vec![0f32; vh.count as usize * model.isomap.out_dim()];
         embed_into(&model.isomap, vh, vectors, &mut eh, &mut emb)
             .map_err(|e| anyhow!("{stem}: reduce: {e}"))?;
         out.embeddings = Some((eh, emb));

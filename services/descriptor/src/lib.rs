@@ -334,6 +334,23 @@ impl DescriptorModel {
     }
 
     /// Which family occupies which range of the vector.
+    /// Indices of the global (not pooled) values: the shape block's compactness, the size
+    /// block's extents and area, and the whole kpca block. Low-dimensional and metric, they
+    /// are passed around the Isomap reduction (see depthflow-reduce's crate docs).
+    pub fn global_indices(&self) -> Vec<u32> {
+        let mut out = Vec::new();
+        for f in self.layout() {
+            let global = match f.family {
+                FAMILY_SHAPE => SHAPE_EXTRA as u32,
+                FAMILY_SIZE => SIZE_EXTRA as u32,
+                FAMILY_KPCA => f.len,
+                _ => 0,
+            };
+            out.extend(f.start + f.len - global..f.start + f.len);
+        }
+        out
+    }
+
     pub fn layout(&self) -> Vec<FamilyRange> {
         let c = &self.config;
         let pooled = c.codebook_size * emk::cells(&c.pyramid);

@@ -75,9 +75,14 @@ fn main() -> anyhow::Result<()> {
             stage.stats_mut().rejected += 1;
             return Ok(true);
         }
+        // Pacing is the source's idle time, not work: a frame counts as captured when the
+        // pacer releases it, minus the time spent reading it. Otherwise a 15 Hz replay would
+        // add up to 66 ms of sleep to the ingest latency and to every end-to-end figure.
+        let read_ns = mono_ns().saturating_sub(t0);
         if !pacer.wait(stage, frame.meta.timestamp_ns) {
             return Ok(false);
         }
+        let t0 = mono_ns().saturating_sub(read_ns);
         header.sequence = sequence;
         header.capture_mono_ns = t0;
         if header.capture_wall_ns == 0 {

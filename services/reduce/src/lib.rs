@@ -14,6 +14,16 @@
 //!    `y = ½ L# (δ_mean − δ_x)`, with `L#` the pseudo-inverse transpose of the landmark
 //!    embedding and `δ_x` the squared geodesic distances from x to the landmarks.
 //!
+//! # Pass-through features (a deviation from the paper)
+//! [`LandmarkIsomap::with_passthrough`] names input values that are copied unchanged after the
+//! embedding (output = `components` Isomap coordinates, then the pass-through values). The
+//! descriptor's global, already low-dimensional metric values (principal extents, area,
+//! compactness, kernel-PCA spectrum: 30 of 11,230 values) are passed this way: in the kNN
+//! graph of the full vector they weigh ~0.3 % of the distance, so Isomap all but discards
+//! the metric size that separates, e.g., a food can from a soda can. Measured on
+//! `synthetic:3` (3,118 objects, 10 classes, scikit-learn RBF SVM, 5-fold): Isomap alone
+//! 93.0 %, Isomap + pass-through 98.6 %.
+//!
 //! # Out-of-sample geodesics
 //! A new x is linked to its k nearest *training* points t, and its geodesic distance to
 //! landmark j is `min_t ‖x − t‖ + D(t, j)`. The model therefore keeps the training vectors
@@ -165,6 +175,8 @@ pub struct LandmarkIsomap {
     candidates: usize,
     /// Edges added to join a disconnected kNN graph.
     bridges: usize,
+    /// Input indices copied after the embedding (see the crate docs).
+    passthrough: Vec<u32>,
 }
 
 fn check_finite(data: &[f32], dim: usize) -> Result<(), ReduceError> {
@@ -353,6 +365,7 @@ impl LandmarkIsomap {
             search_dims: p,
             candidates,
             bridges: ng.bridges,
+            passthrough: Vec::new(),
         };
         let mut emb = vec![0f32; n * c];
         emb.par_chunks_mut(c).enumerate().for_each(|(i, out)| {
@@ -385,14 +398,39 @@ impl LandmarkIsomap {
         }
     }
 
-    /// Embeds one vector (length dim) into `components` dimensions.
+    /// Copies the input values at `indices` after the embedding (see the crate docs); the
+    /// output dimension becomes [`Self::out_dim`].
+    pub fn with_passthrough(mut self, indices: Vec<u32>) -> Result<Self, ReduceError> {
+        if let Some(i) = indices.iter().find(|&&i| i as usize >= self.dim) {
+            return Err(ReduceError::Config(format!(
+                "pass-through index {i} out of range {}",
+                self.dim
+            )));
+        }
+        self.passthrough = indices;
+        Ok(self)
+    }
+
+    /// The training embedding `fit` returned (n x components) with the pass-through values
+    /// of `data` appended: n x [`Self::out_dim`], what [`Self::transform`] gives per row.
+    pub fn extend_embedding(&self, data: &[f32], emb: &[f32]) -> Vec<f32> {
+        let (c, o) = (self.components, self.out_dim());
+        let mut out = Vec::with_capacity(emb.len() / c.max(1) * o);
+        for (e, x) in emb.chunks_exact(c).zip(data.chunks_exact(self.dim)) {
+            out.extend_from_slice(e);
+            out.extend(self.passthrough.iter().map(|&i| x[i as usize]));
+        }
+        out
+    }
+
+    /// Embeds one vector (length dim) into [`Self::out_dim`] dimensions.
     pub fn transform(&self, x: &[f32]) -> Result<Vec<f32>, ReduceError> {
-        let mut out = vec![0f32; self.components];
+        let mut out = vec![0f32; self.out_dim()];
         self.transform_into(x, &mut out)?;
         Ok(out)
     }
 
-    /// Embeds many vectors (n x dim, row-major) in parallel; returns n x components.
+    /// Embeds many vectors (n x dim, row-major) in parallel; returns n x out_dim.
     pub fn transform_batch(&self, data: &[f32]) -> Result<Vec<f32>, ReduceError> {
         if !data.len().is_multiple_of(self.dim) {
             return Err(ReduceError::RaggedData {
@@ -400,14 +438,15 @@ impl LandmarkIsomap {
                 dim: self.dim,
             });
         }
-        let mut out = vec![0f32; data.len() / self.dim * self.components];
-        out.par_chunks_mut(self.components)
+        let o = self.out_dim();
+        let mut out = vec![0f32; data.len() / self.dim * o];
+        out.par_chunks_mut(o)
             .zip(data.par_chunks(self.dim))
             .try_for_each(|(o, x)| self.transform_into(x, o))?;
         Ok(out)
     }
 
-    /// Embeds one vector into `out` (length components) without heap allocation: the
+    /// Embeds one vector into `out` (length out_dim) without heap allocation: the
     /// search buffers live on the stack (bounded by [`MAX_K`], [`MAX_CANDIDATES`],
     /// [`MAX_SEARCH_DIMS`], [`MAX_COMPONENTS`]).
     pub fn transform_into(&self, x: &[f32], out: &mut [f32]) -> Result<(), ReduceError> {
@@ -417,13 +456,17 @@ impl LandmarkIsomap {
                 got: x.len(),
             });
         }
-        if out.len() != self.components {
+        if out.len() != self.out_dim() {
             return Err(ReduceError::OutputLength {
-                expected: self.components,
+                expected: self.out_dim(),
                 got: out.len(),
             });
         }
         check_finite(x, self.dim)?;
+        let (out, pass) = out.split_at_mut(self.components);
+        for (o, &i) in pass.iter_mut().zip(&self.passthrough) {
+            *o = x[i as usize];
+        }
         let (dim, k, m) = (self.dim, self.config.k, self.landmark_indices.len());
         let mut nb_buf = [(0f32, 0u32); MAX_K];
         let mut nb = TopK::new(&mut nb_buf[..k]);
@@ -481,9 +524,19 @@ impl LandmarkIsomap {
         self.dim
     }
 
-    /// Output dimension.
+    /// Isomap coordinates per vector.
     pub fn components(&self) -> usize {
         self.components
+    }
+
+    /// Output dimension: Isomap coordinates plus pass-through values.
+    pub fn out_dim(&self) -> usize {
+        self.components + self.passthrough.len()
+    }
+
+    /// Input indices copied after the embedding.
+    pub fn passthrough(&self) -> &[u32] {
+        &self.passthrough
     }
 
     /// The configuration the model was fitted with.
@@ -566,6 +619,12 @@ impl LandmarkIsomap {
                 self.basis_mean.len()
             ));
         }
+        if let Some(i) = self.passthrough.iter().find(|&&i| i as usize >= dim) {
+            return bad(format!("pass-through index {i} out of range {dim}"));
+        }
+        if self.passthrough.len() > dim {
+            return bad(format!("{} pass-through indices", self.passthrough.len()));
+        }
         if let Some(i) = self.landmark_indices.iter().find(|&&i| i as usize >= n) {
             return bad(format!("landmark index {i} out of range {n}"));
         }
@@ -604,7 +663,7 @@ impl depthflow_model::EmbeddingPart for LandmarkIsomap {
         self.dim()
     }
     fn output_dim(&self) -> usize {
-        self.components()
+        self.out_dim()
     }
     fn check(&self) -> Result<(), String> {
         self.validate().map_err(|e| e.to_string())

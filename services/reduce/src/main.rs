@@ -25,11 +25,11 @@ fn main() -> anyhow::Result<()> {
         .context("reduce stage: the model's isomap")?;
     let isomap = &isomap;
     let input = stage.input::<f32, VectorsHeader>(Edge::Descriptors)?;
-    let output = stage.output::<f32, VectorsHeader>(Edge::Embeddings, 64 * isomap.components())?;
+    let output = stage.output::<f32, VectorsHeader>(Edge::Embeddings, 64 * isomap.out_dim())?;
     stage.run(&[input.listener()], |stage| {
         while let Some(frame) = input.receive(stage)? {
             let h = *frame.header();
-            let n = h.count as usize * isomap.components();
+            let n = h.count as usize * isomap.out_dim();
             output.send_with(stage, &h.frame, frame.received_ns, n, |out, emb| {
                 depthflow_reduce::embed_into(isomap, &h, frame.payload(), out, emb)
             })?;

@@ -12,7 +12,7 @@ pub fn embed_into(
     out: &mut VectorsHeader,
     out_data: &mut [f32],
 ) -> Result<(), ReduceError> {
-    let (d, k) = (isomap.dim(), isomap.components());
+    let (d, k) = (isomap.dim(), isomap.out_dim());
     let n = input.count as usize;
     if n > 0 && input.dim as usize != d {
         return Err(ReduceError::DimMismatch {

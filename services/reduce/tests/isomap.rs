@@ -432,3 +432,27 @@ fn bad_input_gives_errors() {
     ));
     assert_eq!(model.transform_batch(&data).unwrap().len(), 200 * 2);
 }
+
+#[test]
+fn passthrough_values_follow_the_embedding() {
+    let (data, _) = swiss_roll(600, 3);
+    let (model, emb) = LandmarkIsomap::fit(&data, 3, &roll_cfg(LandmarkSelection::MaxMin)).unwrap();
+    assert!(matches!(
+        model.clone().with_passthrough(vec![3]),
+        Err(ReduceError::Config(_))
+    ));
+    let model = model.with_passthrough(vec![2, 0]).unwrap();
+    assert_eq!((model.components(), model.out_dim()), (2, 4));
+    model.validate().unwrap();
+    let full = model.extend_embedding(&data, &emb);
+    assert_eq!(full.len(), 600 * 4);
+    let batch = model.transform_batch(&data).unwrap();
+    for (i, x) in data.chunks_exact(3).enumerate() {
+        let row = &full[i * 4..(i + 1) * 4];
+        assert_eq!(&row[..2], &emb[i * 2..(i + 1) * 2]);
+        assert_eq!(&row[2..], &[x[2], x[0]]);
+        let b = &batch[i * 4..(i + 1) * 4];
+        assert_eq!(&b[2..], &[x[2], x[0]]);
+        assert!((b[0] - row[0]).abs() <= 1e-4 && (b[1] - row[1]).abs() <= 1e-4);
+    }
+}
