@@ -462,6 +462,8 @@ fn scene_eval(
     let (mut known, mut found, mut named) = (0u64, 0u64, 0u64);
     let (mut unknown, mut unknown_found, mut unknown_rejected) = (0u64, 0u64, 0u64);
     let mut frames = 0u64;
+    // Per labelled class: objects, found, named.
+    let mut per_class: std::collections::BTreeMap<String, [u64; 3]> = Default::default();
     let t0 = Instant::now();
     for spec in datasets
         .iter()
@@ -501,12 +503,24 @@ fn scene_eval(
                 if let Some(i) = hit {
                     used[i] = true;
                 }
+                tracing::debug!(
+                    frame = %h.stem(),
+                    class = %o.class_name,
+                    truth = ?o.bbox,
+                    best_iou = best.map(|b| b.0).unwrap_or(0.0),
+                    best_box = ?best.map(|(_, i)| dets[i].bbox),
+                    "scene object"
+                );
+                let row = per_class.entry(o.class_name.clone()).or_insert([0u64; 3]);
+                row[0] += 1;
                 if is_known {
                     known += 1;
                     if let Some(i) = hit {
                         found += 1;
+                        row[1] += 1;
                         if dets[i].class_name() == o.class_name && dets[i].class_id >= 0 {
                             named += 1;
+                            row[2] += 1;
                         }
                     }
                 } else {
@@ -527,7 +541,19 @@ fn scene_eval(
         frac(found, known),
         frac(named, found)
     );
+    for (c, [n, f, k]) in &per_class {
+        println!("  {c:<12} {n:>4} labelled, found {f:>4}, named {k:>4}");
+    }
     let mut m = serde_json::Map::new();
+    m.insert(
+        "scene_per_class".into(),
+        json!(
+            per_class
+                .iter()
+                .map(|(c, [n, f, k])| (c.clone(), json!({"labelled": n, "found": f, "named": k})))
+                .collect::<serde_json::Map<_, _>>()
+        ),
+    );
     m.insert("found".into(), json!(frac(found, known)));
     m.insert("named".into(), json!(frac(named, found)));
     m.insert(
