@@ -137,6 +137,12 @@ pub struct SegmentConfig {
     /// (0.878 -> 0.834 with 8): real Kinect depth silhouettes are already about a pixel
     /// wider than the objects, so the band next to them is sensor bleed, not object.
     pub reclaim_steps: usize,
+    /// A plane is an infinite band: where it cuts through an object (a shelf's plane through
+    /// a mug) the slice falls inside the band too. Plane pixels are grouped into depth-
+    /// continuous 4-connected patches, and patches smaller than this area (m^2) go back to
+    /// the object candidates (0: off). The slices are small and not connected to the
+    /// plane's own surface; the band under an object joins the table's patch and stays.
+    pub min_plane_patch_m2: f64,
     /// Turntable mode: keep only the object cluster nearest the image centre (the larger on ties).
     pub single_object: bool,
     pub max_iterations: usize,
@@ -163,6 +169,7 @@ impl Default for SegmentConfig {
             depth_continuity_m: 0.02,
             support_gap_m: 0.03,
             reclaim_steps: 0,
+            min_plane_patch_m2: 0.01,
             single_object: false,
             max_iterations: 500,
             confidence: 0.99,
@@ -208,6 +215,12 @@ impl SegmentConfig {
             return bad(format!(
                 "reclaim_steps {} must be <= 64",
                 self.reclaim_steps
+            ));
+        }
+        if !(self.min_plane_patch_m2.is_finite() && self.min_plane_patch_m2 >= 0.0) {
+            return bad(format!(
+                "min_plane_patch_m2 {} must be >= 0",
+                self.min_plane_patch_m2
             ));
         }
         for (name, v) in [

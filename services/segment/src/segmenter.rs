@@ -281,6 +281,11 @@ impl Segmenter {
             }
         }
 
+        // 3b. Small plane patches (slices of objects in a plane's band) are candidates.
+        if cfg.min_plane_patch_m2 > 0.0 && np > 0 {
+            self.release_small_plane_patches(labels, frame, &cfg);
+        }
+
         // 4. Objects: 4-connected components of candidates with a depth-continuity test.
         self.comp.clear();
         self.comp.resize(npix, 0);
@@ -653,6 +658,66 @@ fn merge_near(
 }
 
 impl Segmenter {
+    /// See [`SegmentConfig::min_plane_patch_m2`]. Uses `comp` and `stack` as scratch.
+    fn release_small_plane_patches(
+        &mut self,
+        labels: &mut [u16],
+        frame: &FrameHeader,
+        cfg: &SegmentConfig,
+    ) {
+        let (w, h) = (frame.width as usize, frame.height as usize);
+        let npix = w * h;
+        let px = 1.0 / (frame.fx * frame.fy);
+        self.comp.clear();
+        self.comp.resize(npix, 0);
+        let mut members: Vec<u32> = Vec::new();
+        let mut id = 0u32;
+        for seed in 0..npix {
+            let l = labels[seed];
+            if l == 0 || l == CANDIDATE || self.comp[seed] != 0 {
+                continue;
+            }
+            id += 1;
+            members.clear();
+            let mut area = 0.0f64;
+            self.comp[seed] = id;
+            self.stack.clear();
+            self.stack.push(seed as u32);
+            while let Some(i) = self.stack.pop() {
+                let i = i as usize;
+                members.push(i as u32);
+                let z = self.zbuf[i];
+                area += f64::from(z) * f64::from(z) * px;
+                let zz = (z as f64).max(0.5);
+                let tol = (cfg.depth_continuity_m * zz * zz) as f32;
+                let (u, v) = (i % w, i / w);
+                let mut visit = |j: usize| {
+                    if labels[j] == l && self.comp[j] == 0 && (self.zbuf[j] - z).abs() <= tol {
+                        self.comp[j] = id;
+                        self.stack.push(j as u32);
+                    }
+                };
+                if u > 0 {
+                    visit(i - 1);
+                }
+                if u + 1 < w {
+                    visit(i + 1);
+                }
+                if v > 0 {
+                    visit(i - w);
+                }
+                if v + 1 < h {
+                    visit(i + w);
+                }
+            }
+            if area < cfg.min_plane_patch_m2 {
+                for &i in &members {
+                    labels[i as usize] = CANDIDATE;
+                }
+            }
+        }
+    }
+
     /// Grows sizeable object components into adjacent plane-band pixels that are depth
     /// continuous with them and more than one noise sigma ([`kinect_sigma`]) above their
     /// plane, at most [`RECLAIM_STEPS`] pixels deep. The plane's band is symmetric, but

@@ -92,7 +92,7 @@ fn evaluate(cfg: SegmentConfig, scenes: u64) -> (f64, f64, f64, usize, usize) {
     )
 }
 
-/// Regression bounds at the measured level over 100 scenes: mean object IoU 0.856, mean
+/// Regression bounds at the measured level over 100 scenes: mean object IoU 0.867, mean
 /// table/floor normal error 0.970 deg (median ~0.03 deg; the mean is dominated by the
 /// few planes not found at all, counted as 90 deg).
 #[test]
@@ -103,11 +103,11 @@ fn synthetic_scenes_planes_and_objects() {
          normal error mean {ang:.3} deg, max {ang_max:.3} deg over {n_pl} planes"
     );
     assert!(ang <= 1.0, "mean normal error {ang}");
-    assert!(iou >= 0.84, "mean object IoU {iou}");
+    assert!(iou >= 0.855, "mean object IoU {iou}");
 }
 
 #[test]
-#[ignore = "target not reached: mean object IoU measures 0.856 (target 0.9). Lost: objects' bottom rims inside the plane band (SegmentConfig::reclaim_steps = 8 gives ~0.89 here but costs 0.04 on the real frames), flat objects thinner than the band, box faces taken for planes"]
+#[ignore = "target not reached: mean object IoU measures 0.867 (target 0.9). Lost: objects' bottom rims inside the plane band (SegmentConfig::reclaim_steps = 8 gives ~0.89 here but costs 0.04 on the real frames), flat objects thinner than the band, box faces taken for planes"]
 fn synthetic_scenes_object_iou_target() {
     let (iou, ..) = evaluate(SegmentConfig::default(), 100);
     assert!(iou >= 0.9, "mean object IoU {iou}");
