@@ -318,17 +318,10 @@ impl Segmenter {
                         stack.push(j as u32);
                     }
                 };
-                if u > 0 {
-                    visit(i - 1, &mut self.stack, &mut self.comp);
-                }
-                if u + 1 < w {
-                    visit(i + 1, &mut self.stack, &mut self.comp);
-                }
-                if v > 0 {
-                    visit(i - w, &mut self.stack, &mut self.comp);
-                }
-                if v + 1 < h {
-                    visit(i + w, &mut self.stack, &mut self.comp);
+                for j in neighbours4(i, w, h) {
+                    if j != usize::MAX {
+                        visit(j, &mut self.stack, &mut self.comp);
+                    }
                 }
             }
             objs.push(acc);
@@ -549,6 +542,18 @@ const NORMAL_STEP: usize = 2;
 /// bottom rim is not.
 const RECLAIM_MAX_COS: f32 = 0.866;
 
+/// 4-neighbours of pixel `i` in a `w x h` image, left, right, up, down; `usize::MAX` where
+/// the image ends.
+fn neighbours4(i: usize, w: usize, h: usize) -> [usize; 4] {
+    let (u, v) = (i % w, i / w);
+    [
+        if u > 0 { i - 1 } else { usize::MAX },
+        if u + 1 < w { i + 1 } else { usize::MAX },
+        if v > 0 { i - w } else { usize::MAX },
+        if v + 1 < h { i + w } else { usize::MAX },
+    ]
+}
+
 fn find(parent: &mut [u32], mut a: u32) -> u32 {
     while parent[a as usize] != a {
         let g = parent[parent[a as usize] as usize];
@@ -690,24 +695,16 @@ impl Segmenter {
                 area += f64::from(z) * f64::from(z) * px;
                 let zz = (z as f64).max(0.5);
                 let tol = (cfg.depth_continuity_m * zz * zz) as f32;
-                let (u, v) = (i % w, i / w);
                 let mut visit = |j: usize| {
                     if labels[j] == l && self.comp[j] == 0 && (self.zbuf[j] - z).abs() <= tol {
                         self.comp[j] = id;
                         self.stack.push(j as u32);
                     }
                 };
-                if u > 0 {
-                    visit(i - 1);
-                }
-                if u + 1 < w {
-                    visit(i + 1);
-                }
-                if v > 0 {
-                    visit(i - w);
-                }
-                if v + 1 < h {
-                    visit(i + w);
+                for j in neighbours4(i, w, h) {
+                    if j != usize::MAX {
+                        visit(j);
+                    }
                 }
             }
             if area < cfg.min_plane_patch_m2 {
@@ -765,21 +762,7 @@ impl Segmenter {
             let z = self.zbuf[i];
             let zz = (z as f64).max(0.5);
             let tol = (cfg.depth_continuity_m * zz * zz) as f32;
-            let (u, v) = (i % w, i / w);
-            let mut nb = [usize::MAX; 4];
-            if u > 0 {
-                nb[0] = i - 1;
-            }
-            if u + 1 < w {
-                nb[1] = i + 1;
-            }
-            if v > 0 {
-                nb[2] = i - w;
-            }
-            if v + 1 < h {
-                nb[3] = i + w;
-            }
-            for j in nb {
+            for j in neighbours4(i, w, h) {
                 if j == usize::MAX || !is_plane(labels[j]) {
                     continue;
                 }
@@ -1040,12 +1023,7 @@ fn fill_enclosed(
             if u == 0 || v == 0 || u + 1 == w || v + 1 == h {
                 ok = false;
             }
-            for j in [
-                if u > 0 { i - 1 } else { usize::MAX },
-                if u + 1 < w { i + 1 } else { usize::MAX },
-                if v > 0 { i - w } else { usize::MAX },
-                if v + 1 < h { i + w } else { usize::MAX },
-            ] {
+            for j in neighbours4(i, w, h) {
                 if j == usize::MAX {
                     continue;
                 }
