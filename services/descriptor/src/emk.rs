@@ -5,7 +5,7 @@
 //! Nyström approximation of the mean match kernel. `G` is linear, so it is applied once per
 //! pyramid cell after averaging (not per patch).
 
-use faer::{Accum, Mat, MatRef, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -201,29 +201,44 @@ impl Emk {
     /// Pyramid-pooled EMK features of one family, L2-normalised as a block (zeros when the
     /// segment has no patch of this family).
     pub fn pool(&self, fp: &FamilyPatches, pyramid: &[u32]) -> Result<Vec<f32>, DescriptorError> {
+        crate::extract::simd(
+            #[inline(always)]
+            || self.pool_body(fp, pyramid),
+        )
+    }
+
+    #[inline(always)]
+    fn pool_body(&self, fp: &FamilyPatches, pyramid: &[u32]) -> Result<Vec<f32>, DescriptorError> {
         let nc = cells(pyramid);
         let k = self.k;
         let n = fp.len();
         if n == 0 {
             return Ok(vec![0.0; nc * k]);
         }
-        if fp.dim != self.dim || fp.values.len() != n * self.dim {
+        if fp.dim != self.dim || fp.values.len() != n * self.dim || fp.positions.len() != n {
             return Err(DescriptorError::Model(format!(
                 "patch dimension {} does not match codebook dimension {}",
                 fp.dim, self.dim
             )));
         }
         let xn = sq_norms(&fp.values, self.dim);
-        let gm = gram(&fp.values, n, &self.words);
-        let mut acc = Mat::<f32>::zeros(nc, k);
+        // Row-major `n x k` Gram matrix, turned in place into the kernel values.
+        let mut kv = vec![0f32; n * k];
+        faer::linalg::matmul::matmul(
+            MatMut::from_row_major_slice_mut(&mut kv, n, k),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&fp.values, n, self.dim),
+            self.words.transpose(),
+            1.0f32,
+            Par::Seq,
+        );
+        let mut acc = vec![0f32; nc * k];
         let mut counts = vec![0u32; nc];
-        let mut kv = vec![0f32; k];
-        for p in 0..n {
-            for (j, v) in kv.iter_mut().enumerate() {
-                let d2 = (xn[p] + self.wn[j] - 2.0 * gm[(p, j)]).max(0.0);
-                *v = (-self.gamma * d2).exp();
+        for ((row, &x), &[u, v]) in kv.chunks_exact_mut(k).zip(&xn).zip(&fp.positions) {
+            for (g, &w) in row.iter_mut().zip(&self.wn) {
+                *g = -self.gamma * (x + w - 2.0 * *g).max(0.0);
             }
-            let [u, v] = fp.positions[p];
+            exp_neg_in_place(row);
             let mut base = 0usize;
             for &l in pyramid {
                 let l = l as usize;
@@ -231,36 +246,54 @@ impl Emk {
                 let cy = ((v * l as f32) as usize).min(l - 1);
                 let cell = base + cy * l + cx;
                 counts[cell] += 1;
-                for (j, x) in kv.iter().enumerate() {
-                    acc[(cell, j)] += x;
+                for (a, x) in acc[cell * k..(cell + 1) * k].iter_mut().zip(row.iter()) {
+                    *a += x;
                 }
                 base += l * l;
             }
         }
-        for (c, &cnt) in counts.iter().enumerate() {
+        for (cell, &cnt) in acc.chunks_exact_mut(k).zip(&counts) {
             if cnt > 0 {
-                for j in 0..k {
-                    acc[(c, j)] /= cnt as f32;
-                }
+                let inv = 1.0 / cnt as f32;
+                cell.iter_mut().for_each(|a| *a *= inv);
             }
         }
-        let mut proj = Mat::<f32>::zeros(nc, k);
+        let mut out = vec![0f32; nc * k];
         faer::linalg::matmul::matmul(
-            proj.as_mut(),
+            MatMut::from_row_major_slice_mut(&mut out, nc, k),
             Accum::Replace,
-            acc.as_ref(),
+            MatRef::from_row_major_slice(&acc, nc, k),
             self.g.transpose(),
             1.0f32,
             Par::Seq,
         );
-        let mut out = Vec::with_capacity(nc * k);
-        for c in 0..nc {
-            for j in 0..k {
-                out.push(proj[(c, j)]);
-            }
-        }
         l2_normalise(&mut out);
         Ok(out)
+    }
+}
+
+/// `x ↦ eˣ` for `x ≤ 0`, in place, in a form the compiler vectorises (libm's `expf` is a call
+/// per value and takes a slow path on underflow, which most far codebook words hit: it was
+/// 80 % of pooling). Cody-Waite reduction to `r ∈ [-ln2/2, ln2/2]`, a degree-6 Taylor
+/// polynomial, and `2ⁿ` by exponent bits; relative error below 3e-7 (test
+/// `fast_exp_matches_libm`); arguments below -87 give 0.
+#[inline(always)]
+pub(crate) fn exp_neg_in_place(v: &mut [f32]) {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    for x in v.iter_mut() {
+        let a = x.clamp(-87.0, 0.0);
+        // Round to nearest by the 1.5·2²³ trick (`f32::round` is a libm call without SSE4.1).
+        let n = (a * LOG2E + 12_582_912.0) - 12_582_912.0;
+        let r = (a - n * LN2_HI) - n * LN2_LO;
+        let p = 1.0
+            + r * (1.0
+                + r * (0.5
+                    + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+        // n ∈ [-126, 0]: a normal power of two.
+        let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
+        *x = if *x < -87.0 { 0.0 } else { p * scale };
     }
 }
 

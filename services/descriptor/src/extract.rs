@@ -21,6 +21,15 @@ pub(crate) fn grid(n: usize, ps: usize, stride: usize) -> Vec<usize> {
     (off..=n - ps).step_by(stride.max(1)).collect()
 }
 
+/// Runs `f` compiled for the best instruction set this CPU has (AVX2 / AVX-512 on x86-64,
+/// chosen at run time), so the element-wise loops inside vectorise 8-16 wide instead of
+/// SSE2's 4. Element-wise loops and sequential sums round exactly as the baseline build
+/// does (no FMA contraction), so the output does not depend on the CPU.
+#[inline(always)]
+pub(crate) fn simd<R>(f: impl FnOnce() -> R) -> R {
+    pulp::Arch::new().dispatch(f)
+}
+
 /// Patch centre as a position in the segment's box, in `[0, 1)`.
 fn rel(x: f32, n: usize) -> f32 {
     (x / n as f32).clamp(0.0, 0.999_999)
@@ -39,43 +48,88 @@ pub(crate) fn dense_family(
     pos: &Table,
     contrast: f32,
 ) -> FamilyPatches {
+    simd(
+        #[inline(always)]
+        || dense_family_body(p, ps, stride, weight, index, a, pos, contrast),
+    )
+}
+
+/// Width of the register-resident accumulator block of [`dense_family_body`].
+const BLOCK: usize = 40;
+
+/// `F = Σ_z w̃_z A[idx_z] ⊙ P[z]` of one patch. The sum runs in blocks of [`BLOCK`] output
+/// values whose accumulator stays in vector registers across the patch's pixels, so each
+/// pixel only streams its two table rows; a whole-row accumulator went through memory
+/// for every pixel and was bandwidth-bound.
+#[inline(always)]
+fn patch_sum(f: &mut [f32], pixels: &[(usize, usize, f32)], a: &Table, pos: &Table) {
+    let dim = f.len();
+    let mut start = 0;
+    while start + BLOCK <= dim {
+        let mut acc = [0f32; BLOCK];
+        for &(ai, pi, w) in pixels {
+            let (ar, pr) = (
+                &a.row(ai)[start..start + BLOCK],
+                &pos.row(pi)[start..start + BLOCK],
+            );
+            for ((o, x), y) in acc.iter_mut().zip(ar).zip(pr) {
+                *o += w * x * y;
+            }
+        }
+        f[start..start + BLOCK].copy_from_slice(&acc);
+        start += BLOCK;
+    }
+    for &(ai, pi, w) in pixels {
+        accumulate(
+            &mut f[start..],
+            &a.row(ai)[start..],
+            &pos.row(pi)[start..],
+            w,
+        );
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn dense_family_body(
+    p: &Prepared,
+    ps: usize,
+    stride: usize,
+    weight: &[f32],
+    index: impl Fn(usize) -> usize,
+    a: &Table,
+    pos: &Table,
+    contrast: f32,
+) -> FamilyPatches {
     let dim = a.dim;
     let mut out = FamilyPatches {
         dim,
         ..Default::default()
     };
     let min_fill = (ps * ps / MIN_PATCH_FILL).max(1);
+    // (attribute row, position row, weight) of the patch's object pixels, row-major.
+    let mut pixels: Vec<(usize, usize, f32)> = Vec::with_capacity(ps * ps);
+    let mut f = vec![0f32; dim];
     for &py in &grid(p.h, ps, stride) {
         for &px in &grid(p.w, ps, stride) {
             let (rh, cw) = ((p.h - py).min(ps), (p.w - px).min(ps));
-            let (mut n, mut s2) = (0usize, 0f32);
+            pixels.clear();
+            let mut s2 = 0f32;
             for r in 0..rh {
                 for c in 0..cw {
                     let i = (py + r) * p.w + px + c;
                     if p.obj[i] {
-                        n += 1;
                         s2 += weight[i] * weight[i];
+                        pixels.push((index(i), r * ps + c, weight[i]));
                     }
                 }
             }
-            if n < min_fill {
+            if pixels.len() < min_fill {
                 continue;
             }
             let scale = 1.0 / s2.sqrt().max(contrast);
-            let mut f = vec![0f32; dim];
-            for r in 0..rh {
-                for c in 0..cw {
-                    let i = (py + r) * p.w + px + c;
-                    if p.obj[i] {
-                        accumulate(
-                            &mut f,
-                            a.row(index(i)),
-                            pos.row(r * ps + c),
-                            weight[i] * scale,
-                        );
-                    }
-                }
-            }
+            pixels.iter_mut().for_each(|q| q.2 *= scale);
+            patch_sum(&mut f, &pixels, a, pos);
             out.values.extend_from_slice(&f);
             out.positions.push([
                 rel(px as f32 + ps as f32 / 2.0, p.w),
@@ -88,6 +142,19 @@ pub(crate) fn dense_family(
 
 /// Spin/normal and size descriptors of the large patches, which share centres.
 pub(crate) fn shape_and_size(
+    p: &Prepared,
+    k: &Kernels,
+    cfg: &DescriptorConfig,
+    sample: &[[f32; 3]],
+) -> (FamilyPatches, FamilyPatches) {
+    simd(
+        #[inline(always)]
+        || shape_and_size_body(p, k, cfg, sample),
+    )
+}
+
+#[inline(always)]
+fn shape_and_size_body(
     p: &Prepared,
     k: &Kernels,
     cfg: &DescriptorConfig,
@@ -126,6 +193,7 @@ pub(crate) fn shape_and_size(
     let support = SPIN_SUPPORT_M as f32;
     let inv_bin = 1.0 / SPIN_BIN_M as f32;
     let last_dist = k.size_dist.rows().saturating_sub(1);
+    let mut counts = vec![0u32; last_dist + 1];
     for &py in &grid(p.h, ps, stride) {
         for &px in &grid(p.w, ps, stride) {
             let (r1, c1) = ((py + ps).min(p.h), (px + ps).min(p.w));
@@ -194,17 +262,30 @@ pub(crate) fn shape_and_size(
                 }
             }
             if want_size && !sample.is_empty() {
-                let w = 1.0 / sample.len() as f32;
-                let mut f = vec![0f32; size.dim];
+                // Histogram of the distance bins first: the samples of one patch fall in a
+                // few hundred of the 1 mm bins, so each bin's row is added once, weighted by
+                // its count, instead of once per sample.
                 let inv = 1.0 / SIZE_BIN_M as f32;
+                let (mut lo, mut hi) = (usize::MAX, 0usize);
                 for s in sample {
                     let d = ((s[0] - centre[0]).powi(2)
                         + (s[1] - centre[1]).powi(2)
                         + (s[2] - centre[2]).powi(2))
                     .sqrt();
                     let bin = ((d * inv).round() as usize).min(last_dist);
-                    for (o, a) in f.iter_mut().zip(k.size_dist.row(bin)) {
-                        *o += w * a;
+                    counts[bin] += 1;
+                    lo = lo.min(bin);
+                    hi = hi.max(bin);
+                }
+                let w = 1.0 / sample.len() as f32;
+                let mut f = vec![0f32; size.dim];
+                for (bin, cnt) in counts.iter_mut().enumerate().take(hi + 1).skip(lo) {
+                    if *cnt > 0 {
+                        let wc = w * *cnt as f32;
+                        for (o, a) in f.iter_mut().zip(k.size_dist.row(bin)) {
+                            *o += wc * a;
+                        }
+                        *cnt = 0;
                     }
                 }
                 size.values.extend_from_slice(&f);

@@ -27,9 +27,11 @@ pub const SIZE_DIM: usize = 50;
 pub const GRAD_CONTRAST: f32 = 0.8;
 /// The same for the LBP standard-deviation weights (KDES 2.0 ε_s = 0.2).
 pub const LBP_CONTRAST: f32 = 0.2;
-/// Orientation table resolution. Nearest-bin lookup: the angle error is at most π/4096 ≈ 0.044°;
-/// `tests::orientation_table_error` measures the resulting row error (worst 1.7e-3 relative).
-pub const ANGLE_BINS: usize = 4096;
+/// Orientation table resolution. Nearest-bin lookup: the angle error is at most π/1024 ≈ 0.18°
+/// (far below a depth sensor's gradient-orientation noise); `tests::orientation_table_error`
+/// measures the resulting row error (worst 6.7e-3 relative). 1,024 rows (800 KB) stay in L2;
+/// the 4,096-row table read from memory made the gradient family 40 % slower.
+pub const ANGLE_BINS: usize = 1024;
 /// Normal-angle table resolution over the cosine in [-1, 1].
 pub const NORMAL_BINS: usize = 1024;
 /// Spin support: points farther than this (radius or height) from the centre are ignored.
