@@ -1,5 +1,6 @@
 //! Landmark Isomap: fit on n = 4000 noisy-manifold vectors and per-vector out-of-sample
-//! embedding. Dimensions via env: ISOMAP_BENCH_N (4000), ISOMAP_BENCH_DIM (1000).
+//! embedding. Sizes via env: ISOMAP_BENCH_N (4000), ISOMAP_BENCH_DIM (1000),
+//! ISOMAP_BENCH_CANDIDATES (64).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use depthflow_reduce::synthetic::noisy_roll;
@@ -22,6 +23,7 @@ fn bench(c: &mut Criterion) {
         k: 10,
         components: 2,
         landmarks: 256,
+        search_candidates: env("ISOMAP_BENCH_CANDIDATES", 64),
         ..IsomapConfig::default()
     };
     let mut g = c.benchmark_group("isomap");

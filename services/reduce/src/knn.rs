@@ -15,44 +15,32 @@ const BLOCK: usize = 128;
 
 /// Exact squared Euclidean distance. Eight independent lanes let the compiler vectorise;
 /// the final sum is in a fixed order so results are deterministic.
-#[inline]
+#[inline(always)]
 pub(crate) fn sq_dist(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; 8];
-    let ca = a.chunks_exact(8);
-    let cb = b.chunks_exact(8);
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum();
-    for (x, y) in ca.zip(cb) {
-        for l in 0..8 {
-            let d = x[l] - y[l];
-            acc[l] += d * d;
-        }
-    }
-    let s = ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
-    s + tail
+    lanes8(a, b, |x, y| (x - y) * (x - y))
 }
 
 /// Dot product with the same lane structure as [`sq_dist`].
-#[inline]
+#[inline(always)]
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
+    lanes8(a, b, |x, y| x * y)
+}
+
+/// `Σ f(a_i, b_i)` over the common length: lane `l` sums the elements `i ≡ l (mod 8)`, the
+/// lanes are added as a fixed tree, then the tail. Fixed-size chunks keep each lane in one
+/// register slot (no shuffles).
+#[inline(always)]
+fn lanes8(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
+    let n = a.len().min(b.len());
+    let (ca, ta) = a[..n].as_chunks::<8>();
+    let (cb, tb) = b[..n].as_chunks::<8>();
     let mut acc = [0f32; 8];
-    let ca = a.chunks_exact(8);
-    let cb = b.chunks_exact(8);
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    for (x, y) in ca.zip(cb) {
+    for (x, y) in ca.iter().zip(cb) {
         for l in 0..8 {
-            acc[l] += x[l] * y[l];
+            acc[l] += f(x[l], y[l]);
         }
     }
+    let tail: f32 = ta.iter().zip(tb).map(|(x, y)| f(*x, *y)).sum();
     let s = ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
     s + tail
 }

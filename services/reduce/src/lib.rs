@@ -170,6 +170,11 @@ pub struct LandmarkIsomap {
     basis_mean: Vec<f32>,
     /// Training vectors in the search subspace, n x p.
     train_proj: Vec<f32>,
+    /// `train_proj` regrouped for the scan (derived, built on first use): blocks of
+    /// [`LANES`] rows, transposed, so one vector register holds the same coordinate of
+    /// [`LANES`] training points and the distances need no horizontal sums.
+    #[serde(skip)]
+    proj_lanes: std::sync::OnceLock<Vec<f32>>,
     /// Effective search subspace dimension p and candidate pool.
     search_dims: usize,
     candidates: usize,
@@ -177,6 +182,23 @@ pub struct LandmarkIsomap {
     bridges: usize,
     /// Input indices copied after the embedding (see the crate docs).
     passthrough: Vec<u32>,
+}
+
+/// Training points per block of the subspace scan.
+const LANES: usize = 8;
+
+/// Rows of `proj` (n x p) in blocks of [`LANES`], each block p x [`LANES`]; the last block is
+/// padded with zeros (its padding lanes are skipped by index).
+fn to_lanes(proj: &[f32], p: usize) -> Vec<f32> {
+    let n = proj.len().checked_div(p).unwrap_or(0);
+    let mut out = vec![0f32; n.div_ceil(LANES) * LANES * p];
+    for (i, row) in proj.chunks_exact(p.max(1)).enumerate() {
+        let (b, l) = (i / LANES, i % LANES);
+        for (q, v) in row.iter().enumerate() {
+            out[(b * p + q) * LANES + l] = *v;
+        }
+    }
+    out
 }
 
 fn check_finite(data: &[f32], dim: usize) -> Result<(), ReduceError> {
@@ -362,6 +384,7 @@ impl LandmarkIsomap {
             basis,
             basis_mean,
             train_proj,
+            proj_lanes: Default::default(),
             search_dims: p,
             candidates,
             bridges: ng.bridges,
@@ -450,6 +473,24 @@ impl LandmarkIsomap {
     /// search buffers live on the stack (bounded by [`MAX_K`], [`MAX_CANDIDATES`],
     /// [`MAX_SEARCH_DIMS`], [`MAX_COMPONENTS`]).
     pub fn transform_into(&self, x: &[f32], out: &mut [f32]) -> Result<(), ReduceError> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.transform_avx2(x, out) };
+        }
+        self.transform_body(x, out)
+    }
+
+    /// [`Self::transform_body`] compiled for AVX2 (chosen at run time): the distance kernels'
+    /// fixed 8-lane sums then fill one register, and round exactly as the baseline build does.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn transform_avx2(&self, x: &[f32], out: &mut [f32]) -> Result<(), ReduceError> {
+        self.transform_body(x, out)
+    }
+
+    #[inline(always)]
+    fn transform_body(&self, x: &[f32], out: &mut [f32]) -> Result<(), ReduceError> {
         if x.len() != self.dim {
             return Err(ReduceError::DimMismatch {
                 expected: self.dim,
@@ -483,10 +524,22 @@ impl LandmarkIsomap {
             }
             let mut cand_buf = [(0f32, 0u32); MAX_CANDIDATES];
             let mut cand = TopK::new(&mut cand_buf[..self.candidates]);
-            for (i, t) in self.train_proj.chunks_exact(p).enumerate() {
-                let d = sq_dist(z, t);
-                if d <= cand.bound() {
-                    cand.push(d, i as u32);
+            let lanes = self
+                .proj_lanes
+                .get_or_init(|| to_lanes(&self.train_proj, p));
+            for (b, blk) in lanes.chunks_exact(p * LANES).enumerate() {
+                let mut acc = [0f32; LANES];
+                for (zq, t) in z.iter().zip(blk.chunks_exact(LANES)) {
+                    for (a, tv) in acc.iter_mut().zip(t) {
+                        let d = zq - tv;
+                        *a += d * d;
+                    }
+                }
+                for (l, &d) in acc.iter().enumerate() {
+                    let i = b * LANES + l;
+                    if i < self.n_train && d <= cand.bound() {
+                        cand.push(d, i as u32);
+                    }
                 }
             }
             for &(_, i) in cand.as_slice() {
