@@ -272,28 +272,12 @@ impl Emk {
     }
 }
 
-/// `x ↦ eˣ` for `x ≤ 0`, in place, in a form the compiler vectorises (libm's `expf` is a call
-/// per value and takes a slow path on underflow, which most far codebook words hit: it was
-/// 80 % of pooling). Cody-Waite reduction to `r ∈ [-ln2/2, ln2/2]`, a degree-6 Taylor
-/// polynomial, and `2ⁿ` by exponent bits; relative error below 3e-7 (test
-/// `fast_exp_matches_libm`); arguments below -87 give 0.
+/// `x ↦ eˣ` for `x ≤ 0`, in place and vectorised: libm's `expf` is a call per value and
+/// takes a slow path on underflow, which most far codebook words hit (it was 80 % of pooling).
 #[inline(always)]
 pub(crate) fn exp_neg_in_place(v: &mut [f32]) {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_145_75;
-    const LN2_LO: f32 = 1.428_606_8e-6;
     for x in v.iter_mut() {
-        let a = x.clamp(-87.0, 0.0);
-        // Round to nearest by the 1.5·2²³ trick (`f32::round` is a libm call without SSE4.1).
-        let n = (a * LOG2E + 12_582_912.0) - 12_582_912.0;
-        let r = (a - n * LN2_HI) - n * LN2_LO;
-        let p = 1.0
-            + r * (1.0
-                + r * (0.5
-                    + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-        // n ∈ [-126, 0]: a normal power of two.
-        let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
-        *x = if *x < -87.0 { 0.0 } else { p * scale };
+        *x = depthflow_runtime::fastmath::exp_neg(*x);
     }
 }
 

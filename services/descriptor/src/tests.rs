@@ -723,21 +723,3 @@ fn extents_are_metric_and_sorted() {
         "{e:?}"
     );
 }
-
-#[test]
-fn fast_exp_matches_libm() {
-    let xs: Vec<f32> = (0..200_000)
-        .map(|i| -(i as f32) * 87.0 / 200_000.0)
-        .collect();
-    let mut y = xs.clone();
-    crate::emk::exp_neg_in_place(&mut y);
-    let mut worst = 0f64;
-    for (x, v) in xs.iter().zip(&y) {
-        let e = (*x as f64).exp();
-        worst = worst.max(((*v as f64) - e).abs() / e);
-    }
-    assert!(worst < 3e-7, "worst relative error {worst:e}");
-    let mut tail = vec![-87.5f32, -1e30, f32::NEG_INFINITY, 0.0];
-    crate::emk::exp_neg_in_place(&mut tail);
-    assert_eq!(tail, vec![0.0, 0.0, 0.0, 1.0]);
-}

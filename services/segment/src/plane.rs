@@ -231,6 +231,7 @@ fn jacobi_eigen(mut a: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
 }
 
 /// Squared normalised residuals `r^2 = ((n.p + d) w / T)^2` of `h` on the SoA arrays.
+#[inline(always)]
 fn residuals2(
     h: [f64; 4],
     inv_t: f64,
@@ -253,6 +254,7 @@ fn residuals2(
 }
 
 /// Inliers (`r^2 < 1`) among `r2`.
+#[inline(always)]
 fn count_inliers(r2: &[f32]) -> usize {
     r2.iter().map(|&r| (r < 1.0) as usize).sum()
 }
@@ -292,6 +294,7 @@ impl Subset {
     fn point(&self, i: usize) -> [f64; 3] {
         [self.x[i] as f64, self.y[i] as f64, self.z[i] as f64]
     }
+    #[inline(always)]
     fn r2(&self, h: [f64; 4], inv_t: f64, out: &mut [f32]) {
         residuals2(h, inv_t, &self.x, &self.y, &self.z, &self.w, out);
     }
@@ -322,6 +325,34 @@ pub fn fit_plane<R: Rng + ?Sized>(
     params: &FitParams,
     rng: &mut R,
 ) -> Result<PlaneFit, SegmentError> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { fit_plane_avx2(cloud, method, params, rng) };
+    }
+    fit_plane_body(cloud, method, params, rng)
+}
+
+/// [`fit_plane_body`] compiled for AVX2 (chosen at run time): the per-hypothesis residual and
+/// score loops run 8 lanes wide; they round exactly as the baseline build does.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn fit_plane_avx2<R: Rng + ?Sized>(
+    cloud: &Cloud,
+    method: PlaneMethod,
+    params: &FitParams,
+    rng: &mut R,
+) -> Result<PlaneFit, SegmentError> {
+    fit_plane_body(cloud, method, params, rng)
+}
+
+#[inline(always)]
+fn fit_plane_body<R: Rng + ?Sized>(
+    cloud: &Cloud,
+    method: PlaneMethod,
+    params: &FitParams,
+    rng: &mut R,
+) -> Result<PlaneFit, SegmentError> {
     let n = cloud.len();
     if n < 3 {
         return Err(SegmentError::TooFewPoints(n));
@@ -336,6 +367,7 @@ pub fn fit_plane<R: Rng + ?Sized>(
     let sub = Subset::draw(cloud, params.score_points.max(3), rng);
     let m = sub.len();
     let mut r2 = vec![0.0f32; m];
+    let mut terms = vec![0.0f32; m];
 
     // Outlier density: uniform over the bounding-box diagonal (as PCL's MLESAC).
     let diag = {
@@ -413,7 +445,7 @@ pub fn fit_plane<R: Rng + ?Sized>(
         let score = match method {
             PlaneMethod::Ransac => count_inliers(&r2) as f64,
             PlaneMethod::Mlesac => mlesac_score(&r2, &sub.w, rho0, params.em_iterations),
-            PlaneMethod::Mmlesac => mmlesac_score(&r2, &sub.w, &q, rho0),
+            PlaneMethod::Mmlesac => mmlesac_score(&r2, &sub.w, &q, rho0, &mut terms),
         };
         if score > best_score {
             best_score = score;
@@ -432,7 +464,7 @@ pub fn fit_plane<R: Rng + ?Sized>(
                         q[i] = p / (1.0 - p);
                     }
                     rebuild_cum(&validity, &mut cum);
-                    best_score = mmlesac_score(&r2, &sub.w, &q, rho0);
+                    best_score = mmlesac_score(&r2, &sub.w, &q, rho0, &mut terms);
                 }
             }
         }
@@ -527,14 +559,26 @@ fn mlesac_score(r2: &[f32], w: &[f32], rho0: f32, em_iterations: usize) -> f64 {
 
 /// MMLESAC log-likelihood with per-point priors, up to the hypothesis-independent
 /// `sum log((1-P_i) p_out)`: `sum_near ln(1 + q_i rho_i)` with `q_i = P_i / (1-P_i)`.
-fn mmlesac_score(r2: &[f32], w: &[f32], q: &[f32], rho0: f32) -> f64 {
-    let mut s = 0.0f64;
-    for ((&r, &wi), &qi) in r2.iter().zip(w).zip(q) {
-        if r < NEAR_R2 {
-            s += (qi * (-2.0 * r).exp() * rho0 * wi).ln_1p() as f64;
+/// Every hypothesis pays this over the scored subset, so it is written to vectorise: one
+/// branch-free pass of terms into `terms` (far points masked to 0) with the vectorisable
+/// `exp`/`ln_1p` of [`depthflow_runtime::fastmath`], then an eight-lane sum in fixed order.
+#[inline(always)]
+fn mmlesac_score(r2: &[f32], w: &[f32], q: &[f32], rho0: f32, terms: &mut [f32]) -> f64 {
+    use depthflow_runtime::fastmath::{exp_neg, ln_1p};
+    for (((t, &r), &wi), &qi) in terms.iter_mut().zip(r2).zip(w).zip(q) {
+        let v = ln_1p(qi * exp_neg(-2.0 * r) * rho0 * wi);
+        *t = if r < NEAR_R2 { v } else { 0.0 };
+    }
+    let n = r2.len().min(w.len()).min(q.len()).min(terms.len());
+    let (chunks, tail) = terms[..n].as_chunks::<8>();
+    let mut acc = [0f64; 8];
+    for c in chunks {
+        for l in 0..8 {
+            acc[l] += c[l] as f64;
         }
     }
-    s
+    let tail: f64 = tail.iter().map(|&t| t as f64).sum();
+    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])) + tail
 }
 
 #[cfg(test)]

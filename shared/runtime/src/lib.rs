@@ -34,6 +34,7 @@
 mod args;
 mod clock;
 mod edge;
+pub mod fastmath;
 pub mod manifest;
 mod pacing;
 mod stage;
