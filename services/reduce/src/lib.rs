@@ -175,6 +175,9 @@ pub struct LandmarkIsomap {
     /// [`LANES`] training points and the distances need no horizontal sums.
     #[serde(skip)]
     proj_lanes: std::sync::OnceLock<Vec<f32>>,
+    /// Upper bound of `‖B v‖² / ‖v‖²` for the search basis `B` (derived, built on first use).
+    #[serde(skip)]
+    proj_gain: std::sync::OnceLock<f32>,
     /// Effective search subspace dimension p and candidate pool.
     search_dims: usize,
     candidates: usize,
@@ -182,6 +185,16 @@ pub struct LandmarkIsomap {
     bridges: usize,
     /// Input indices copied after the embedding (see the crate docs).
     passthrough: Vec<u32>,
+}
+
+/// Upper bound of the largest eigenvalue of `B Bᵀ` (the squared spectral norm of the `p x dim`
+/// basis `B`) by Gershgorin's theorem: about 1 for the orthonormal PCA basis, exact enough to
+/// make the subspace distance a safe lower bound of the full distance after rounding.
+fn spectral_bound(basis: &[f32], dim: usize) -> f32 {
+    let rows: Vec<&[f32]> = basis.chunks_exact(dim.max(1)).collect();
+    rows.iter()
+        .map(|a| rows.iter().map(|b| f64::from(dot(a, b)).abs()).sum::<f64>())
+        .fold(1.0f64, f64::max) as f32
 }
 
 /// Training points per block of the subspace scan.
@@ -385,6 +398,7 @@ impl LandmarkIsomap {
             basis_mean,
             train_proj,
             proj_lanes: Default::default(),
+            proj_gain: Default::default(),
             search_dims: p,
             candidates,
             bridges: ng.bridges,
@@ -542,7 +556,17 @@ impl LandmarkIsomap {
                     }
                 }
             }
-            for &(_, i) in cand.as_slice() {
+            // Candidates come in increasing subspace distance, and `gain · ‖x − t‖²` bounds
+            // the subspace distance from above, so once a candidate's subspace distance
+            // exceeds `gain` times the k-th best full distance (with a rounding margin) none
+            // of the rest can enter the k nearest: the re-ranking stops there.
+            let gain = *self
+                .proj_gain
+                .get_or_init(|| spectral_bound(&self.basis, dim));
+            for &(cd, i) in cand.as_slice() {
+                if cd > nb.bound() * gain * (1.0 + 1e-4) {
+                    break;
+                }
                 let i = i as usize;
                 nb.push(sq_dist(x, &self.train[i * dim..(i + 1) * dim]), i as u32);
             }
