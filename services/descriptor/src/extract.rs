@@ -21,8 +21,8 @@ pub(crate) fn grid(n: usize, ps: usize, stride: usize) -> Vec<usize> {
     (off..=n - ps).step_by(stride.max(1)).collect()
 }
 
-/// Runs `f` compiled for the best instruction set this CPU has (AVX2 / AVX-512 on x86-64,
-/// chosen at run time), so the element-wise loops inside vectorise 8-16 wide instead of
+/// Runs `f` compiled for the best instruction set pulp dispatches to on this CPU (AVX2 on
+/// x86-64, chosen at run time), so the element-wise loops inside vectorise 8 wide instead of
 /// SSE2's 4. Element-wise loops and sequential sums round exactly as the baseline build
 /// does (no FMA contraction), so the output does not depend on the CPU.
 #[inline(always)]
