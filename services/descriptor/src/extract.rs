@@ -35,26 +35,7 @@ fn rel(x: f32, n: usize) -> f32 {
     (x / n as f32).clamp(0.0, 0.999_999)
 }
 
-/// Gradient and LBP: `F = Σ_z w̃_z A[idx_z] ⊙ P[z]` with `w̃ = w / max(‖w‖, contrast)` over the
-/// patch's object pixels (KDES 2.0 normalisation).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn dense_family(
-    p: &Prepared,
-    ps: usize,
-    stride: usize,
-    weight: &[f32],
-    index: impl Fn(usize) -> usize,
-    a: &Table,
-    pos: &Table,
-    contrast: f32,
-) -> FamilyPatches {
-    simd(
-        #[inline(always)]
-        || dense_family_body(p, ps, stride, weight, index, a, pos, contrast),
-    )
-}
-
-/// Width of the register-resident accumulator block of [`dense_family_body`].
+/// Width of the register-resident accumulator block of [`dense_family`].
 const BLOCK: usize = 40;
 
 /// `F = Σ_z w̃_z A[idx_z] ⊙ P[z]` of one patch. The sum runs in blocks of [`BLOCK`] output
@@ -89,9 +70,11 @@ fn patch_sum(f: &mut [f32], pixels: &[(usize, usize, f32)], a: &Table, pos: &Tab
     }
 }
 
+/// Gradient and LBP: `F = Σ_z w̃_z A[idx_z] ⊙ P[z]` with `w̃ = w / max(‖w‖, contrast)` over the
+/// patch's object pixels (KDES 2.0 normalisation).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn dense_family_body(
+pub(crate) fn dense_family(
     p: &Prepared,
     ps: usize,
     stride: usize,
@@ -141,20 +124,8 @@ fn dense_family_body(
 }
 
 /// Spin/normal and size descriptors of the large patches, which share centres.
-pub(crate) fn shape_and_size(
-    p: &Prepared,
-    k: &Kernels,
-    cfg: &DescriptorConfig,
-    sample: &[[f32; 3]],
-) -> (FamilyPatches, FamilyPatches) {
-    simd(
-        #[inline(always)]
-        || shape_and_size_body(p, k, cfg, sample),
-    )
-}
-
 #[inline(always)]
-fn shape_and_size_body(
+pub(crate) fn shape_and_size(
     p: &Prepared,
     k: &Kernels,
     cfg: &DescriptorConfig,
@@ -450,7 +421,22 @@ pub(crate) fn kpca_spectrum(
 }
 
 /// All patch-level descriptors and global values of one prepared segment.
+///
+/// The whole extraction runs under [`simd`], so the families' loops (all `inline(always)`)
+/// are compiled for the dispatched instruction set.
 pub(crate) fn patch_features(
+    p: &Prepared,
+    k: &Kernels,
+    cfg: &DescriptorConfig,
+) -> Result<PatchFeatures, DescriptorError> {
+    simd(
+        #[inline(always)]
+        || patch_features_body(p, k, cfg),
+    )
+}
+
+#[inline(always)]
+fn patch_features_body(
     p: &Prepared,
     k: &Kernels,
     cfg: &DescriptorConfig,
