@@ -559,17 +559,33 @@ fn mlesac_score(r2: &[f32], w: &[f32], rho0: f32, em_iterations: usize) -> f64 {
 
 /// MMLESAC log-likelihood with per-point priors, up to the hypothesis-independent
 /// `sum log((1-P_i) p_out)`: `sum_near ln(1 + q_i rho_i)` with `q_i = P_i / (1-P_i)`.
-/// Every hypothesis pays this over the scored subset, so it is written to vectorise: one
-/// branch-free pass of terms into `terms` (far points masked to 0) with the vectorisable
-/// `exp`/`ln_1p` of [`depthflow_runtime::fastmath`], then an eight-lane sum in fixed order.
+/// Every hypothesis pays this over the scored subset, so it is written to vectorise: eight
+/// points at a time, branch-free within the chunk (far points masked to 0) with the
+/// vectorisable `exp`/`ln_1p` of [`depthflow_runtime::fastmath`], summed in eight lanes in a
+/// fixed order.
 #[inline(always)]
 fn mmlesac_score(r2: &[f32], w: &[f32], q: &[f32], rho0: f32, terms: &mut [f32]) -> f64 {
     use depthflow_runtime::fastmath::{exp_neg, ln_1p};
-    for (((t, &r), &wi), &qi) in terms.iter_mut().zip(r2).zip(w).zip(q) {
-        let v = ln_1p(qi * exp_neg(-2.0 * r) * rho0 * wi);
-        *t = if r < NEAR_R2 { v } else { 0.0 };
-    }
     let n = r2.len().min(w.len()).min(q.len()).min(terms.len());
+    // The subset is in image order, so the near points of a hypothesis come in runs: a
+    // block without one contributes exactly 0 and skips the exp/ln work (same sum, bit for
+    // bit, as scoring it).
+    for (((tb, rb), wb), qb) in terms[..n]
+        .chunks_mut(SCORE_BLOCK)
+        .zip(r2[..n].chunks(SCORE_BLOCK))
+        .zip(w[..n].chunks(SCORE_BLOCK))
+        .zip(q[..n].chunks(SCORE_BLOCK))
+    {
+        let lo = rb.iter().fold(f32::MAX, |a, &b| a.min(b));
+        if lo >= NEAR_R2 {
+            tb.fill(0.0);
+            continue;
+        }
+        for (((t, &r), &wi), &qi) in tb.iter_mut().zip(rb).zip(wb).zip(qb) {
+            let v = ln_1p(qi * exp_neg(-2.0 * r) * rho0 * wi);
+            *t = if r < NEAR_R2 { v } else { 0.0 };
+        }
+    }
     let (chunks, tail) = terms[..n].as_chunks::<8>();
     let mut acc = [0f64; 8];
     for c in chunks {
@@ -580,6 +596,9 @@ fn mmlesac_score(r2: &[f32], w: &[f32], q: &[f32], rho0: f32, terms: &mut [f32])
     let tail: f64 = tail.iter().map(|&t| t as f64).sum();
     ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])) + tail
 }
+
+/// Points per block of the far-block skip in [`mmlesac_score`].
+const SCORE_BLOCK: usize = 32;
 
 #[cfg(test)]
 mod tests {
