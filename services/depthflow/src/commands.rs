@@ -600,9 +600,10 @@ pub fn default_model() -> anyhow::Result<PathBuf> {
         .unwrap_or_else(|| PathBuf::from("target"));
     let dir = base.join("depthflow");
     let path = dir.join(format!(
-        "default-{}-v{}.dfm",
+        "default-{}-v{}-s{}.dfm",
         env!("CARGO_PKG_VERSION"),
-        depthflow_classify::FORMAT_VERSION
+        depthflow_classify::FORMAT_VERSION,
+        depthflow_synth::GENERATOR_VERSION
     ));
     if path.exists() && DepthflowModel::load(&path).is_ok() {
         return Ok(path);

@@ -92,9 +92,11 @@ fn evaluate(cfg: SegmentConfig, scenes: u64) -> (f64, f64, f64, usize, usize) {
     )
 }
 
-/// Regression bounds at the measured level over 100 scenes: mean object IoU 0.867, mean
-/// table/floor normal error 0.970 deg (median ~0.03 deg; the mean is dominated by the
-/// few planes not found at all, counted as 90 deg).
+/// Regression bounds at the measured level over 100 scenes: mean object IoU 0.850, mean
+/// table/floor normal error 0.977 deg (median ~0.03 deg; the mean is dominated by the
+/// few planes not found at all, counted as 90 deg). The IoU was 0.867 before the renderer
+/// learned the sensor's grazing-incidence loss and wider bowl sizes (0.862 with the bowls
+/// alone): objects now lose their flanks as real ones do, which costs 0.012.
 #[test]
 fn synthetic_scenes_planes_and_objects() {
     let (iou, ang, ang_max, n_obj, n_pl) = evaluate(SegmentConfig::default(), 100);
@@ -103,11 +105,11 @@ fn synthetic_scenes_planes_and_objects() {
          normal error mean {ang:.3} deg, max {ang_max:.3} deg over {n_pl} planes"
     );
     assert!(ang <= 1.0, "mean normal error {ang}");
-    assert!(iou >= 0.855, "mean object IoU {iou}");
+    assert!(iou >= 0.845, "mean object IoU {iou}");
 }
 
 #[test]
-#[ignore = "target not reached: mean object IoU measures 0.867 (target 0.9). Lost: objects' bottom rims inside the plane band (SegmentConfig::reclaim_steps = 8 gives ~0.89 here but costs 0.04 on the real frames), flat objects thinner than the band, box faces taken for planes"]
+#[ignore = "target not reached: mean object IoU measures 0.850 (target 0.9). Lost: objects' bottom rims inside the plane band (SegmentConfig::reclaim_steps = 8 gave ~0.89 before the grazing loss but costs 0.04 on the real frames), flat objects thinner than the band, box faces taken for planes"]
 fn synthetic_scenes_object_iou_target() {
     let (iou, ..) = evaluate(SegmentConfig::default(), 100);
     assert!(iou >= 0.9, "mean object IoU {iou}");

@@ -26,7 +26,7 @@
 //! |---|---|---|---|
 //! | apple | ellipsoid | 8.0 x 8.0 x 7.5 | 8 % |
 //! | banana | three capsules on an arc (sagitta 0.17 x length) | 18 x 4 x 4 | 8 % |
-//! | bowl | spherical shell through rim and base, 6 mm wall, open top, flat foot | 16 dia x 6.5 | 5 % |
+//! | bowl | spherical shell through rim and base, 6 mm wall, open top, flat foot | 16.5 dia x 6.5 | 12 % |
 //! | cap | half-ellipsoid crown + thin half-ellipsoid brim 7 cm forward | 19 dia x 9.5 (+ brim) | 5 % |
 //! | cereal_box | upright box | 19 x 7 x 27 | 5 % |
 //! | coffee_mug | hollow cylinder, 4 mm wall, + handle of three capsules | 8 dia x 9.5 | 5 % |
@@ -35,8 +35,15 @@
 //! | scissors | two thin blades + two ring handles + arms | 20 x 8 x 1 | 6 % |
 //! | soda_can | cylinder | 6.6 dia x 12.2 | 3 % |
 //!
+//! Bowls vary most: the two real bowls of `washington-object` are 15 and 18 cm across (mask
+//! width), and with the earlier 16 cm +-5 % a model trained on synthetic bowls called 99.7 %
+//! of the real bowl_1 crops `cap` (91.9 % right with 16.5 cm +-12 %).
+//!
 //! # Sensor model (Kinect v1), see [`NoiseParams`]
-//! In order: projector shadow (projector 7.5 cm to the right of the IR camera; a pixel is lost
+//! In order: grazing-incidence loss on objects (a pixel whose viewing ray meets the surface
+//! at more than the object's `theta_max` is lost; `theta_max` drawn per object from
+//! [`objects::GRAZING_COS`]: 72-80 degrees for matte classes, 50-65 for aluminium soda
+//! cans), projector shadow (projector 7.5 cm to the right of the IR camera; a pixel is lost
 //! when a nearer surface on its image row hides it from the projector, which is exact for a
 //! pure x baseline because the projector's epipolar lines are the rows), edge dropouts (a pixel
 //! beside a jump of more than 2 cm is lost with probability 0.1), random dropouts (0.05 %),
@@ -52,7 +59,7 @@
 //! | measure | real | synthetic (defaults) |
 //! |---|---|---|
 //! | plane residual, flat board behind the turntable (`washington-object-full` apple + bowl, 5 frames) | 1.39 mm at z = 1.065 m (1.22e-3 z^2) | 1.41 mm at z = 1.051 m (1.27e-3 z^2) |
-//! | invalid fraction within 2 px of a 5-30 cm depth edge, median per frame | 0.118 (`washington-object-full`), 0.301 (Scenes `desk_1`, 49 frames) | 0.248 (20 scenes) |
+//! | invalid fraction within 2 px of a 5-30 cm depth edge, median per frame | 0.118 (`washington-object-full`), 0.301 (Scenes `desk_1`, 49 frames) | 0.316 (20 scenes; 0.248 before the grazing loss) |
 //!
 //! The disparity sigma of 0.045 px (1.03e-3 z^2 before quantisation) was chosen for the first
 //! row: with the brief's 1.2e-3 z^2 plus the 1/8 px quantisation the residual would be about
@@ -60,6 +67,13 @@
 //! from the geometry (7.5 cm baseline); it depends on the scene's jumps and distances, so the
 //! test only asks the synthetic value to lie in the span of the two real sets (widened 1.5x).
 //! Random dropouts (0.05 %) match the 0.04-0.1 % of invalid pixels inside flat real patches.
+//!
+//! The grazing loss follows the turntable crops of `washington-object` (median over the
+//! rows of each crop of the depth span inside the mask; a cylinder of radius `r` seen from the
+//! side spans `r (1 - cos theta_max)`): soda cans 14-17 mm of 33 mm (real, 4 crops) against
+//! 33 mm without the loss and 13 mm with it (200 synthetic crops at 0.6-1.5 m); coffee mugs
+//! 26-31 mm of 40 mm. Without it the synthetic cans spanned their full radius in depth, and a
+//! model trained on them called real cans `banana` or `food_can`.
 
 // Pixel loops index several parallel buffers (depth, instance, labels, ray tables) by the
 // same (u, v); iterator chains would hide that.
@@ -82,6 +96,12 @@ use rand_chacha::ChaCha8Rng;
 use thiserror::Error;
 
 /// The ten object categories, in class-id order.
+/// Version of the rendered output: bumped whenever the same `(seed, index)` renders
+/// differently (the pinned checksum in `tests/render.rs` changes with it), so caches of
+/// things trained on synthetic scenes (the default model) are rebuilt. 2: grazing-incidence
+/// loss, wider bowl sizes.
+pub const GENERATOR_VERSION: u32 = 2;
+
 pub const CLASSES: [&str; 10] = [
     "apple",
     "banana",
@@ -351,6 +371,21 @@ pub fn render(seed: u64, index: u64, cfg: &SceneConfig) -> SynthFrame {
     };
     let mut zn = z;
     if cfg.noise {
+        // Each object's grazing limit, from a stream of its own so that the other noise
+        // draws do not depend on it.
+        let mut grng = ChaCha8Rng::from_seed(key);
+        grng.set_stream(2);
+        let max_cos: Vec<f64> = scene
+            .objects
+            .iter()
+            .map(|o| {
+                let [lo, hi] = objects::GRAZING_COS[o.class.min(9)];
+                scene::uni(&mut grng, lo, hi)
+            })
+            .collect();
+        let ray_u: Vec<f64> = (0..cam.w).map(|u| (u as f64 - cam.cx) / cam.fx).collect();
+        let ray_v: Vec<f64> = (0..cam.h).map(|v| (v as f64 - cam.cy) / cam.fy).collect();
+        noise::grazing_loss(&mut zn, &inst, cam.w, cam.h, &ray_u, &ray_v, &max_cos);
         let mut nrng = ChaCha8Rng::from_seed(key);
         nrng.set_stream(1);
         noise::apply(&mut zn, cam.w, cam.h, &cfg.noise_params, &mut nrng);

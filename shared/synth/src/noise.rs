@@ -39,6 +39,83 @@ impl Default for NoiseParams {
     }
 }
 
+/// Removes object pixels seen at grazing incidence: pixel `i` of instance `k = inst[i]`
+/// (1-based) is lost when the angle between its viewing ray and the surface normal exceeds
+/// the object's `theta_max`, given as `max_cos[k-1] = cos(theta_max)` (see
+/// [`crate::objects::GRAZING_COS`]). The normal comes from central differences of the
+/// ideal depth between pixels of the same instance (one-sided at the object's outline);
+/// `k` is `((u - cx) / fx, (v - cy) / fy, 1)` per pixel through `ray_u`, `ray_v`. Squared
+/// cosines are compared, so no libm function is involved.
+pub fn grazing_loss(
+    z: &mut [f64],
+    inst: &[u16],
+    width: usize,
+    height: usize,
+    ray_u: &[f64],
+    ray_v: &[f64],
+    max_cos: &[f64],
+) {
+    let n = width * height;
+    if z.len() != n || inst.len() != n || ray_u.len() != width || ray_v.len() != height {
+        return;
+    }
+    let src = z.to_vec();
+    let point = |i: usize| {
+        let (u, v) = (i % width, i / width);
+        [ray_u[u] * src[i], ray_v[v] * src[i], src[i]]
+    };
+    let same = |i: usize, j: usize| inst[j] == inst[i] && src[j] > 0.0;
+    // Tangent through pixel `i` from its neighbours `a` (before) and `b` (after).
+    let tangent = |i: usize, a: Option<usize>, b: Option<usize>| {
+        let a = a.filter(|&a| same(i, a));
+        let b = b.filter(|&b| same(i, b));
+        let (p, q) = match (a, b) {
+            (Some(a), Some(b)) => (point(a), point(b)),
+            (Some(a), None) => (point(a), point(i)),
+            (None, Some(b)) => (point(i), point(b)),
+            (None, None) => return None,
+        };
+        Some([q[0] - p[0], q[1] - p[1], q[2] - p[2]])
+    };
+    for v in 0..height {
+        for u in 0..width {
+            let i = v * width + u;
+            let k = inst[i] as usize;
+            let Some(&c) = max_cos.get(k.wrapping_sub(1)) else {
+                continue;
+            };
+            if src[i] <= 0.0 {
+                continue;
+            }
+            let tu = tangent(
+                i,
+                u.checked_sub(1).map(|_| i - 1),
+                (u + 1 < width).then_some(i + 1),
+            );
+            let tv = tangent(
+                i,
+                v.checked_sub(1).map(|_| i - width),
+                (v + 1 < height).then_some(i + width),
+            );
+            let (Some(a), Some(b)) = (tu, tv) else {
+                continue;
+            };
+            let nrm = [
+                a[1] * b[2] - a[2] * b[1],
+                a[2] * b[0] - a[0] * b[2],
+                a[0] * b[1] - a[1] * b[0],
+            ];
+            let ray = [ray_u[u], ray_v[v], 1.0];
+            let dot = nrm[0] * ray[0] + nrm[1] * ray[1] + nrm[2] * ray[2];
+            let nn = nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2];
+            let rr = ray[0] * ray[0] + ray[1] * ray[1] + 1.0;
+            if nn > 0.0 && dot * dot < c * c * nn * rr {
+                z[i] = 0.0;
+            }
+        }
+    }
+}
+
 /// Uniform in (0, 1) with 32 bits, never 0.
 fn unit(rng: &mut ChaCha8Rng) -> f64 {
     (rng.next_u32() as f64 + 0.5) * (1.0 / 4_294_967_296.0)
@@ -131,5 +208,71 @@ pub fn apply(z: &mut [f64], width: usize, height: usize, p: &NoiseParams, rng: &
         let disp = fb / d + p.disparity_sigma_px * g;
         let q = (disp / p.disparity_step_px).round() * p.disparity_step_px;
         z[i] = if q > 0.0 { fb / q } else { 0.0 };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A vertical cylinder (axis along image y) in front of the camera: exactly the pixels
+    /// whose analytic incidence angle exceeds `theta_max` are lost (up to the one-pixel
+    /// baseline of the finite-difference normal at the outline).
+    #[test]
+    fn grazing_loss_follows_incidence_angle() {
+        let (w, h, f) = (200usize, 40usize, 500.0);
+        let (c, r) = (1.0f64, 0.05f64); // axis at z = 1 m, radius 5 cm
+        let ray_u: Vec<f64> = (0..w).map(|u| (u as f64 - 100.0) / f).collect();
+        let ray_v: Vec<f64> = (0..h).map(|v| (v as f64 - 20.0) / f).collect();
+        let mut z = vec![0.0; w * h];
+        let mut inst = vec![0u16; w * h];
+        let mut incidence = vec![0.0f64; w];
+        for u in 0..w {
+            // Ray (a, 1) in the x-z plane against x^2 + (z - c)^2 = r^2.
+            let a = ray_u[u];
+            let (qa, qb, qc) = (a * a + 1.0, -2.0 * c, c * c - r * r);
+            let disc = qb * qb - 4.0 * qa * qc;
+            if disc < 0.0 {
+                continue;
+            }
+            let t = (-qb - disc.sqrt()) / (2.0 * qa);
+            let n = [a * t / r, (t - c) / r];
+            let cos = (-(n[0] * a + n[1]) / (a * a + 1.0).sqrt()).clamp(-1.0, 1.0);
+            incidence[u] = cos.acos().to_degrees();
+            for v in 0..h {
+                z[v * w + u] = t;
+                inst[v * w + u] = 1;
+            }
+        }
+        let before = z.clone();
+        grazing_loss(&mut z, &inst, w, h, &ray_u, &ray_v, &[0.5]); // 60 degrees
+        let (mut kept, mut lost) = (0, 0);
+        for u in 0..w {
+            let i = 20 * w + u;
+            if before[i] <= 0.0 {
+                continue;
+            }
+            if z[i] > 0.0 {
+                kept += 1;
+                assert!(
+                    incidence[u] < 63.0,
+                    "kept at {:.1} deg (u {u})",
+                    incidence[u]
+                );
+            } else {
+                lost += 1;
+                assert!(
+                    incidence[u] > 57.0,
+                    "lost at {:.1} deg (u {u})",
+                    incidence[u]
+                );
+            }
+        }
+        // Half-width kept: r sin 60 of r, so about 13 % of the silhouette is lost.
+        assert!(kept > 0 && lost > 0);
+        let frac = lost as f64 / (kept + lost) as f64;
+        assert!((0.08..0.2).contains(&frac), "lost fraction {frac}");
+        // Background and non-object pixels are never touched.
+        assert_eq!(z.iter().filter(|&&d| d > 0.0).count(), kept * h);
     }
 }

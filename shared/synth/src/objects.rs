@@ -9,7 +9,7 @@ use crate::geom::{Part, Shape, V3};
 pub const NOMINAL: [([f64; 3], f64); 10] = [
     ([0.080, 0.080, 0.075], 0.08), // apple: slightly flattened ellipsoid
     ([0.180, 0.040, 0.040], 0.08), // banana: arc of three capsules (chord x, thickness)
-    ([0.160, 0.160, 0.065], 0.05), // bowl: spherical shell cap, open top
+    ([0.165, 0.165, 0.065], 0.12), // bowl: spherical shell cap, open top
     ([0.190, 0.190, 0.095], 0.05), // cap: half-ellipsoid crown (x, y dia, height) + brim
     ([0.190, 0.070, 0.270], 0.05), // cereal_box: upright box
     ([0.080, 0.080, 0.095], 0.05), // coffee_mug: hollow cylinder (dia, height) + handle
@@ -18,6 +18,33 @@ pub const NOMINAL: [([f64; 3], f64); 10] = [
     ([0.200, 0.080, 0.010], 0.06), // scissors: two blades + two ring handles
     ([0.066, 0.066, 0.122], 0.03), // soda_can: cylinder (dia, height)
 ];
+
+/// Range of `cos(theta_max)` per class, in [`crate::CLASSES`] order: the Kinect v1 loses an
+/// object's pixels seen at an incidence angle beyond `theta_max` (the projected dots smear
+/// along the surface and no longer match); each object draws its own value from the range.
+/// Matte surfaces: 72-80 degrees. Aluminium (soda cans) reflects the pattern away at
+/// much smaller angles: 50-65 degrees. Measured on the real turntable crops (maskcrop width
+/// against the object's diameter, and the depth span of a row, which is `r (1 - cos
+/// theta_max)` for a cylinder of radius `r`): soda_can_2 keeps 47 of 55 expected pixels and
+/// spans 15 mm of its 33 mm radius (about 60 degrees), soda_can_1 about 50, the two coffee mugs
+/// 26-31 mm of 40 mm (about 74 degrees). Without this the synthetic soda cans spanned their
+/// full radius in depth and the classifier learned a can shape the sensor never shows.
+pub const GRAZING_COS: [[f64; 2]; 10] = [
+    MATTE,
+    MATTE,
+    MATTE,
+    MATTE,
+    MATTE,
+    MATTE,
+    MATTE,
+    MATTE,
+    MATTE,
+    // soda_can: cos 65 deg, cos 50 deg
+    [0.422_618_261_740_699_4, 0.642_787_609_686_539_3],
+];
+
+/// cos 80 deg, cos 72 deg.
+const MATTE: [f64; 2] = [0.173_648_177_666_930_35, 0.309_016_994_374_947_4];
 
 /// Parts of class `class` with per-dimension scale `s` applied to the nominal size.
 pub fn build(class: usize, s: [f64; 3]) -> Vec<Part> {

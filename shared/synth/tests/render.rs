@@ -140,7 +140,7 @@ fn fitted_planes_recover_true_coefficients() {
     }
 }
 
-const PINNED_CHECKSUM: u64 = 0x3577_f825_ca19_5a49;
+const PINNED_CHECKSUM: u64 = 0x2731_1e63_19b0_bd36;
 
 #[test]
 fn rendering_is_deterministic_and_seeds_differ() {
@@ -164,7 +164,8 @@ fn rendering_is_deterministic_and_seeds_differ() {
         }
     }
     println!("checksum of render(42, 5): {h:016x}");
-    // Pinned: a change here means the generator changed (update it on purpose) or the
+    // Pinned: a change here means the generator changed (update it on purpose, with
+    // `GENERATOR_VERSION`) or the
     // platform's float maths differs (which the crate promises not to depend on).
     assert_eq!(h, PINNED_CHECKSUM);
 }
