@@ -95,13 +95,13 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use thiserror::Error;
 
-/// The ten object categories, in class-id order.
 /// Version of the rendered output: bumped whenever the same `(seed, index)` renders
 /// differently (the pinned checksum in `tests/render.rs` changes with it), so caches of
 /// things trained on synthetic scenes (the default model) are rebuilt. 2: grazing-incidence
 /// loss, wider bowl sizes.
 pub const GENERATOR_VERSION: u32 = 2;
 
+/// The ten object categories, in class-id order.
 pub const CLASSES: [&str; 10] = [
     "apple",
     "banana",
