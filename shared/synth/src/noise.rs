@@ -44,7 +44,7 @@ impl Default for NoiseParams {
 /// the object's `theta_max`, given as `max_cos[k-1] = cos(theta_max)` (see
 /// [`crate::objects::GRAZING_COS`]). The normal comes from central differences of the
 /// ideal depth between pixels of the same instance (one-sided at the object's outline);
-/// `k` is `((u - cx) / fx, (v - cy) / fy, 1)` per pixel through `ray_u`, `ray_v`. Squared
+/// the ray of pixel `(u, v)` is `(ray_u[u], ray_v[v], 1)`, i.e. `((u - cx) / fx, (v - cy) / fy, 1)`. Squared
 /// cosines are compared, so no libm function is involved.
 pub fn grazing_loss(
     z: &mut [f64],
