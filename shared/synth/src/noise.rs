@@ -44,8 +44,8 @@ impl Default for NoiseParams {
 /// the object's `theta_max`, given as `max_cos[k-1] = cos(theta_max)` (see
 /// [`crate::objects::GRAZING_COS`]). The normal comes from central differences of the
 /// ideal depth between pixels of the same instance (one-sided at the object's outline);
-/// the ray of pixel `(u, v)` is `(ray_u[u], ray_v[v], 1)`, i.e. `((u - cx) / fx, (v - cy) / fy, 1)`. Squared
-/// cosines are compared, so no libm function is involved.
+/// the ray of pixel `(u, v)` is `(ray_u[u], ray_v[v], 1)`, i.e. `((u - cx) / fx,
+/// (v - cy) / fy, 1)`. Squared cosines are compared, so no libm function is involved.
 pub fn grazing_loss(
     z: &mut [f64],
     inst: &[u16],
