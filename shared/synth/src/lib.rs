@@ -383,8 +383,7 @@ pub fn render(seed: u64, index: u64, cfg: &SceneConfig) -> SynthFrame {
                 scene::uni(&mut grng, lo, hi)
             })
             .collect();
-        let ray_u: Vec<f64> = (0..cam.w).map(|u| (u as f64 - cam.cx) / cam.fx).collect();
-        let ray_v: Vec<f64> = (0..cam.h).map(|v| (v as f64 - cam.cy) / cam.fy).collect();
+        let (ray_u, ray_v) = cam.ray_tables();
         noise::grazing_loss(&mut zn, &inst, cam.w, cam.h, &ray_u, &ray_v, &max_cos);
         let mut nrng = ChaCha8Rng::from_seed(key);
         nrng.set_stream(1);

@@ -93,6 +93,17 @@ pub struct Cam {
 }
 
 impl Cam {
+    /// Ray slopes per column and row: pixel `(u, v)` looks along `(au[u], bv[v], 1)`.
+    pub fn ray_tables(&self) -> (Vec<f64>, Vec<f64>) {
+        let au = (0..self.w)
+            .map(|u| (u as f64 - self.cx) / self.fx)
+            .collect();
+        let bv = (0..self.h)
+            .map(|v| (v as f64 - self.cy) / self.fy)
+            .collect();
+        (au, bv)
+    }
+
     /// Pixel box `[u0, u1) x [v0, v1)` covering the solid's bounds, the whole image if it
     /// reaches behind the camera.
     fn screen_box(&self, s: &Solid) -> (usize, usize, usize, usize) {
@@ -330,8 +341,7 @@ pub fn raycast(scene: &Scene, cam: &Cam) -> (Vec<f64>, Vec<u16>, Vec<u8>) {
     let mut z = vec![f64::INFINITY; n];
     let mut inst = vec![0u16; n];
     let mut lab = vec![0u8; n];
-    let au: Vec<f64> = (0..w).map(|u| (u as f64 - cam.cx) / cam.fx).collect();
-    let bv: Vec<f64> = (0..h).map(|v| (v as f64 - cam.cy) / cam.fy).collect();
+    let (au, bv) = cam.ray_tables();
     for v in 0..h {
         for u in 0..w {
             let i = v * w + u;
