@@ -24,6 +24,7 @@ pub(crate) fn gauss(gamma: f64, a: &[f64], b: &[f64]) -> f64 {
 /// Eigendecomposition of a symmetric matrix, eigenvalues in decreasing order; each eigenvector's
 /// largest-magnitude component is made positive so the result does not depend on the solver's
 /// sign choice.
+#[derive(Clone)]
 pub(crate) struct Eig {
     pub vals: Vec<f64>,
     /// `vecs[i]` is the eigenvector of `vals[i]`.
@@ -65,6 +66,7 @@ fn vals_vecs(vals: Vec<f64>, vecs: Vec<Vec<f64>>) -> Eig {
 
 /// A finite set of basis points with a Gaussian kernel, and the eigendecomposition of its
 /// kernel matrix.
+#[derive(Clone)]
 pub(crate) struct Basis {
     pub points: Vec<Vec<f64>>,
     pub gamma: f64,
@@ -103,6 +105,61 @@ impl Basis {
     }
 }
 
+/// A grid basis `ga × gb` (row-major, first coordinate slowest) with a Gaussian kernel. Its
+/// kernel matrix is `K_a ⊗ K_b` for the 1-D bases `ga` and `gb`, so its eigenpairs are built as
+/// Kronecker products `(μ_i ν_j, u_i ⊗ v_j)` of the 1-D ones: every eigenvector is separable,
+/// which lets the dense families sum a patch row by row (see
+/// [`crate::extract::dense_family`]) and keeps the spin tables small. A general solver on the
+/// 2-D matrix may return any rotation within tied eigenspaces (`μ_i μ_j = μ_j μ_i` on a square
+/// grid), which is not separable; both span the same subspaces, so the kernel the projection
+/// approximates is unchanged.
+pub(crate) struct GridBasis2 {
+    pub basis: Basis,
+    pub first: Basis,
+    pub second: Basis,
+    /// `factors[e] = (i, j)`: eigenvector `e` of `basis` is `u_i ⊗ v_j`.
+    pub factors: Vec<(usize, usize)>,
+}
+
+impl GridBasis2 {
+    pub fn new(ga: &[f64], gb: &[f64], gamma: f64) -> Result<Self, DescriptorError> {
+        let one = |g: &[f64]| Basis::new(g.iter().map(|&x| vec![x]).collect(), gamma);
+        let (first, second) = (one(ga)?, one(gb)?);
+        let mut all: Vec<(f64, usize, usize)> = Vec::with_capacity(first.len() * second.len());
+        for (i, a) in first.eig.vals.iter().enumerate() {
+            for (j, b) in second.eig.vals.iter().enumerate() {
+                all.push((a * b, i, j));
+            }
+        }
+        // Decreasing eigenvalue; ties by index so the order is deterministic.
+        all.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+        let mut vals = Vec::with_capacity(all.len());
+        let mut vecs = Vec::with_capacity(all.len());
+        let mut factors = Vec::with_capacity(all.len());
+        for &(l, i, j) in &all {
+            let (u, v) = (&first.eig.vecs[i], &second.eig.vecs[j]);
+            vals.push(l);
+            vecs.push(
+                u.iter()
+                    .flat_map(|x| v.iter().map(move |y| x * y))
+                    .collect(),
+            );
+            factors.push((i, j));
+        }
+        let basis = Basis {
+            points: grid2(ga, gb),
+            gamma,
+            eig: Eig { vals, vecs },
+        };
+        Ok(Self {
+            basis,
+            first,
+            second,
+            factors,
+        })
+    }
+}
+
 /// Regular grid of `n` values on `[lo, hi]` (both ends included).
 pub(crate) fn grid1(n: usize, lo: f64, hi: f64) -> Vec<f64> {
     if n <= 1 {
@@ -127,6 +184,8 @@ pub(crate) fn grid2(a: &[f64], b: &[f64]) -> Vec<Vec<f64>> {
 /// The top-`D` Kronecker eigenpairs of `K_A ⊗ K_B`.
 pub(crate) struct KronProjection {
     pub a: Basis,
+    /// Read by tests only (run time uses tables).
+    #[cfg_attr(not(test), allow(dead_code))]
     pub b: Basis,
     /// `(a index, b index, (λ_a μ_b)^(-1/2))`, by decreasing `λ_a μ_b`.
     pub pairs: Vec<(usize, usize, f64)>,
@@ -182,20 +241,41 @@ impl KronProjection {
             .collect()
     }
 
-    /// Row of the B-side table for attribute value `y`: `v_{b_k} · φ_B(y)`.
+    /// Row of the B-side table for attribute value `y`: `v_{b_k} · φ_B(y)` (run time uses the
+    /// separable factors of [`Self::b_tables_separable`]; tests check them against this).
+    #[cfg(test)]
     pub fn b_row(&self, y: &[f64]) -> Vec<f32> {
         let phi = self.b.phi(y);
         let proj: Vec<f64> = self.b.eig.vecs.iter().map(|v| dot(v, &phi)).collect();
         self.pairs.iter().map(|&(_, j, _)| proj[j] as f32).collect()
     }
 
+    /// The B-side table of a separable grid basis (`self.b` built by [`GridBasis2`]) as two
+    /// factors over the 1-D values `ta` (first coordinate) and `tb` (second): `(rows, cols)`
+    /// with `b_row([ta[r], tb[c]]) = rows[r] ⊙ cols[c]` up to rounding.
+    pub fn b_tables_separable(&self, g: &GridBasis2, ta: &[f64], tb: &[f64]) -> (Table, Table) {
+        let side = |one: &Basis, ts: &[f64], first: bool| {
+            Table::from_rows(
+                self.dim(),
+                ts.iter().map(|&t| {
+                    let phi = one.phi(&[t]);
+                    let p1: Vec<f64> = one.eig.vecs.iter().map(|u| dot(u, &phi)).collect();
+                    self.pairs
+                        .iter()
+                        .map(|&(_, b, _)| {
+                            let (i, j) = g.factors[b];
+                            p1[if first { i } else { j }] as f32
+                        })
+                        .collect()
+                }),
+            )
+        };
+        (side(&g.first, ta, true), side(&g.second, tb, false))
+    }
+
     /// Tabulates [`Self::a_row`] over attribute values.
     pub fn a_table(&self, xs: impl Iterator<Item = Vec<f64>>) -> Table {
         Table::from_rows(self.dim(), xs.map(|x| self.a_row(&x)))
-    }
-
-    pub fn b_table(&self, ys: impl Iterator<Item = Vec<f64>>) -> Table {
-        Table::from_rows(self.dim(), ys.map(|y| self.b_row(&y)))
     }
 
     /// The literal projection row `k` of the full joint basis (length `|A| |B|`, A slowest):

@@ -3,7 +3,6 @@
 use crate::basis::{Table, accumulate};
 use crate::kernels::{
     GRAD_CONTRAST, Kernels, LBP_CONTRAST, SIZE_BIN_M, SPIN_BIN_M, SPIN_SUPPORT_M, normal_bin,
-    spin_bins,
 };
 use crate::prep::{Integral, Prepared};
 use crate::{DescriptorConfig, DescriptorError, FamilyPatches, PatchFeatures};
@@ -23,8 +22,10 @@ pub(crate) fn grid(n: usize, ps: usize, stride: usize) -> Vec<usize> {
 
 /// Runs `f` compiled for the best instruction set pulp dispatches to on this CPU (AVX2 on
 /// x86-64, chosen at run time), so the element-wise loops inside vectorise 8 wide instead of
-/// SSE2's 4. Element-wise loops and sequential sums round exactly as the baseline build
-/// does (no FMA contraction), so the output does not depend on the CPU.
+/// SSE2's 4. The compiler never fuses `a * b + c` on its own; the table sums ask for it
+/// (`mul_add`, one rounding instead of two and a third fewer instructions), which is correctly
+/// rounded on every CPU (the instruction where the CPU has it, libm's `fmaf` where not), so
+/// these loops give the same bits on any machine.
 #[inline(always)]
 pub(crate) fn simd<R>(f: impl FnOnce() -> R) -> R {
     pulp::Arch::new().dispatch(f)
@@ -35,43 +36,186 @@ fn rel(x: f32, n: usize) -> f32 {
     (x / n as f32).clamp(0.0, 0.999_999)
 }
 
-/// Width of the register-resident accumulator block of [`dense_family`].
+/// Width of the register-resident accumulator blocks of [`dense_family`].
 const BLOCK: usize = 40;
 
-/// `F = Σ_z w̃_z A[idx_z] ⊙ P[z]` of one patch. The sum runs in blocks of [`BLOCK`] output
-/// values whose accumulator stays in vector registers across the patch's pixels, so each
-/// pixel only streams its two table rows; a whole-row accumulator went through memory
-/// for every pixel and was bandwidth-bound.
+/// `out = Σ_z w_z A[i_z] ⊙ B[j_z]` over items `(i, j, w)` (a patch row's object pixels). The
+/// sum runs in blocks of [`BLOCK`] output values whose accumulator stays in vector registers
+/// across the items, so each item only streams its two table rows.
 #[inline(always)]
-fn patch_sum(f: &mut [f32], pixels: &[(usize, usize, f32)], a: &Table, pos: &Table) {
-    let dim = f.len();
+fn pair_sum(out: &mut [f32], pixels: &[(usize, usize, f32)], a: &Table, cols: &Table) {
+    let dim = out.len();
     let mut start = 0;
     while start + BLOCK <= dim {
         let mut acc = [0f32; BLOCK];
-        for &(ai, pi, w) in pixels {
-            let (ar, pr) = (
+        for &(ai, ci, w) in pixels {
+            let (ar, cr) = (
                 &a.row(ai)[start..start + BLOCK],
-                &pos.row(pi)[start..start + BLOCK],
+                &cols.row(ci)[start..start + BLOCK],
             );
-            for ((o, x), y) in acc.iter_mut().zip(ar).zip(pr) {
-                *o += w * x * y;
+            for ((o, x), y) in acc.iter_mut().zip(ar).zip(cr) {
+                *o = (w * x).mul_add(*y, *o);
             }
         }
-        f[start..start + BLOCK].copy_from_slice(&acc);
+        out[start..start + BLOCK].copy_from_slice(&acc);
         start += BLOCK;
     }
-    for &(ai, pi, w) in pixels {
+    out[start..].fill(0.0);
+    for &(ai, ci, w) in pixels {
         accumulate(
-            &mut f[start..],
+            &mut out[start..],
             &a.row(ai)[start..],
-            &pos.row(pi)[start..],
+            &cols.row(ci)[start..],
             w,
         );
     }
 }
 
+/// `out = w Σ_z N[a_z] ⊙ S_α[i_z] ⊙ S_β[j_z]` over a spin patch's points `(a, i, j)`, blocked
+/// as [`pair_sum`].
+#[inline(always)]
+fn spin_sum(out: &mut [f32], items: &[(usize, usize, usize)], w: f32, k: &Kernels) {
+    let (tn, ta, tb) = (&k.spin_normal, &k.spin_alpha, &k.spin_beta);
+    let dim = out.len();
+    let mut start = 0;
+    while start + BLOCK <= dim {
+        let mut acc = [0f32; BLOCK];
+        let end = start + BLOCK;
+        for &(a, i, j) in items {
+            let (nr, ar, br) = (
+                &tn.row(a)[start..end],
+                &ta.row(i)[start..end],
+                &tb.row(j)[start..end],
+            );
+            for (((o, x), y), z) in acc.iter_mut().zip(nr).zip(ar).zip(br) {
+                *o = (x * y).mul_add(*z, *o);
+            }
+        }
+        out[start..end].copy_from_slice(&acc);
+        start = end;
+    }
+    out[start..].fill(0.0);
+    for &(a, i, j) in items {
+        let (nr, ar, br) = (
+            &tn.row(a)[start..],
+            &ta.row(i)[start..],
+            &tb.row(j)[start..],
+        );
+        for (((o, x), y), z) in out[start..].iter_mut().zip(nr).zip(ar).zip(br) {
+            *o = (x * y).mul_add(*z, *o);
+        }
+    }
+    out.iter_mut().for_each(|v| *v *= w);
+}
+
+/// Adds one row tile's `Σ_z w_z A[i_z] ⊙ X[c_z]` to the row sum of the patch it is the left
+/// half of (`X` rows `c`) and of the one it is the right half of (`X` rows `stride + c`), each
+/// pixel's table row loaded once for both. Blocked as [`pair_sum`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn tile_sum(
+    row: &mut [f32],
+    dim: usize,
+    left: Option<usize>,
+    right: Option<usize>,
+    pixels: &[(usize, usize, f32)],
+    a: &Table,
+    cols: &Table,
+    stride: usize,
+) {
+    // The left half writes the patch's row sum, the right half adds to it.
+    let mut put = |j: Option<usize>, start: usize, vals: &[f32], first: bool| {
+        if let Some(j) = j {
+            let g = &mut row[j * dim + start..j * dim + start + vals.len()];
+            if first {
+                g.copy_from_slice(vals);
+            } else {
+                g.iter_mut().zip(vals).for_each(|(o, v)| *o += v);
+            }
+        }
+    };
+    let mut start = 0;
+    while start + BLOCK <= dim {
+        let end = start + BLOCK;
+        let (mut acc0, mut acc1) = ([0f32; BLOCK], [0f32; BLOCK]);
+        for &(ai, ci, w) in pixels {
+            let (ar, x0, x1) = (
+                &a.row(ai)[start..end],
+                &cols.row(ci)[start..end],
+                &cols.row(ci + stride)[start..end],
+            );
+            for e in 0..BLOCK {
+                let v = w * ar[e];
+                acc0[e] = v.mul_add(x0[e], acc0[e]);
+                acc1[e] = v.mul_add(x1[e], acc1[e]);
+            }
+        }
+        put(left, start, &acc0, true);
+        put(right, start, &acc1, false);
+        start = end;
+    }
+    if start < dim {
+        let (mut acc0, mut acc1) = (vec![0f32; dim - start], vec![0f32; dim - start]);
+        for &(ai, ci, w) in pixels {
+            let (ar, x0, x1) = (
+                &a.row(ai)[start..],
+                &cols.row(ci)[start..],
+                &cols.row(ci + stride)[start..],
+            );
+            for e in 0..dim - start {
+                let v = w * ar[e];
+                acc0[e] = v.mul_add(x0[e], acc0[e]);
+                acc1[e] = v.mul_add(x1[e], acc1[e]);
+            }
+        }
+        put(left, start, &acc0, true);
+        put(right, start, &acc1, false);
+    }
+}
+
+/// `out = scale Σ_r Y[r] ⊙ G_r` over a patch's row sums `G_r` (blocked as [`pair_sum`]).
+#[inline(always)]
+fn column_sum<'a>(
+    out: &mut [f32],
+    sums: impl Iterator<Item = &'a [f32]> + Clone,
+    rows: &Table,
+    scale: f32,
+) {
+    let dim = out.len();
+    let mut start = 0;
+    while start + BLOCK <= dim {
+        let mut acc = [0f32; BLOCK];
+        for (r, g) in sums.clone().enumerate() {
+            let (yr, gr) = (&rows.row(r)[start..start + BLOCK], &g[start..start + BLOCK]);
+            for ((o, y), x) in acc.iter_mut().zip(yr).zip(gr) {
+                *o = y.mul_add(*x, *o);
+            }
+        }
+        out[start..start + BLOCK].copy_from_slice(&acc);
+        start += BLOCK;
+    }
+    out[start..].fill(0.0);
+    for (r, g) in sums.enumerate() {
+        for ((o, y), x) in out[start..]
+            .iter_mut()
+            .zip(&rows.row(r)[start..])
+            .zip(&g[start..])
+        {
+            *o += y * x;
+        }
+    }
+    out.iter_mut().for_each(|v| *v *= scale);
+}
+
 /// Gradient and LBP: `F = Σ_z w̃_z A[idx_z] ⊙ P[z]` with `w̃ = w / max(‖w‖, contrast)` over the
 /// patch's object pixels (KDES 2.0 normalisation).
+///
+/// The position factor is separable, `P[(r, c)] = Y[r] ⊙ X[c]` (see
+/// [`crate::basis::GridBasis2`]), so `F = scale Σ_r Y[r] ⊙ G_r` with the row sums
+/// `G_r = Σ_c w A[idx] ⊙ X[c]`. A patch row's sum is shared by the `ps / stride` patches that
+/// overlap vertically, so each pixel costs `ps / stride` table products (one per patch column
+/// that holds it) instead of `(ps / stride)²`. Row sums live in a ring of the last `ps` image
+/// rows.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub(crate) fn dense_family(
@@ -81,7 +225,8 @@ pub(crate) fn dense_family(
     weight: &[f32],
     index: impl Fn(usize) -> usize,
     a: &Table,
-    pos: &Table,
+    rows: &Table,
+    cols: &Table,
     contrast: f32,
 ) -> FamilyPatches {
     let dim = a.dim;
@@ -90,34 +235,104 @@ pub(crate) fn dense_family(
         ..Default::default()
     };
     let min_fill = (ps * ps / MIN_PATCH_FILL).max(1);
-    // (attribute row, position row, weight) of the patch's object pixels, row-major.
-    let mut pixels: Vec<(usize, usize, f32)> = Vec::with_capacity(ps * ps);
+    let (gy, gx) = (grid(p.h, ps, stride), grid(p.w, ps, stride));
+    let (Some(&y0), Some(&y_last)) = (gy.first(), gy.last()) else {
+        return out;
+    };
+    let nx = gx.len();
+    // Per ring slot and patch column: the row sum, its Σ w² and its object pixel count.
+    let mut ring = vec![0f32; ps * nx * dim];
+    let mut ring_s2 = vec![0f32; ps * nx];
+    let mut ring_n = vec![0usize; ps * nx];
+    let mut pixels: Vec<(usize, usize, f32)> = Vec::with_capacity(ps);
     let mut f = vec![0f32; dim];
-    for &py in &grid(p.h, ps, stride) {
-        for &px in &grid(p.w, ps, stride) {
-            let (rh, cw) = ((p.h - py).min(ps), (p.w - px).min(ps));
-            pixels.clear();
-            let mut s2 = 0f32;
-            for r in 0..rh {
-                for c in 0..cw {
-                    let i = (py + r) * p.w + px + c;
+    let mut ks: Vec<usize> = Vec::with_capacity(ps);
+    let mut next = 0usize;
+    // Patches two strides wide (the default 16 / 8): each `stride`-wide tile of a row is the
+    // left half of one patch and the right half of the next, so its pixels are read once for
+    // both ([`tile_sum`]).
+    let tiled = ps == 2 * stride;
+    for r in y0..(y_last + ps).min(p.h) {
+        let slot = (r - y0) % ps;
+        if tiled {
+            let base = slot * nx;
+            for t in 0..=nx {
+                let c0 = gx[0] + t * stride;
+                if c0 >= p.w {
+                    break;
+                }
+                pixels.clear();
+                let mut s2 = 0f32;
+                for c in 0..stride.min(p.w - c0) {
+                    let i = r * p.w + c0 + c;
                     if p.obj[i] {
                         s2 += weight[i] * weight[i];
-                        pixels.push((index(i), r * ps + c, weight[i]));
+                        pixels.push((index(i), c, weight[i]));
                     }
                 }
+                // Tile t is the first contribution to patch t's row sum (it is written) and
+                // the second to patch t - 1's (it is added), so no sum needs zeroing first.
+                let (left, right) = ((t < nx).then_some(t), t.checked_sub(1));
+                let row = &mut ring[base * dim..(base + nx) * dim];
+                if pixels.is_empty() {
+                    if let Some(j) = left {
+                        row[j * dim..(j + 1) * dim].fill(0.0);
+                    }
+                } else {
+                    tile_sum(row, dim, left, right, &pixels, a, cols, stride);
+                }
+                if let Some(j) = left {
+                    ring_s2[base + j] = s2;
+                    ring_n[base + j] = pixels.len();
+                }
+                if let Some(j) = right {
+                    ring_s2[base + j] += s2;
+                    ring_n[base + j] += pixels.len();
+                }
             }
-            if pixels.len() < min_fill {
-                continue;
+        }
+        for (j, &px) in gx.iter().enumerate() {
+            if tiled {
+                break;
             }
-            let scale = 1.0 / s2.sqrt().max(contrast);
-            pixels.iter_mut().for_each(|q| q.2 *= scale);
-            patch_sum(&mut f, &pixels, a, pos);
-            out.values.extend_from_slice(&f);
-            out.positions.push([
-                rel(px as f32 + ps as f32 / 2.0, p.w),
-                rel(py as f32 + ps as f32 / 2.0, p.h),
-            ]);
+            pixels.clear();
+            let mut s2 = 0f32;
+            for c in 0..(p.w - px).min(ps) {
+                let i = r * p.w + px + c;
+                if p.obj[i] {
+                    s2 += weight[i] * weight[i];
+                    pixels.push((index(i), c, weight[i]));
+                }
+            }
+            let k = slot * nx + j;
+            pair_sum(&mut ring[k * dim..(k + 1) * dim], &pixels, a, cols);
+            ring_s2[k] = s2;
+            ring_n[k] = pixels.len();
+        }
+        // Patch rows whose last image row this was (at most one: only a single patch
+        // that covers a short side is clipped).
+        while let Some(&py) = gy.get(next) {
+            let rh = (p.h - py).min(ps);
+            if py + rh - 1 != r {
+                break;
+            }
+            next += 1;
+            for (j, &px) in gx.iter().enumerate() {
+                ks.clear();
+                ks.extend((py..py + rh).map(|rr| ((rr - y0) % ps) * nx + j));
+                let n: usize = ks.iter().map(|&k| ring_n[k]).sum();
+                if n < min_fill {
+                    continue;
+                }
+                let s2: f32 = ks.iter().map(|&k| ring_s2[k]).sum();
+                let sums = ks.iter().map(|&k| &ring[k * dim..(k + 1) * dim]);
+                column_sum(&mut f, sums, rows, 1.0 / s2.sqrt().max(contrast));
+                out.values.extend_from_slice(&f);
+                out.positions.push([
+                    rel(px as f32 + ps as f32 / 2.0, p.w),
+                    rel(py as f32 + ps as f32 / 2.0, p.h),
+                ]);
+            }
         }
     }
     out
@@ -160,11 +375,38 @@ pub(crate) fn shape_and_size(
             }
         }
     }
-    let (_, nb) = spin_bins();
+    // The lattice's points and normals as separate arrays, so the per-point spin
+    // coordinates of a patch row are computed in one loop that vectorises.
+    let soa = |f: &dyn Fn(usize) -> f32| -> Vec<f32> { (0..lw * lh).map(f).collect() };
+    let lat = |li: usize| (li / lw) * step * p.w + (li % lw) * step;
+    let nrm = |li: usize, t: usize| normals[li].map_or(0.0, |n| n[t]);
+    let (qx, qy, qz) = if want_shape {
+        (
+            soa(&|li| p.pts[lat(li)][0]),
+            soa(&|li| p.pts[lat(li)][1]),
+            soa(&|li| p.pts[lat(li)][2]),
+        )
+    } else {
+        Default::default()
+    };
+    let (nx, ny, nz) = if want_shape {
+        (
+            soa(&|li| nrm(li, 0)),
+            soa(&|li| nrm(li, 1)),
+            soa(&|li| nrm(li, 2)),
+        )
+    } else {
+        Default::default()
+    };
+    let has: Vec<bool> = normals.iter().map(Option::is_some).collect();
+    let mut row_items: Vec<(bool, usize, u32, u32)> = Vec::new();
+    let mut items: Vec<(usize, usize, usize)> = Vec::new();
     let support = SPIN_SUPPORT_M as f32;
     let inv_bin = 1.0 / SPIN_BIN_M as f32;
     let last_dist = k.size_dist.rows().saturating_sub(1);
     let mut counts = vec![0u32; last_dist + 1];
+    let last_bin = u32::try_from(last_dist).unwrap_or(u32::MAX);
+    let mut bins: Vec<u32> = Vec::with_capacity(sample.len());
     for &py in &grid(p.h, ps, stride) {
         for &px in &grid(p.w, ps, stride) {
             let (r1, c1) = ((py + ps).min(p.h), (px + ps).min(p.w));
@@ -201,33 +443,34 @@ pub(crate) fn shape_and_size(
             let position = [rel(cc, p.w), rel(cr, p.h)];
             if want_shape {
                 let nc = normals[(br / step) * lw + bc / step].unwrap_or([0.0, 0.0, -1.0]);
-                let mut items: Vec<(usize, usize)> = Vec::new();
+                items.clear();
+                let (lc0, lc1) = (px.div_ceil(step), c1.div_ceil(step));
                 for lr in py.div_ceil(step)..r1.div_ceil(step) {
-                    for lc in px.div_ceil(step)..c1.div_ceil(step) {
-                        let Some(nq) = normals[lr * lw + lc] else {
-                            continue;
-                        };
-                        let q = p.pts[lr * step * p.w + lc * step];
-                        let d = [q[0] - centre[0], q[1] - centre[1], q[2] - centre[2]];
+                    let cells = lr * lw + lc0..lr * lw + lc1;
+                    row_items.clear();
+                    row_items.extend(cells.map(|li| {
+                        let d = [qx[li] - centre[0], qy[li] - centre[1], qz[li] - centre[2]];
                         let beta = nc[0] * d[0] + nc[1] * d[1] + nc[2] * d[2];
                         let alpha = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - beta * beta)
                             .max(0.0)
                             .sqrt();
-                        if alpha > support || beta.abs() > support {
-                            continue;
-                        }
-                        let ia = (alpha * inv_bin).round() as usize;
-                        let ib = ((beta + support) * inv_bin).round() as usize;
-                        let cosn = nc[0] * nq[0] + nc[1] * nq[1] + nc[2] * nq[2];
-                        items.push((normal_bin(cosn), ia * nb + ib));
-                    }
+                        let keep = has[li] && alpha <= support && beta.abs() <= support;
+                        let ia = (alpha * inv_bin).round() as u32;
+                        let ib = ((beta + support) * inv_bin).round() as u32;
+                        let cosn = nc[0] * nx[li] + nc[1] * ny[li] + nc[2] * nz[li];
+                        (keep, normal_bin(cosn), ia, ib)
+                    }));
+                    items.extend(
+                        row_items
+                            .iter()
+                            .filter(|q| q.0)
+                            .map(|&(_, n, ia, ib)| (n, ia as usize, ib as usize)),
+                    );
                 }
                 if !items.is_empty() {
                     let w = 1.0 / items.len() as f32;
                     let mut f = vec![0f32; shape.dim];
-                    for (a, b) in items {
-                        accumulate(&mut f, k.spin_normal.row(a), k.spin_coord.row(b), w);
-                    }
+                    spin_sum(&mut f, &items, w, k);
                     shape.values.extend_from_slice(&f);
                     shape.positions.push(position);
                 }
@@ -237,13 +480,19 @@ pub(crate) fn shape_and_size(
                 // few hundred of the 1 mm bins, so each bin's row is added once, weighted by
                 // its count, instead of once per sample.
                 let inv = 1.0 / SIZE_BIN_M as f32;
-                let (mut lo, mut hi) = (usize::MAX, 0usize);
-                for s in sample {
+                // Bins first in a loop of their own, which vectorises (square roots and
+                // rounding 8 wide); the histogram's scattered increments cannot.
+                bins.clear();
+                bins.extend(sample.iter().map(|s| {
                     let d = ((s[0] - centre[0]).powi(2)
                         + (s[1] - centre[1]).powi(2)
                         + (s[2] - centre[2]).powi(2))
                     .sqrt();
-                    let bin = ((d * inv).round() as usize).min(last_dist);
+                    ((d * inv).round() as u32).min(last_bin)
+                }));
+                let (mut lo, mut hi) = (usize::MAX, 0usize);
+                for &b in &bins {
+                    let bin = b as usize;
                     counts[bin] += 1;
                     lo = lo.min(bin);
                     hi = hi.max(bin);
@@ -254,7 +503,7 @@ pub(crate) fn shape_and_size(
                     if *cnt > 0 {
                         let wc = w * *cnt as f32;
                         for (o, a) in f.iter_mut().zip(k.size_dist.row(bin)) {
-                            *o += wc * a;
+                            *o = wc.mul_add(*a, *o);
                         }
                         *cnt = 0;
                     }
@@ -280,11 +529,14 @@ pub(crate) fn sample_points(p: &Prepared, max: usize) -> Vec<[f32; 3]> {
 /// the mask (rotating calipers over the convex hull of pixel centres; each pixel's own extent is
 /// added to the rectangle's sides so a filled rectangle scores 1).
 pub(crate) fn compactness(p: &Prepared) -> f32 {
-    let mut pts: Vec<(i64, i64)> = p
-        .valid
-        .iter()
-        .map(|&i| ((i as usize % p.w) as i64, (i as usize / p.w) as i64))
-        .collect();
+    // The hull of a pixel set is the hull of each row's first and last pixel.
+    let mut pts: Vec<(i64, i64)> = Vec::with_capacity(2 * p.h);
+    for (r, row) in p.obj.chunks_exact(p.w).enumerate() {
+        if let (Some(a), Some(b)) = (row.iter().position(|&o| o), row.iter().rposition(|&o| o)) {
+            pts.push((a as i64, r as i64));
+            pts.push((b as i64, r as i64));
+        }
+    }
     pts.sort_unstable();
     pts.dedup();
     let hull = convex_hull(&pts);
@@ -374,9 +626,9 @@ pub(crate) fn extents(sample: &[[f32; 3]]) -> Result<[f32; 3], DescriptorError> 
             .iter()
             .map(|s| (0..3).map(|t| (s[t] as f64 - m[t]) * axis[t]).sum())
             .collect();
-        proj.sort_by(f64::total_cmp);
-        let lo = proj[(n - 1) * 5 / 100];
-        let hi = proj[(n - 1) * 95 / 100];
+        let (ilo, ihi) = ((n - 1) * 5 / 100, (n - 1) * 95 / 100);
+        let lo = *proj.select_nth_unstable_by(ilo, f64::total_cmp).1;
+        let hi = *proj.select_nth_unstable_by(ihi, f64::total_cmp).1;
         out[k] = (hi - lo) as f32;
     }
     out.sort_by(|a, b| b.total_cmp(a));
@@ -388,6 +640,11 @@ pub(crate) fn extents(sample: &[[f32; 3]]) -> Result<[f32; 3], DescriptorError> 
 /// number of points (the eigenvalues of the kernel covariance operator, independent of how many
 /// points were sampled; they sum to 1 over the full spectrum). The paper's figure 8 plots the
 /// leading eigenvalues; it does not say how they are scaled, so this normalisation is ours.
+///
+/// In f32, like the descriptor it goes into: against f64 the leading 25 eigenvalues of a
+/// 120-point kernel matrix differ by at most a few 1e-6 relative (`tests::kpca_spectrum_matches_f64`),
+/// and the eigendecomposition takes a quarter less time.
+#[inline(always)]
 pub(crate) fn kpca_spectrum(
     sample: &[[f32; 3]],
     points: usize,
@@ -399,14 +656,17 @@ pub(crate) fn kpca_spectrum(
     if n < 2 {
         return Err(DescriptorError::TooFewPixels { found: n, min: 2 });
     }
-    let pick: Vec<[f64; 3]> = (0..n)
-        .map(|j| sample[j * n0 / n].map(|v| v as f64))
-        .collect();
-    let g = 1.0 / (2.0 * sigma * sigma);
-    let m = faer::Mat::<f64>::from_fn(n, n, |i, j| {
-        let d2: f64 = (0..3).map(|t| (pick[i][t] - pick[j][t]).powi(2)).sum();
-        (-g * d2).exp()
-    });
+    let pick: Vec<[f32; 3]> = (0..n).map(|j| sample[j * n0 / n]).collect();
+    let g = (1.0 / (2.0 * sigma * sigma)) as f32;
+    // Column-major (the matrix is symmetric); rows of exponentials vectorise.
+    let mut data = vec![0f32; n * n];
+    for (col, pj) in data.chunks_exact_mut(n).zip(&pick) {
+        for (v, pi) in col.iter_mut().zip(&pick) {
+            let d2 = (pi[0] - pj[0]).powi(2) + (pi[1] - pj[1]).powi(2) + (pi[2] - pj[2]).powi(2);
+            *v = depthflow_runtime::fastmath::exp_neg(-g * d2);
+        }
+    }
+    let m = faer::MatRef::from_column_major_slice(&data, n, n);
     let vals = m
         .self_adjoint_eigenvalues(faer::Side::Lower)
         .map_err(|e| DescriptorError::Numeric(format!("kernel PCA: {e:?}")))?;
@@ -414,7 +674,7 @@ pub(crate) fn kpca_spectrum(
         .iter()
         .rev()
         .take(count)
-        .map(|v| (v.max(0.0) / n as f64) as f32)
+        .map(|v| v.max(0.0) / n as f32)
         .collect();
     out.resize(count, 0.0);
     Ok(out)
@@ -452,7 +712,8 @@ fn patch_features_body(
             &p.gmag,
             |i| p.gbin[i] as usize,
             &k.grad_angle,
-            &k.grad_pos,
+            &k.grad_rows,
+            &k.grad_cols,
             GRAD_CONTRAST,
         );
     }
@@ -464,7 +725,8 @@ fn patch_features_body(
             &p.lstd,
             |i| p.lbp[i] as usize,
             &k.lbp_pattern,
-            &k.lbp_pos,
+            &k.lbp_rows,
+            &k.lbp_cols,
             LBP_CONTRAST,
         );
     }

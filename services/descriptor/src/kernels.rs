@@ -4,7 +4,7 @@
 //! each is documented at its definition.
 
 use crate::DescriptorError;
-use crate::basis::{Basis, KronProjection, Table, grid1, grid2};
+use crate::basis::{Basis, GridBasis2, KronProjection, Table, grid1, grid2};
 
 /// Orientation kernel width (KDES 2.0 `gradkdes`: γ_o = 5).
 pub const GAMMA_O: f64 = 5.0;
@@ -53,14 +53,52 @@ pub(crate) fn angle_of_bin(i: usize) -> f64 {
     -std::f64::consts::PI + (i as f64 + 0.5) * std::f64::consts::TAU / ANGLE_BINS as f64
 }
 
-pub(crate) fn angle_bin(theta: f32) -> u16 {
-    let t = (theta as f64 + std::f64::consts::PI) / std::f64::consts::TAU;
-    ((t * ANGLE_BINS as f64).floor() as isize).clamp(0, ANGLE_BINS as isize - 1) as u16
+/// `atan2(y, x)` in f32 from an odd degree-13 polynomial of `atan` on `[0, 1]` (coefficients
+/// fitted by weighted least squares for the smallest maximum error) and octant symmetries:
+/// at most 5e-7 rad from the exact angle (`tests::fast_atan2_matches_f64`), 1/12,000 of an
+/// orientation bin. Branch-free, so the per-pixel loop
+/// vectorises, where libm's `atan2f` is a call per pixel; written out, so every platform
+/// computes the same bits. `atan2(0, 0)` is 0.
+#[inline(always)]
+pub(crate) fn atan2(y: f32, x: f32) -> f32 {
+    const C: [f32; 7] = [
+        9.999_961e-1,
+        -3.331_737e-1,
+        1.980_781_5e-1,
+        -1.323_333_9e-1,
+        7.962_361e-2,
+        -3.360_416e-2,
+        6.811_772e-3,
+    ];
+    let (ax, ay) = (x.abs(), y.abs());
+    let (mn, mx) = (ax.min(ay), ax.max(ay));
+    let t = if mx > 0.0 { mn / mx } else { 0.0 };
+    let s = t * t;
+    let mut p = C[6];
+    for c in C[..6].iter().rev() {
+        p = p * s + c;
+    }
+    let mut r = p * t;
+    r = if ay > ax {
+        std::f32::consts::FRAC_PI_2 - r
+    } else {
+        r
+    };
+    r = if x < 0.0 { std::f32::consts::PI - r } else { r };
+    if y < 0.0 { -r } else { r }
 }
 
+#[inline(always)]
+pub(crate) fn angle_bin(theta: f32) -> u16 {
+    let t = (theta as f64 + std::f64::consts::PI) / std::f64::consts::TAU;
+    // Through i32, not isize: AVX2 converts f64 to i32 in vectors, not to i64.
+    ((t * ANGLE_BINS as f64).floor() as i32).clamp(0, ANGLE_BINS as i32 - 1) as u16
+}
+
+#[inline(always)]
 pub(crate) fn normal_bin(cos: f32) -> usize {
     let t = (cos.clamp(-1.0, 1.0) as f64 + 1.0) * 0.5;
-    ((t * NORMAL_BINS as f64).floor() as isize).clamp(0, NORMAL_BINS as isize - 1) as usize
+    ((t * NORMAL_BINS as f64).floor() as i32).clamp(0, NORMAL_BINS as i32 - 1) as usize
 }
 
 fn cos_of_normal_bin(i: usize) -> f64 {
@@ -91,13 +129,19 @@ pub(crate) struct Kernels {
     #[cfg_attr(not(test), allow(dead_code))]
     pub lbp: KronProjection,
     pub lbp_pattern: Table,
-    /// Position table of the dense families (one row per pixel of a patch, row-major),
+    /// Position tables of the dense families as separable factors: the position row of
+    /// pixel `(r, c)` of a patch is `*_rows[r] ⊙ *_cols[c]` (one row per patch row or column),
     /// separately for gradient and LBP because their pair selections differ.
-    pub grad_pos: Table,
-    pub lbp_pos: Table,
+    pub grad_rows: Table,
+    pub grad_cols: Table,
+    pub lbp_rows: Table,
+    pub lbp_cols: Table,
     pub spin: KronProjection,
     pub spin_normal: Table,
-    pub spin_coord: Table,
+    /// Spin-coordinate table as separable factors: the row of `(alpha bin, beta bin)` is
+    /// `spin_alpha[ia] ⊙ spin_beta[ib]` (122 rows instead of 3,321: they stay in L1/L2).
+    pub spin_alpha: Table,
+    pub spin_beta: Table,
     pub size: KronProjection,
     pub size_dist: Table,
 }
@@ -106,50 +150,50 @@ impl Kernels {
     pub fn new(patch_size: usize) -> Result<Self, DescriptorError> {
         let g10 = grid1(10, -1.0, 1.0);
         let g5 = grid1(5, 0.0, 1.0);
-        let pos_basis = || Basis::new(grid2(&g5, &g5), GAMMA_S);
+        let pos_grid = GridBasis2::new(&g5, &g5, GAMMA_S)?;
+        let pos_basis = || pos_grid.basis.clone();
+        // Patch-position attribute along one axis.
+        let ts: Vec<f64> = (0..patch_size)
+            .map(|i| position(patch_size, i, 0)[0])
+            .collect();
 
         let grad = KronProjection::new(
             Basis::new(grid2(&g10, &g10), GAMMA_O)?,
-            pos_basis()?,
+            pos_basis(),
             KDES_DIM,
         )?;
         let grad_angle = grad.a_table((0..ANGLE_BINS).map(|i| {
             let t = angle_of_bin(i);
             vec![t.cos(), t.sin()]
         }));
-        let positions = || {
-            (0..patch_size * patch_size)
-                .map(move |p| position(patch_size, p / patch_size, p % patch_size))
-        };
-        let grad_pos = grad.b_table(positions());
+        let (grad_rows, grad_cols) = grad.b_tables_separable(&pos_grid, &ts, &ts);
 
         let lbp = KronProjection::new(
             Basis::new((0..256).map(pattern_bits).collect(), GAMMA_B)?,
-            pos_basis()?,
+            pos_basis(),
             KDES_DIM,
         )?;
         let lbp_pattern = lbp.a_table((0..256).map(pattern_bits));
-        let lbp_pos = lbp.b_table(positions());
+        let (lbp_rows, lbp_cols) = lbp.b_tables_separable(&pos_grid, &ts, &ts);
 
         let angles = grid1(8, 0.0, std::f64::consts::PI);
         let normal_points: Vec<Vec<f64>> = angles.iter().map(|t| vec![t.cos(), t.sin()]).collect();
         let alphas = grid1(5, 0.0, 0.05);
         let betas = grid1(10, -0.05, 0.05);
+        let spin_grid = GridBasis2::new(&alphas, &betas, GAMMA_SPIN)?;
         let spin = KronProjection::new(
             Basis::new(normal_points, GAMMA_N)?,
-            Basis::new(grid2(&alphas, &betas), GAMMA_SPIN)?,
+            spin_grid.basis.clone(),
             KDES_DIM,
         )?;
         let spin_normal =
             spin.a_table((0..NORMAL_BINS).map(|i| normal_feature(cos_of_normal_bin(i))));
         let (na, nb) = spin_bins();
-        let spin_coord = spin.b_table((0..na * nb).map(|i| {
-            let (ia, ib) = (i / nb, i % nb);
-            vec![
-                ia as f64 * SPIN_BIN_M,
-                -SPIN_SUPPORT_M + ib as f64 * SPIN_BIN_M,
-            ]
-        }));
+        let ta: Vec<f64> = (0..na).map(|i| i as f64 * SPIN_BIN_M).collect();
+        let tb: Vec<f64> = (0..nb)
+            .map(|i| -SPIN_SUPPORT_M + i as f64 * SPIN_BIN_M)
+            .collect();
+        let (spin_alpha, spin_beta) = spin.b_tables_separable(&spin_grid, &ta, &tb);
 
         let size = KronProjection::new(
             Basis::new(
@@ -167,11 +211,14 @@ impl Kernels {
             grad_angle,
             lbp,
             lbp_pattern,
-            grad_pos,
-            lbp_pos,
+            grad_rows,
+            grad_cols,
+            lbp_rows,
+            lbp_cols,
             spin,
             spin_normal,
-            spin_coord,
+            spin_alpha,
+            spin_beta,
             size,
             size_dist,
         })

@@ -15,6 +15,9 @@ const FILL_PASSES: usize = 4;
 const NORMAL_HALF: usize = 5;
 /// Fewest valid points in a normal window.
 const NORMAL_MIN_POINTS: f64 = 6.0;
+/// Cap on Newton steps for the smallest covariance eigenvalue (a repeated root, where Newton
+/// is only linear, is a blob with no defined normal anyway).
+const NEWTON_STEPS: usize = 40;
 
 pub(crate) struct Prepared {
     pub w: usize,
@@ -36,7 +39,17 @@ pub(crate) struct Prepared {
     pub lstd: Vec<f32>,
 }
 
+/// Crops, converts and filters one segment, compiled for the dispatched instruction set as
+/// [`crate::extract::simd`] says (the filters' loops vectorise 8 wide).
 pub(crate) fn prepare(v: &ObjectView, min_valid: usize) -> Result<Prepared, DescriptorError> {
+    crate::extract::simd(
+        #[inline(always)]
+        || prepare_body(v, min_valid),
+    )
+}
+
+#[inline(always)]
+fn prepare_body(v: &ObjectView, min_valid: usize) -> Result<Prepared, DescriptorError> {
     let (fw, fh) = (v.width as usize, v.height as usize);
     let n = fw
         .checked_mul(fh)
@@ -116,7 +129,7 @@ pub(crate) fn prepare(v: &ObjectView, min_valid: usize) -> Result<Prepared, Desc
     for i in 0..w * h {
         let (a, b) = (gx[i] * fx, gy[i] * fx);
         gmag[i] = (a * a + b * b).sqrt();
-        gbin[i] = angle_bin(b.atan2(a));
+        gbin[i] = angle_bin(crate::kernels::atan2(b, a));
     }
     let (lbp, mut lstd) = lbp_codes(&z, w, h);
     lstd.iter_mut().for_each(|s| *s *= fx);
@@ -137,47 +150,49 @@ pub(crate) fn prepare(v: &ObjectView, min_valid: usize) -> Result<Prepared, Desc
 }
 
 /// Extends the object's depth outwards by neighbour averaging; far pixels get the mean depth.
+/// Each pass fills the unknown pixels with a known 4-neighbour (known before the pass) by the
+/// mean of those neighbours; only the still-unknown pixels are visited.
+#[inline(always)]
 fn fill_outside(z: &mut [f32], obj: &[bool], w: usize, h: usize, valid: &[u32]) {
     let mean = valid.iter().map(|&i| z[i as usize] as f64).sum::<f64>() / valid.len().max(1) as f64;
     let mut known = obj.to_vec();
+    let mut unknown: Vec<usize> = (0..w * h).filter(|&i| !obj[i]).collect();
+    let mut filled: Vec<(usize, f32)> = Vec::with_capacity(unknown.len());
     for _ in 0..FILL_PASSES {
-        let (zs, ks) = (z.to_vec(), known.clone());
-        for r in 0..h {
-            for c in 0..w {
-                let i = r * w + c;
-                if ks[i] {
-                    continue;
+        filled.clear();
+        unknown.retain(|&i| {
+            let (r, c) = (i / w, i % w);
+            let (mut s, mut n) = (0f32, 0u32);
+            let mut add = |j: usize| {
+                if known[j] {
+                    s += z[j];
+                    n += 1;
                 }
-                let (mut s, mut n) = (0f32, 0u32);
-                let mut add = |j: usize| {
-                    if ks[j] {
-                        s += zs[j];
-                        n += 1;
-                    }
-                };
-                if c > 0 {
-                    add(i - 1);
-                }
-                if c + 1 < w {
-                    add(i + 1);
-                }
-                if r > 0 {
-                    add(i - w);
-                }
-                if r + 1 < h {
-                    add(i + w);
-                }
-                if n > 0 {
-                    z[i] = s / n as f32;
-                    known[i] = true;
-                }
+            };
+            if c > 0 {
+                add(i - 1);
             }
+            if c + 1 < w {
+                add(i + 1);
+            }
+            if r > 0 {
+                add(i - w);
+            }
+            if r + 1 < h {
+                add(i + w);
+            }
+            if n > 0 {
+                filled.push((i, s / n as f32));
+            }
+            n == 0
+        });
+        for &(i, v) in &filled {
+            z[i] = v;
+            known[i] = true;
         }
     }
-    for (zi, k) in z.iter_mut().zip(&known) {
-        if !k {
-            *zi = mean as f32;
-        }
+    for &i in &unknown {
+        z[i] = mean as f32;
     }
 }
 
@@ -206,19 +221,39 @@ pub(crate) fn dog_kernels() -> ([f32; 7], [f32; 7]) {
 }
 
 /// Separable correlation with clamped borders: `(∂z/∂x, ∂z/∂y)` per pixel.
+#[inline(always)]
 pub(crate) fn gradients(z: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
     let (g, d) = dog_kernels();
     let corr_x = |k: &[f32; 7], src: &[f32]| {
         let mut out = vec![0f32; w * h];
+        let clamped = |row: &[f32], c: usize| {
+            let mut s = 0f32;
+            for (t, kv) in k.iter().enumerate() {
+                let cc = (c as isize + t as isize - 3).clamp(0, w as isize - 1) as usize;
+                s += kv * row[cc];
+            }
+            s
+        };
         for r in 0..h {
             let row = &src[r * w..(r + 1) * w];
-            for c in 0..w {
-                let mut s = 0f32;
-                for (t, kv) in k.iter().enumerate() {
-                    let cc = (c as isize + t as isize - 3).clamp(0, w as isize - 1) as usize;
-                    s += kv * row[cc];
+            let o = &mut out[r * w..(r + 1) * w];
+            if w < 7 {
+                for (c, v) in o.iter_mut().enumerate() {
+                    *v = clamped(row, c);
                 }
-                out[r * w + c] = s;
+                continue;
+            }
+            // Interior columns index directly (the loop vectorises); same sum order.
+            for (c, v) in o.iter_mut().enumerate().take(w - 3).skip(3) {
+                let win = &row[c - 3..c + 4];
+                let mut s = 0f32;
+                for (kv, x) in k.iter().zip(win) {
+                    s += kv * x;
+                }
+                *v = s;
+            }
+            for c in (0..3).chain(w - 3..w) {
+                o[c] = clamped(row, c);
             }
         }
         out
@@ -243,6 +278,7 @@ pub(crate) fn gradients(z: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
 
 /// 3x3 local binary patterns (bit `i` set when neighbour `i` is deeper than the centre,
 /// neighbours clockwise from the top-left) and the 3x3 standard deviation, clamped borders.
+#[inline(always)]
 pub(crate) fn lbp_codes(z: &[f32], w: usize, h: usize) -> (Vec<u8>, Vec<f32>) {
     const OFF: [(isize, isize); 8] = [
         (-1, -1),
@@ -256,8 +292,37 @@ pub(crate) fn lbp_codes(z: &[f32], w: usize, h: usize) -> (Vec<u8>, Vec<f32>) {
     ];
     let mut codes = vec![0u8; w * h];
     let mut stds = vec![0f32; w * h];
+    // Interior pixels first with direct offsets (no clamping, so the loop vectorises); the
+    // same arithmetic as the clamped loop below, which does the border.
+    if w >= 3 && h >= 3 {
+        let offs: [usize; 8] = OFF.map(|(dr, dc)| ((1 + dr) as usize) * w + (1 + dc) as usize);
+        for r in 1..h - 1 {
+            for c in 1..w - 1 {
+                let i = r * w + c;
+                let base = i - w - 1;
+                let centre = z[i];
+                let (mut code, mut s, mut s2) = (0u8, centre as f64, (centre as f64).powi(2));
+                for (bit, o) in offs.iter().enumerate() {
+                    let v = z[base + o];
+                    if v > centre {
+                        code |= 1 << bit;
+                    }
+                    let d = (v - centre) as f64;
+                    s += d;
+                    s2 += d * d;
+                }
+                let mean = (s - centre as f64) / 9.0;
+                let var = ((s2 - (centre as f64).powi(2)) / 9.0 - mean * mean).max(0.0);
+                codes[i] = code;
+                stds[i] = var.sqrt() as f32;
+            }
+        }
+    }
     for r in 0..h {
         for c in 0..w {
+            if r > 0 && r + 1 < h && c > 0 && c + 1 < w {
+                continue;
+            }
             let centre = z[r * w + c];
             let (mut code, mut s, mut s2) = (0u8, centre as f64, (centre as f64).powi(2));
             for (bit, (dr, dc)) in OFF.iter().enumerate() {
@@ -290,6 +355,7 @@ pub(crate) struct Integral {
 }
 
 impl Integral {
+    #[inline(always)]
     pub fn new(p: &Prepared) -> Self {
         let (w, h) = (p.w, p.h);
         let w1 = w + 1;
@@ -316,6 +382,7 @@ impl Integral {
     }
 
     /// Unit normal (towards the camera) of the points in the 11x11 window around `(r, c)`.
+    #[inline(always)]
     pub fn normal(&self, p: &Prepared, r: usize, c: usize) -> Option<[f32; 3]> {
         let r0 = r.saturating_sub(NORMAL_HALF);
         let c0 = c.saturating_sub(NORMAL_HALF);
@@ -330,22 +397,23 @@ impl Integral {
         if n < NORMAL_MIN_POINTS {
             return None;
         }
-        let m = [t[1] / n, t[2] / n, t[3] / n];
+        let inv = 1.0 / n;
+        let m = [t[1] * inv, t[2] * inv, t[3] * inv];
         let cov = [
             [
-                t[4] / n - m[0] * m[0],
-                t[5] / n - m[0] * m[1],
-                t[6] / n - m[0] * m[2],
+                t[4] * inv - m[0] * m[0],
+                t[5] * inv - m[0] * m[1],
+                t[6] * inv - m[0] * m[2],
             ],
             [
-                t[5] / n - m[0] * m[1],
-                t[7] / n - m[1] * m[1],
-                t[8] / n - m[1] * m[2],
+                t[5] * inv - m[0] * m[1],
+                t[7] * inv - m[1] * m[1],
+                t[8] * inv - m[1] * m[2],
             ],
             [
-                t[6] / n - m[0] * m[2],
-                t[8] / n - m[1] * m[2],
-                t[9] / n - m[2] * m[2],
+                t[6] * inv - m[0] * m[2],
+                t[8] * inv - m[1] * m[2],
+                t[9] * inv - m[2] * m[2],
             ],
         ];
         let mut nv = smallest_eigvec(&cov)?;
@@ -358,34 +426,45 @@ impl Integral {
     }
 }
 
-/// Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix (closed-form
-/// eigenvalue, then the largest cross product of two rows of `C - λI`).
+/// Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix: the smallest root of
+/// the characteristic polynomial by Newton's method, then the largest cross product of two
+/// rows of `C - λI`.
+///
+/// Newton from `λ = 0` converges to the smallest root from the left, monotonically: below it
+/// the polynomial `λ³ - c₂λ² + c₁λ - c₀` is negative, increasing and concave (its inflection is
+/// at the mean eigenvalue `c₂/3`), and a covariance has no negative eigenvalue (rounding may
+/// put one a hair below 0, from where the first step lands left of it). For a surface patch
+/// the root is well separated and 2-4 steps reach full precision; this replaces the closed
+/// form's `acos` and `cos`, which were a third of the normals' time.
+#[inline(always)]
 pub(crate) fn smallest_eigvec(a: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
-    let p1 = a[0][1].powi(2) + a[0][2].powi(2) + a[1][2].powi(2);
-    let q = (a[0][0] + a[1][1] + a[2][2]) / 3.0;
-    let p2 = (a[0][0] - q).powi(2) + (a[1][1] - q).powi(2) + (a[2][2] - q).powi(2) + 2.0 * p1;
-    let p = (p2 / 6.0).sqrt();
-    if !(p.is_finite()) || p <= 0.0 {
+    let c2 = a[0][0] + a[1][1] + a[2][2];
+    let c1 = a[0][0] * a[1][1] - a[0][1] * a[0][1] + a[0][0] * a[2][2] - a[0][2] * a[0][2]
+        + a[1][1] * a[2][2]
+        - a[1][2] * a[1][2];
+    let c0 = a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[1][2])
+        - a[0][1] * (a[0][1] * a[2][2] - a[1][2] * a[0][2])
+        + a[0][2] * (a[0][1] * a[1][2] - a[1][1] * a[0][2]);
+    if !(c2.is_finite() && c1.is_finite() && c0.is_finite()) || c2 <= 0.0 {
         return None;
     }
-    let mut bm = [[0f64; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            bm[i][j] = (a[i][j] - if i == j { q } else { 0.0 }) / p;
+    let mut lmin = 0f64;
+    for _ in 0..NEWTON_STEPS {
+        let f = ((lmin - c2) * lmin + c1) * lmin - c0;
+        let df = (3.0 * lmin - 2.0 * c2) * lmin + c1;
+        if df <= 0.0 {
+            break;
+        }
+        let step = f / df;
+        lmin -= step;
+        if step.abs() <= 1e-15 * c2 {
+            break;
         }
     }
-    let det = bm[0][0] * (bm[1][1] * bm[2][2] - bm[1][2] * bm[2][1])
-        - bm[0][1] * (bm[1][0] * bm[2][2] - bm[1][2] * bm[2][0])
-        + bm[0][2] * (bm[1][0] * bm[2][1] - bm[1][1] * bm[2][0]);
-    let phi = (det / 2.0).clamp(-1.0, 1.0).acos() / 3.0;
-    let lmin = q + 2.0 * p * (phi + 2.0 * std::f64::consts::PI / 3.0).cos();
-    let rows: Vec<[f64; 3]> = (0..3)
-        .map(|i| {
-            let mut r = a[i];
-            r[i] -= lmin;
-            r
-        })
-        .collect();
+    let mut rows = *a;
+    for (i, r) in rows.iter_mut().enumerate() {
+        r[i] -= lmin;
+    }
     let cross = |u: &[f64; 3], v: &[f64; 3]| {
         [
             u[1] * v[2] - u[2] * v[1],
@@ -398,9 +477,14 @@ pub(crate) fn smallest_eigvec(a: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
         cross(&rows[0], &rows[2]),
         cross(&rows[1], &rows[2]),
     ];
-    let norm = |v: &[f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    let best = cands.iter().max_by(|x, y| norm(x).total_cmp(&norm(y)))?;
-    let nb = norm(best);
+    let norm2 = |v: &[f64; 3]| v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    let mut best = &cands[0];
+    for c in &cands[1..] {
+        if norm2(c) > norm2(best) {
+            best = c;
+        }
+    }
+    let nb = norm2(best).sqrt();
     if !(nb.is_finite()) || nb <= 0.0 {
         return None;
     }

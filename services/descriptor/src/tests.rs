@@ -170,7 +170,8 @@ fn gradient_items(
         &p.gmag,
         |i| p.gbin[i] as usize,
         &k.grad_angle,
-        &k.grad_pos,
+        &k.grad_rows,
+        &k.grad_cols,
         kn::GRAD_CONTRAST,
     );
     let lnorm = p
@@ -196,7 +197,8 @@ fn gradient_items(
         &p.lstd,
         |i| p.lbp[i] as usize,
         &k.lbp_pattern,
-        &k.lbp_pos,
+        &k.lbp_rows,
+        &k.lbp_cols,
         kn::LBP_CONTRAST,
     );
     assert_eq!(gfast.len(), 1);
@@ -253,6 +255,249 @@ fn gradient_and_lbp_fast_paths_match_the_literal_double_sum() {
     }
 }
 
+/// Every patch of `dense_family` (the shared-row-sum and tiled paths) against its direct
+/// definition `scale Σ_z w_z A[idx_z] ⊙ Y[r_z] ⊙ X[c_z]` in f64, on an irregular mask whose
+/// sides are not multiples of the stride (clipped tiles, skipped sparse patches).
+#[test]
+fn dense_family_matches_the_per_patch_sum() {
+    let (w, h) = (53, 41);
+    let d = synth_depth(w, h, 900.0, 3);
+    let m: Vec<u8> = (0..w * h)
+        .map(|i| {
+            let (r, c) = ((i / w) as f64, (i % w) as f64);
+            u8::from(
+                (r - 20.0).powi(2) / 400.0 + (c - 26.0).powi(2) / 900.0 < 1.0
+                    && !(r as usize * 7 + c as usize * 3).is_multiple_of(11),
+            )
+        })
+        .collect();
+    let p = prep::prepare(&view(w, h, &d, &m), 3).unwrap();
+    let k = Kernels::new(16).unwrap();
+    for stride in [8usize, 6, 16] {
+        let fast = dense_family(
+            &p,
+            16,
+            stride,
+            &p.lstd,
+            |i| p.lbp[i] as usize,
+            &k.lbp_pattern,
+            &k.lbp_rows,
+            &k.lbp_cols,
+            kn::LBP_CONTRAST,
+        );
+        let mut want: Vec<f64> = Vec::new();
+        let mut count = 0;
+        for &py in &extract::grid(h, 16, stride) {
+            for &px in &extract::grid(w, 16, stride) {
+                let mut f = vec![0f64; k.lbp.dim()];
+                let (mut s2, mut n) = (0f64, 0usize);
+                for r in py..(py + 16).min(h) {
+                    for c in px..(px + 16).min(w) {
+                        let i = r * w + c;
+                        if !p.obj[i] {
+                            continue;
+                        }
+                        let wt = p.lstd[i] as f64;
+                        s2 += wt * wt;
+                        n += 1;
+                        let (ar, yr, xr) = (
+                            k.lbp_pattern.row(p.lbp[i] as usize),
+                            k.lbp_rows.row(r - py),
+                            k.lbp_cols.row(c - px),
+                        );
+                        for e in 0..f.len() {
+                            f[e] += wt * ar[e] as f64 * yr[e] as f64 * xr[e] as f64;
+                        }
+                    }
+                }
+                if n < 256 / 8 {
+                    continue;
+                }
+                let scale = 1.0 / s2.sqrt().max(kn::LBP_CONTRAST as f64);
+                want.extend(f.iter().map(|v| v * scale));
+                count += 1;
+            }
+        }
+        assert_eq!(fast.len(), count, "stride {stride}");
+        let scale = want.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let diff = want
+            .iter()
+            .zip(&fast.values)
+            .map(|(a, b)| (a - *b as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(
+            diff / scale < 1e-5,
+            "stride {stride}: relative error {}",
+            diff / scale
+        );
+    }
+}
+
+#[test]
+fn kpca_spectrum_matches_f64() {
+    // An apple-sized sphere cap (7 cm radius at 0.9 m), 1,600 points, σ = 3 cm.
+    let pts: Vec<[f32; 3]> = (0..1600)
+        .map(|i| {
+            let u = (i as f64 + 0.5) / 1600.0;
+            let (th, ph) = ((1.0 - 0.8 * u).acos(), i as f64 * 2.399963);
+            [
+                (0.07 * th.sin() * ph.cos()) as f32,
+                (0.07 * th.sin() * ph.sin()) as f32,
+                (0.9 - 0.07 * th.cos()) as f32,
+            ]
+        })
+        .collect();
+    let got = extract::kpca_spectrum(&pts, 120, 0.03, 25).unwrap();
+    let pick: Vec<[f64; 3]> = (0..120)
+        .map(|j| pts[j * 1600 / 120].map(|v| v as f64))
+        .collect();
+    let g = 1.0 / (2.0 * 0.03f64 * 0.03);
+    let e = basis::sym_eig(120, |i, j| {
+        let d2: f64 = (0..3).map(|t| (pick[i][t] - pick[j][t]).powi(2)).sum();
+        (-g * d2).exp()
+    })
+    .unwrap();
+    let total: f64 = e.vals.iter().sum::<f64>() / 120.0;
+    assert!((total - 1.0).abs() < 1e-12, "trace/n {total}");
+    let mut worst = 0f64;
+    for (a, b) in got.iter().zip(&e.vals) {
+        worst = worst.max(rel_err(*a as f64, b / 120.0));
+    }
+    println!(
+        "kpca f32 vs f64: worst relative error {worst:.2e} (top {:.4}, 25th {:.2e})",
+        got[0], got[24]
+    );
+    assert!(worst < 1e-4, "{worst}");
+}
+
+#[test]
+fn separable_position_and_spin_tables_factor_the_joint_rows() {
+    // rows[r] ⊙ cols[c] against the B-side row of the joint basis, computed through all 25
+    // (or 50) basis points.
+    let k = Kernels::new(16).unwrap();
+    let (na, nb) = kn::spin_bins();
+    let cases: [(
+        &KronProjection,
+        &basis::Table,
+        &basis::Table,
+        Box<dyn Fn(usize, usize) -> Vec<f64>>,
+        usize,
+        usize,
+    ); 3] = [
+        (
+            &k.grad,
+            &k.grad_rows,
+            &k.grad_cols,
+            Box::new(|r, c| kn::position(16, r, c)),
+            16,
+            16,
+        ),
+        (
+            &k.lbp,
+            &k.lbp_rows,
+            &k.lbp_cols,
+            Box::new(|r, c| kn::position(16, r, c)),
+            16,
+            16,
+        ),
+        (
+            &k.spin,
+            &k.spin_alpha,
+            &k.spin_beta,
+            Box::new(|i, j| {
+                vec![
+                    i as f64 * kn::SPIN_BIN_M,
+                    -kn::SPIN_SUPPORT_M + j as f64 * kn::SPIN_BIN_M,
+                ]
+            }),
+            na,
+            nb,
+        ),
+    ];
+    for (kp, rows, cols, attr, n1, n2) in cases {
+        let mut worst = 0f64;
+        for r in (0..n1).step_by(3) {
+            for c in (0..n2).step_by(5) {
+                let exact = kp.b_row(&attr(r, c));
+                let norm = exact
+                    .iter()
+                    .map(|v| (*v as f64).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                let d = exact
+                    .iter()
+                    .zip(rows.row(r).iter().zip(cols.row(c)))
+                    .map(|(e, (y, x))| (*e as f64 - (*y as f64) * (*x as f64)).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                worst = worst.max(d / norm);
+            }
+        }
+        assert!(worst < 1e-5, "relative row error {worst}");
+    }
+}
+
+#[test]
+fn smallest_eigvec_matches_a_general_solver() {
+    // Covariances of noisy planar patches (thin along one axis) in many orientations, and a
+    // few less planar ones, against faer's eigendecomposition.
+    let mut worst = 0f64;
+    for t in 0..300 {
+        let (a, b) = (t as f64 * 0.37, t as f64 * 0.91);
+        let n = [a.sin() * b.cos(), a.sin() * b.sin(), a.cos()];
+        // Two tangent directions orthogonal to n.
+        let helper = if n[0].abs() < 0.9 {
+            [1.0, 0.0, 0.0]
+        } else {
+            [0.0, 1.0, 0.0]
+        };
+        let cross = |u: [f64; 3], v: [f64; 3]| {
+            [
+                u[1] * v[2] - u[2] * v[1],
+                u[2] * v[0] - u[0] * v[2],
+                u[0] * v[1] - u[1] * v[0],
+            ]
+        };
+        let t1 = cross(n, helper);
+        let l1 = t1.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let t1 = t1.map(|x| x / l1);
+        let t2 = cross(n, t1);
+        let thin = [1e-8, 1e-6, 3e-5][t % 3];
+        let (s1, s2) = (1e-4 * (1.0 + (t % 7) as f64), 2e-4);
+        let mut c = [[0f64; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                c[i][j] = s1 * t1[i] * t1[j] + s2 * t2[i] * t2[j] + thin * n[i] * n[j];
+            }
+        }
+        let got = prep::smallest_eigvec(&c).unwrap();
+        let e = basis::sym_eig(3, |i, j| c[i][j]).unwrap();
+        let want = &e.vecs[2];
+        let d: f64 = (0..3).map(|k| got[k] * want[k]).sum::<f64>().abs();
+        worst = worst.max(1.0 - d);
+    }
+    println!("smallest_eigvec: worst 1 - |cos| {worst:.2e}");
+    assert!(worst < 1e-9, "{worst}");
+}
+
+#[test]
+fn fast_atan2_matches_f64() {
+    let mut worst = 0f64;
+    for i in 0..=400 {
+        for j in 0..=400 {
+            let (y, x) = ((i as f32 - 200.0) * 0.37, (j as f32 - 200.0) * 0.41);
+            let e = (kn::atan2(y, x) as f64 - (y as f64).atan2(x as f64)).abs();
+            // +-π for y = 0, x < 0 are the same angle.
+            let e = e.min((e - std::f64::consts::TAU).abs());
+            worst = worst.max(e);
+        }
+    }
+    assert_eq!(kn::atan2(0.0, 0.0), 0.0);
+    println!("fast atan2: worst error {worst:.2e} rad");
+    assert!(worst < 1e-6, "{worst}");
+}
+
 #[test]
 fn orientation_table_error() {
     // Nearest-bin orientation lookup against the exact row, over many angles.
@@ -283,7 +528,6 @@ fn orientation_table_error() {
 fn spin_and_size_tables_match_the_literal_formula() {
     let k = Kernels::new(16).unwrap();
     // Spin: per-point feature from the tables vs the literal joint-basis projection.
-    let (_, nb) = kn::spin_bins();
     let pts: Vec<(f64, f64, f64)> = (0..40)
         .map(|i| {
             let f = i as f64 / 40.0;
@@ -303,10 +547,17 @@ fn spin_and_size_tables_match_the_literal_formula() {
     for &(a, b, c) in &pts {
         let ia = (a / kn::SPIN_BIN_M).round() as usize;
         let ib = ((b + kn::SPIN_SUPPORT_M) / kn::SPIN_BIN_M).round() as usize;
+        let coord: Vec<f32> = k
+            .spin_alpha
+            .row(ia)
+            .iter()
+            .zip(k.spin_beta.row(ib))
+            .map(|(x, y)| x * y)
+            .collect();
         basis::accumulate(
             &mut fast,
             k.spin_normal.row(kn::normal_bin(c as f32)),
-            k.spin_coord.row(ia * nb + ib),
+            &coord,
             1.0 / 40.0,
         );
     }

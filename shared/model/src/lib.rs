@@ -42,8 +42,9 @@ pub trait ClassifierPart {
 /// First eight bytes of every model file.
 pub const MAGIC: [u8; 8] = *b"DFMODEL\0";
 /// Format version written by this build (the only one it reads). 2: the Isomap part has
-/// pass-through indices.
-pub const FORMAT_VERSION: u32 = 2;
+/// pass-through indices. 3: the descriptor's position and spin bases are built separable
+/// (every patch descriptor changes, so codebooks learned before do not fit).
+pub const FORMAT_VERSION: u32 = 3;
 /// Largest model file accepted (also the bincode decode limit).
 pub const MAX_MODEL_BYTES: usize = 512 * 1024 * 1024;
 const HEADER_LEN: usize = 24;
