@@ -292,29 +292,15 @@ pub(crate) fn lbp_codes(z: &[f32], w: usize, h: usize) -> (Vec<u8>, Vec<f32>) {
     ];
     let mut codes = vec![0u8; w * h];
     let mut stds = vec![0f32; w * h];
-    // Interior pixels first with direct offsets (no clamping, so the loop vectorises); the
-    // same arithmetic as the clamped loop below, which does the border.
+    // Interior pixels first with direct offsets (no clamping, so the loop vectorises), then
+    // the border with clamped ones.
     if w >= 3 && h >= 3 {
         let offs: [usize; 8] = OFF.map(|(dr, dc)| ((1 + dr) as usize) * w + (1 + dc) as usize);
         for r in 1..h - 1 {
             for c in 1..w - 1 {
                 let i = r * w + c;
                 let base = i - w - 1;
-                let centre = z[i];
-                let (mut code, mut s, mut s2) = (0u8, centre as f64, (centre as f64).powi(2));
-                for (bit, o) in offs.iter().enumerate() {
-                    let v = z[base + o];
-                    if v > centre {
-                        code |= 1 << bit;
-                    }
-                    let d = (v - centre) as f64;
-                    s += d;
-                    s2 += d * d;
-                }
-                let mean = (s - centre as f64) / 9.0;
-                let var = ((s2 - (centre as f64).powi(2)) / 9.0 - mean * mean).max(0.0);
-                codes[i] = code;
-                stds[i] = var.sqrt() as f32;
+                (codes[i], stds[i]) = lbp_pixel(z[i], |bit| z[base + offs[bit]]);
             }
         }
     }
@@ -323,28 +309,35 @@ pub(crate) fn lbp_codes(z: &[f32], w: usize, h: usize) -> (Vec<u8>, Vec<f32>) {
             if r > 0 && r + 1 < h && c > 0 && c + 1 < w {
                 continue;
             }
-            let centre = z[r * w + c];
-            let (mut code, mut s, mut s2) = (0u8, centre as f64, (centre as f64).powi(2));
-            for (bit, (dr, dc)) in OFF.iter().enumerate() {
+            (codes[r * w + c], stds[r * w + c]) = lbp_pixel(z[r * w + c], |bit| {
+                let (dr, dc) = OFF[bit];
                 let rr = (r as isize + dr).clamp(0, h as isize - 1) as usize;
                 let cc = (c as isize + dc).clamp(0, w as isize - 1) as usize;
-                let v = z[rr * w + cc];
-                if v > centre {
-                    code |= 1 << bit;
-                }
-                // Offsets relative to the centre keep the variance exact for large depths.
-                let d = (v - centre) as f64;
-                s += d;
-                s2 += d * d;
-            }
-            // Variance of the 9 offsets (the centre's own offset is 0).
-            let mean = (s - centre as f64) / 9.0;
-            let var = ((s2 - (centre as f64).powi(2)) / 9.0 - mean * mean).max(0.0);
-            codes[r * w + c] = code;
-            stds[r * w + c] = var.sqrt() as f32;
+                z[rr * w + cc]
+            });
         }
     }
     (codes, stds)
+}
+
+/// Pattern and standard deviation of one pixel from its 8 neighbours (`neighbour(bit)`).
+/// Offsets relative to the centre keep the variance exact for large depths; the variance is
+/// over the 9 offsets (the centre's own is 0).
+#[inline(always)]
+fn lbp_pixel(centre: f32, neighbour: impl Fn(usize) -> f32) -> (u8, f32) {
+    let (mut code, mut s, mut s2) = (0u8, centre as f64, (centre as f64).powi(2));
+    for bit in 0..8 {
+        let v = neighbour(bit);
+        if v > centre {
+            code |= 1 << bit;
+        }
+        let d = (v - centre) as f64;
+        s += d;
+        s2 += d * d;
+    }
+    let mean = (s - centre as f64) / 9.0;
+    let var = ((s2 - (centre as f64).powi(2)) / 9.0 - mean * mean).max(0.0);
+    (code, var.sqrt() as f32)
 }
 
 /// Summed-area tables of the object's points, for O(1) window covariances.
