@@ -367,7 +367,6 @@ fn fit_plane_body<R: Rng + ?Sized>(
     let sub = Subset::draw(cloud, params.score_points.max(3), rng);
     let m = sub.len();
     let mut r2 = vec![0.0f32; m];
-    let mut terms = vec![0.0f32; m];
 
     // Outlier density: uniform over the bounding-box diagonal (as PCL's MLESAC).
     let diag = {
@@ -384,9 +383,12 @@ fn fit_plane_body<R: Rng + ?Sized>(
     // sigma_i = T / (2 w_i), e/sigma = 2 r: rho_i = exp(-2 r^2) * rho0 * w_i.
     let rho0 = (2.0 * diag / (params.threshold_m * (2.0 * std::f64::consts::PI).sqrt())) as f32;
 
-    // MMLESAC state: validities, q = P/(1-P), accumulation S, sampling weights.
+    // MMLESAC state: validities, the log-odds offsets `c_i = ln(q_i rho0 w_i)` with
+    // `q = P/(1-P)` (see [`mmlesac_score`]), accumulation S, sampling weights.
     let mut validity = vec![0.5f32; m];
-    let mut q = vec![1.0f32; m];
+    let log_odds = |p: f32, w: f32| ((p / (1.0 - p)) as f64 * rho0 as f64 * w as f64).ln() as f32;
+    let mut lc: Vec<f32> = sub.w.iter().map(|&w| log_odds(0.5, w)).collect();
+    let mut ceiling = Vec::new();
     let mut acc = vec![0u32; m];
     let mut n_best = 0u32;
     let mut cum: Vec<f64> = Vec::new();
@@ -401,6 +403,7 @@ fn fit_plane_body<R: Rng + ?Sized>(
     };
     if guided {
         rebuild_cum(&validity, &mut cum);
+        score_ceiling(&lc, &mut ceiling);
     }
 
     let mut best: Option<[f64; 4]> = None;
@@ -441,15 +444,24 @@ fn fit_plane_body<R: Rng + ?Sized>(
             degenerate += 1;
             continue;
         };
-        sub.r2(h, inv_t, &mut r2);
         let score = match method {
-            PlaneMethod::Ransac => count_inliers(&r2) as f64,
-            PlaneMethod::Mlesac => mlesac_score(&r2, &sub.w, rho0, params.em_iterations),
-            PlaneMethod::Mmlesac => mmlesac_score(&r2, &sub.w, &q, rho0, &mut terms),
+            PlaneMethod::Ransac => {
+                sub.r2(h, inv_t, &mut r2);
+                count_inliers(&r2) as f64
+            }
+            PlaneMethod::Mlesac => {
+                sub.r2(h, inv_t, &mut r2);
+                mlesac_score(&r2, &sub.w, rho0, params.em_iterations)
+            }
+            PlaneMethod::Mmlesac => mmlesac_score(h, inv_t, &sub, &lc, &ceiling, best_score),
         };
         if score > best_score {
             best_score = score;
             best = Some(h);
+            if guided {
+                // The fused score keeps no residuals; the (rare) new best needs them.
+                sub.r2(h, inv_t, &mut r2);
+            }
             let inl = count_inliers(&r2);
             bound = iteration_bound(1.0 - inl as f64 / m as f64, params.confidence, 3);
             if guided {
@@ -461,10 +473,11 @@ fn fit_plane_body<R: Rng + ?Sized>(
                     for i in 0..m {
                         let p = (acc[i] as f32 / n_best as f32).clamp(0.02, 0.98);
                         validity[i] = p;
-                        q[i] = p / (1.0 - p);
+                        lc[i] = log_odds(p, sub.w[i]);
                     }
                     rebuild_cum(&validity, &mut cum);
-                    best_score = mmlesac_score(&r2, &sub.w, &q, rho0, &mut terms);
+                    score_ceiling(&lc, &mut ceiling);
+                    best_score = mmlesac_score(h, inv_t, &sub, &lc, &ceiling, f64::NEG_INFINITY);
                 }
             }
         }
@@ -558,43 +571,143 @@ fn mlesac_score(r2: &[f32], w: &[f32], rho0: f32, em_iterations: usize) -> f64 {
 }
 
 /// MMLESAC log-likelihood with per-point priors, up to the hypothesis-independent
-/// `sum log((1-P_i) p_out)`: `sum_near ln(1 + q_i rho_i)` with `q_i = P_i / (1-P_i)`.
-/// Every hypothesis pays this over the scored subset, so it is written to vectorise: eight
-/// points at a time, branch-free within the chunk (far points masked to 0) with the
-/// vectorisable `exp`/`ln_1p` of [`depthflow_runtime::fastmath`], summed in eight lanes in a
-/// fixed order.
+/// `sum log((1-P_i) p_out)`: `sum_near ln(1 + q_i rho_i)` with `q_i = P_i / (1-P_i)`, for
+/// hypothesis `h` over the scored subset. With `rho_i = exp(-2 r_i^2) rho0 w_i` each term
+/// is `softplus(c_i - 2 r_i^2)`, `c_i = ln(q_i rho0 w_i)` (`lc`, recomputed only when the
+/// validities change), which costs one `exp` and a polynomial per point instead of an
+/// `exp`, a `ln` and two divisions.
+///
+/// Every hypothesis pays this, so the residuals and the terms are computed together per
+/// block of [`SCORE_BLOCK`] points and never stored: eight points at a time, branch-free
+/// within the block (far points masked to 0), summed in eight f64 lanes in a fixed order
+/// (point `i` into lane `i mod 8`, the last `n mod 8` points apart). The subset is in image
+/// order, so the near points of a hypothesis come in runs: a block without one adds
+/// exactly 0 and is skipped.
+///
+/// Early exit (exact): a term is at most its value at zero residual, `softplus(c_i)`. Every
+/// [`CEILING_STRIDE`] blocks, when the partial sum plus that ceiling over the points left
+/// (`ceiling[b]`, from [`score_ceiling`]) cannot exceed `to_beat`, the hypothesis cannot
+/// become the best: the result is `-inf`, and the search goes on exactly as if it had
+/// been scored.
 #[inline(always)]
-fn mmlesac_score(r2: &[f32], w: &[f32], q: &[f32], rho0: f32, terms: &mut [f32]) -> f64 {
-    use depthflow_runtime::fastmath::{exp_neg, ln_1p};
-    let n = r2.len().min(w.len()).min(q.len()).min(terms.len());
-    // The subset is in image order, so the near points of a hypothesis come in runs: a
-    // block without one contributes exactly 0 and skips the exp/ln work (same sum, bit for
-    // bit, as scoring it).
-    for (((tb, rb), wb), qb) in terms[..n]
-        .chunks_mut(SCORE_BLOCK)
-        .zip(r2[..n].chunks(SCORE_BLOCK))
-        .zip(w[..n].chunks(SCORE_BLOCK))
-        .zip(q[..n].chunks(SCORE_BLOCK))
-    {
-        let lo = rb.iter().fold(f32::MAX, |a, &b| a.min(b));
-        if lo >= NEAR_R2 {
-            tb.fill(0.0);
-            continue;
-        }
-        for (((t, &r), &wi), &qi) in tb.iter_mut().zip(rb).zip(wb).zip(qb) {
-            let v = ln_1p(qi * exp_neg(-2.0 * r) * rho0 * wi);
-            *t = if r < NEAR_R2 { v } else { 0.0 };
-        }
-    }
-    let (chunks, tail) = terms[..n].as_chunks::<8>();
+fn mmlesac_score(
+    h: [f64; 4],
+    inv_t: f64,
+    sub: &Subset,
+    lc: &[f32],
+    ceiling: &[f64],
+    to_beat: f64,
+) -> f64 {
+    use depthflow_runtime::fastmath::softplus;
+    let a = (h[0] * inv_t) as f32;
+    let b = (h[1] * inv_t) as f32;
+    let c = (h[2] * inv_t) as f32;
+    let d = (h[3] * inv_t) as f32;
+    let n = sub.len().min(lc.len());
+    let (x, y, z, w, lc) = (&sub.x[..n], &sub.y[..n], &sub.z[..n], &sub.w[..n], &lc[..n]);
+    let full = n - n % 8;
     let mut acc = [0f64; 8];
-    for c in chunks {
-        for l in 0..8 {
-            acc[l] += c[l] as f64;
+    let mut tail = [0f32; 8];
+    // Residuals and terms of one block; false (terms untouched) if no point is near.
+    #[inline(always)]
+    fn block(
+        h: [f32; 4],
+        (x, y, z, w, lc): Points<'_>,
+        r2: &mut [f32],
+        t: &mut [f32],
+    ) -> bool {
+        let len = r2.len().min(t.len()).min(x.len());
+        let (x, y, z, w, lc) = (&x[..len], &y[..len], &z[..len], &w[..len], &lc[..len]);
+        // Near points counted in integer lanes: `f32::min`'s NaN rule keeps a min fold
+        // scalar.
+        let mut near = 0u32;
+        for k in 0..len {
+            let r = (h[0] * x[k] + h[1] * y[k] + h[2] * z[k] + h[3]) * w[k];
+            r2[k] = r * r;
+            near += (r2[k] < NEAR_R2) as u32;
+        }
+        if near == 0 {
+            return false;
+        }
+        for k in 0..len {
+            let v = softplus(lc[k] - 2.0 * r2[k]);
+            t[k] = if r2[k] < NEAR_R2 { v } else { 0.0 };
+        }
+        true
+    }
+    let hf = [a, b, c, d];
+    let whole = n / SCORE_BLOCK * SCORE_BLOCK;
+    let mut r2 = [0f32; SCORE_BLOCK];
+    let mut t = [0f32; SCORE_BLOCK];
+    // Whole blocks as fixed-size arrays: each loop above unrolls into four independent
+    // 8-lane chains. (`whole <= full`: the block length is a multiple of 8.)
+    for (blk, ((((xb, yb), zb), wb), cb)) in x[..whole]
+        .as_chunks::<SCORE_BLOCK>()
+        .0
+        .iter()
+        .zip(y[..whole].as_chunks::<SCORE_BLOCK>().0)
+        .zip(z[..whole].as_chunks::<SCORE_BLOCK>().0)
+        .zip(w[..whole].as_chunks::<SCORE_BLOCK>().0)
+        .zip(lc[..whole].as_chunks::<SCORE_BLOCK>().0)
+        .enumerate()
+    {
+        if blk % CEILING_STRIDE == 0
+            && blk > 0
+            && let Some(&rest) = ceiling.get(blk)
+            && acc.iter().sum::<f64>() + rest <= to_beat
+        {
+            return f64::NEG_INFINITY;
+        }
+        if block(hf, (xb, yb, zb, wb, cb), &mut r2, &mut t) {
+            for ch in t.as_chunks::<8>().0 {
+                for l in 0..8 {
+                    acc[l] += ch[l] as f64;
+                }
+            }
         }
     }
-    let tail: f64 = tail.iter().map(|&t| t as f64).sum();
+    let b0 = whole;
+    let rest = (&x[b0..], &y[b0..], &z[b0..], &w[b0..], &lc[b0..]);
+    if b0 < n && block(hf, rest, &mut r2[..n - b0], &mut t[..n - b0]) {
+        for (k, &v) in t[..n - b0].iter().enumerate() {
+            let e = b0 + k;
+            if e < full {
+                acc[e % 8] += v as f64;
+            } else {
+                tail[e - full] = v;
+            }
+        }
+    }
+    let tail: f64 = tail[..n - full].iter().map(|&t| t as f64).sum();
     ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])) + tail
+}
+
+/// A block of the scored subset: `x`, `y`, `z`, `w` and the log-odds offsets `c`.
+type Points<'a> = (&'a [f32], &'a [f32], &'a [f32], &'a [f32], &'a [f32]);
+
+/// Blocks between the early-exit tests of [`mmlesac_score`].
+const CEILING_STRIDE: usize = 4;
+
+/// `ceiling[b]`: an upper bound of the MMLESAC terms of the points from block `b` on (the
+/// term at zero residual, `softplus(c_i)`, plus a 1e-5 relative and absolute allowance for
+/// the rounding of the polynomial and of the sums, so the early exit never changes a
+/// result).
+fn score_ceiling(lc: &[f32], ceiling: &mut Vec<f64>) {
+    use depthflow_runtime::fastmath::softplus;
+    let blocks = lc.len().div_ceil(SCORE_BLOCK);
+    ceiling.clear();
+    ceiling.resize(blocks + 1, 0.0);
+    for b in (0..blocks).rev() {
+        let end = ((b + 1) * SCORE_BLOCK).min(lc.len());
+        let s: f64 = lc[b * SCORE_BLOCK..end]
+            .iter()
+            .map(|&c| {
+                let u = softplus(c) as f64;
+                u + 1e-5 * u.abs().max(1.0)
+            })
+            .sum();
+        ceiling[b] = ceiling[b + 1] + s;
+    }
 }
 
 /// Points per block of the far-block skip in [`mmlesac_score`].

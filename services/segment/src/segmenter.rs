@@ -134,7 +134,8 @@ pub struct Segmenter {
     keep: Vec<bool>,
     comp: Vec<u32>,
     zbuf: Vec<f32>,
-    stack: Vec<u32>,
+    /// Flood-fill stack of pixel coordinates `[u, v]`.
+    stack: Vec<[u32; 2]>,
     stats: SegmentStats,
 }
 
@@ -171,6 +172,34 @@ impl Segmenter {
     /// are kept, the rest counted in [`SegmentStats::dropped_segments`]). A frame without
     /// valid depth gives an empty table.
     pub fn segment(
+        &mut self,
+        frame: &FrameHeader,
+        depth: &[u16],
+        labels: &mut [u16],
+    ) -> Result<Vec<SegmentRecord>, SegmentError> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.segment_avx2(frame, depth, labels) };
+        }
+        self.segment_body(frame, depth, labels)
+    }
+
+    /// [`Segmenter::segment_body`] compiled for AVX2 (chosen at run time): the per-pixel
+    /// loops run 8 lanes wide and round exactly as the baseline build does (no FMA).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn segment_avx2(
+        &mut self,
+        frame: &FrameHeader,
+        depth: &[u16],
+        labels: &mut [u16],
+    ) -> Result<Vec<SegmentRecord>, SegmentError> {
+        self.segment_body(frame, depth, labels)
+    }
+
+    #[inline(always)]
+    fn segment_body(
         &mut self,
         frame: &FrameHeader,
         depth: &[u16],
@@ -254,30 +283,52 @@ impl Segmenter {
         self.zbuf.clear();
         self.zbuf.resize(npix, 0.0);
         let ax: Vec<f32> = (0..w).map(|u| ((u as f64 - cx) / fx) as f32).collect();
-        for v in 0..h {
-            let ay = ((v as f64 - cy) / fy) as f32;
-            for u in 0..w {
-                let i = v * w + u;
-                let z = depth[i] as f64 * unit;
-                if depth[i] == 0 || z > cfg.max_range_m {
-                    continue;
-                }
-                let zf = z as f32;
-                self.zbuf[i] = zf;
-                let p = [ax[u] * zf, ay * zf, zf];
-                let t = threshold_at(z, cfg.threshold_m, cfg.noise_sigmas) as f32;
-                let mut best = (t, usize::MAX);
-                for (k, c) in pf.iter().enumerate() {
+        let ay: Vec<f32> = (0..h).map(|v| ((v as f64 - cy) / fy) as f32).collect();
+        // Row by row, plane by plane, so each loop runs across the row in vector lanes:
+        // the nearest plane within the pixel's threshold wins (the first on ties).
+        let mut best = vec![0f32; w];
+        let mut nearest = vec![0u32; w];
+        for ((v, drow), (zrow, lrow)) in depth.chunks_exact(w).enumerate().zip(
+            self.zbuf
+                .chunks_exact_mut(w)
+                .zip(labels.chunks_exact_mut(w)),
+        ) {
+            let ay = ay[v];
+            for ((&d, zf), (b, k)) in drow
+                .iter()
+                .zip(zrow.iter_mut())
+                .zip(best.iter_mut().zip(nearest.iter_mut()))
+            {
+                let z = d as f64 * unit;
+                let ok = d != 0 && z <= cfg.max_range_m;
+                // A valid depth is > 0 in f32 too, so `zbuf == 0` marks the invalid pixels.
+                *zf = if ok { z as f32 } else { 0.0 };
+                *b = threshold_at(z, cfg.threshold_m, cfg.noise_sigmas) as f32;
+                *k = 0;
+            }
+            for (pk, c) in pf.iter().enumerate() {
+                let l = pk as u32 + 1;
+                for (((&a, &zf), b), k) in ax
+                    .iter()
+                    .zip(zrow.iter())
+                    .zip(best.iter_mut())
+                    .zip(nearest.iter_mut())
+                {
+                    let p = [a * zf, ay * zf, zf];
                     let e = (c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3]).abs();
-                    if e < best.0 {
-                        best = (e, k);
-                    }
+                    let closer = e < *b;
+                    *b = if closer { e } else { *b };
+                    *k = if closer { l } else { *k };
                 }
-                if best.1 < np {
-                    labels[i] = best.1 as u16 + 1;
+            }
+            for ((lab, &zf), &k) in lrow.iter_mut().zip(zrow.iter()).zip(nearest.iter()) {
+                *lab = if zf <= 0.0 {
+                    0
+                } else if k == 0 {
+                    CANDIDATE
                 } else {
-                    labels[i] = CANDIDATE;
-                }
+                    k as u16
+                };
             }
         }
 
@@ -299,12 +350,12 @@ impl Segmenter {
             let mut acc = Acc::new(np);
             self.comp[seed] = id;
             self.stack.clear();
-            self.stack.push(seed as u32);
-            while let Some(i) = self.stack.pop() {
-                let i = i as usize;
-                let (u, v) = (i % w, i / w);
+            self.stack.push(pixel_at(seed, w));
+            while let Some([u, v]) = self.stack.pop() {
+                let (u, v) = (u as usize, v as usize);
+                let i = v * w + u;
                 let z = self.zbuf[i];
-                let p = [ax[u] * z, ((v as f64 - cy) / fy) as f32 * z, z];
+                let p = [ax[u] * z, ay[v] * z, z];
                 acc.add(u as u32, v as u32, p);
                 for (k, c) in pf.iter().enumerate() {
                     let hgt = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3];
@@ -312,15 +363,14 @@ impl Segmenter {
                 }
                 let zz = (z as f64).max(0.5);
                 let tol = (cfg.depth_continuity_m * zz * zz) as f32;
-                let visit = |j: usize, stack: &mut Vec<u32>, comp: &mut [u32]| {
-                    if labels[j] == CANDIDATE && comp[j] == 0 && (self.zbuf[j] - z).abs() <= tol {
-                        comp[j] = id;
-                        stack.push(j as u32);
-                    }
-                };
-                for j in neighbours4(i, w, h) {
-                    if j != usize::MAX {
-                        visit(j, &mut self.stack, &mut self.comp);
+                for [uj, vj] in neighbours4(u, v, w, h).into_iter().flatten() {
+                    let j = vj as usize * w + uj as usize;
+                    if labels[j] == CANDIDATE
+                        && self.comp[j] == 0
+                        && (self.zbuf[j] - z).abs() <= tol
+                    {
+                        self.comp[j] = id;
+                        self.stack.push([uj, vj]);
                     }
                 }
             }
@@ -412,31 +462,24 @@ impl Segmenter {
         // 7. The table, from the final labels.
         let mut acc: Vec<Acc> = (0..np + kept.len()).map(|_| Acc::new(0)).collect();
         for v in 0..h {
-            let ay = ((v as f64 - cy) / fy) as f32;
             for u in 0..w {
                 let i = v * w + u;
                 let l = labels[i] as usize;
                 let z = self.zbuf[i];
-                if l == 0 || z <= 0.0 {
+                let Some(a) = l.checked_sub(1).and_then(|k| acc.get_mut(k)) else {
                     continue;
+                };
+                let (uu, vv) = (u as u32, v as u32);
+                if z > 0.0 {
+                    a.add(uu, vv, [ax[u] * z, ay[v] * z, z]);
+                } else {
+                    // A filled hole has no point; it counts as a pixel of the segment.
+                    a.bbox.x0 = a.bbox.x0.min(uu);
+                    a.bbox.y0 = a.bbox.y0.min(vv);
+                    a.bbox.x1 = a.bbox.x1.max(uu + 1);
+                    a.bbox.y1 = a.bbox.y1.max(vv + 1);
+                    a.holes += 1;
                 }
-                if let Some(a) = acc.get_mut(l - 1) {
-                    a.add(u as u32, v as u32, [ax[u] * z, ay * z, z]);
-                }
-            }
-        }
-        // Filled holes have no point; count them as pixels of the segment.
-        for (i, &l) in labels.iter().enumerate() {
-            if l != 0
-                && self.zbuf[i] <= 0.0
-                && let Some(a) = acc.get_mut(l as usize - 1)
-            {
-                let (u, v) = ((i % w) as u32, (i / w) as u32);
-                a.bbox.x0 = a.bbox.x0.min(u);
-                a.bbox.y0 = a.bbox.y0.min(v);
-                a.bbox.x1 = a.bbox.x1.max(u + 1);
-                a.bbox.y1 = a.bbox.y1.max(v + 1);
-                a.holes += 1;
             }
         }
         let mut records: Vec<SegmentRecord> = Vec::with_capacity(acc.len());
@@ -542,16 +585,24 @@ const NORMAL_STEP: usize = 2;
 /// bottom rim is not.
 const RECLAIM_MAX_COS: f32 = 0.866;
 
-/// 4-neighbours of pixel `i` in a `w x h` image, left, right, up, down; `usize::MAX` where
-/// the image ends.
-fn neighbours4(i: usize, w: usize, h: usize) -> [usize; 4] {
-    let (u, v) = (i % w, i / w);
+/// 4-neighbours of pixel `(u, v)` in a `w x h` image, left, right, up, down, as `[u, v]`;
+/// `None` where the image ends. The flood fills carry coordinates: recovering them from a
+/// pixel index costs a division per pixel, which dominated their time.
+#[inline(always)]
+fn neighbours4(u: usize, v: usize, w: usize, h: usize) -> [Option<[u32; 2]>; 4] {
+    let (uu, vv) = (u as u32, v as u32);
     [
-        if u > 0 { i - 1 } else { usize::MAX },
-        if u + 1 < w { i + 1 } else { usize::MAX },
-        if v > 0 { i - w } else { usize::MAX },
-        if v + 1 < h { i + w } else { usize::MAX },
+        (u > 0).then(|| [uu - 1, vv]),
+        (u + 1 < w).then(|| [uu + 1, vv]),
+        (v > 0).then(|| [uu, vv - 1]),
+        (v + 1 < h).then(|| [uu, vv + 1]),
     ]
+}
+
+/// Coordinates `[u, v]` of pixel index `i` (once per flood fill, at its seed).
+#[inline(always)]
+fn pixel_at(i: usize, w: usize) -> [u32; 2] {
+    [(i % w) as u32, (i / w) as u32]
 }
 
 fn find(parent: &mut [u32], mut a: u32) -> u32 {
@@ -687,23 +738,20 @@ impl Segmenter {
             let mut area = 0.0f64;
             self.comp[seed] = id;
             self.stack.clear();
-            self.stack.push(seed as u32);
-            while let Some(i) = self.stack.pop() {
-                let i = i as usize;
+            self.stack.push(pixel_at(seed, w));
+            while let Some([u, v]) = self.stack.pop() {
+                let (u, v) = (u as usize, v as usize);
+                let i = v * w + u;
                 members.push(i as u32);
                 let z = self.zbuf[i];
                 area += f64::from(z) * f64::from(z) * px;
                 let zz = (z as f64).max(0.5);
                 let tol = (cfg.depth_continuity_m * zz * zz) as f32;
-                let mut visit = |j: usize| {
+                for [uj, vj] in neighbours4(u, v, w, h).into_iter().flatten() {
+                    let j = vj as usize * w + uj as usize;
                     if labels[j] == l && self.comp[j] == 0 && (self.zbuf[j] - z).abs() <= tol {
                         self.comp[j] = id;
-                        self.stack.push(j as u32);
-                    }
-                };
-                for j in neighbours4(i, w, h) {
-                    if j != usize::MAX {
-                        visit(j);
+                        self.stack.push([uj, vj]);
                     }
                 }
             }
@@ -735,7 +783,7 @@ impl Segmenter {
         }
         let (w, h) = (frame.width as usize, frame.height as usize);
         let is_plane = |l: u16| l >= 1 && (l as usize) <= np;
-        let mut queue: Vec<(u32, u16)> = Vec::new();
+        let mut queue: Vec<([u32; 2], u16)> = Vec::new();
         for i in 0..w * h {
             let c = self.comp[i] as usize;
             if c == 0 || (objs[c - 1].count as usize) < cfg.min_cluster_pixels {
@@ -747,30 +795,32 @@ impl Segmenter {
                 || (v > 0 && is_plane(labels[i - w]))
                 || (v + 1 < h && is_plane(labels[i + w]))
             {
-                queue.push((i as u32, 0));
+                queue.push((pixel_at(i, w), 0));
             }
         }
         let mut head = 0;
         while head < queue.len() {
-            let (i, lvl) = queue[head];
+            let ([u, v], lvl) = queue[head];
             head += 1;
             if lvl as usize >= cfg.reclaim_steps {
                 continue;
             }
-            let i = i as usize;
+            let (u, v) = (u as usize, v as usize);
+            let i = v * w + u;
             let c = self.comp[i];
             let z = self.zbuf[i];
             let zz = (z as f64).max(0.5);
             let tol = (cfg.depth_continuity_m * zz * zz) as f32;
-            for j in neighbours4(i, w, h) {
-                if j == usize::MAX || !is_plane(labels[j]) {
+            for [uj, vj] in neighbours4(u, v, w, h).into_iter().flatten() {
+                let (uj, vj) = (uj as usize, vj as usize);
+                let j = vj * w + uj;
+                if !is_plane(labels[j]) {
                     continue;
                 }
                 let zj = self.zbuf[j];
                 if zj <= 0.0 || (zj - z).abs() > tol {
                     continue;
                 }
-                let (uj, vj) = (j % w, j / w);
                 let p = [
                     ax[uj] * zj,
                     ((vj as f64 - frame.cy) / frame.fy) as f32 * zj,
@@ -824,7 +874,7 @@ impl Segmenter {
                     let hq = q[0] * p[0] + q[1] * p[1] + q[2] * p[2] + q[3];
                     acc.min_h[m] = acc.min_h[m].min(hq);
                 }
-                queue.push((j as u32, lvl + 1));
+                queue.push(([uj as u32, vj as u32], lvl + 1));
             }
         }
     }
@@ -990,7 +1040,7 @@ fn fill_enclosed(
     h: usize,
     np: usize,
     seen: &mut Vec<u32>,
-    stack: &mut Vec<u32>,
+    stack: &mut Vec<[u32; 2]>,
 ) {
     let npix = w * h;
     let mut sizes: Vec<u32> = Vec::new();
@@ -1012,25 +1062,23 @@ fn fill_enclosed(
         }
         region.clear();
         stack.clear();
-        stack.push(s0 as u32);
+        stack.push(pixel_at(s0, w));
         seen[s0] = 1;
         let mut owner: Option<u16> = None;
         let mut ok = true;
-        while let Some(i) = stack.pop() {
-            let i = i as usize;
+        while let Some([u, v]) = stack.pop() {
+            let (u, v) = (u as usize, v as usize);
+            let i = v * w + u;
             region.push(i as u32);
-            let (u, v) = (i % w, i / w);
             if u == 0 || v == 0 || u + 1 == w || v + 1 == h {
                 ok = false;
             }
-            for j in neighbours4(i, w, h) {
-                if j == usize::MAX {
-                    continue;
-                }
+            for [uj, vj] in neighbours4(u, v, w, h).into_iter().flatten() {
+                let j = vj as usize * w + uj as usize;
                 if depth[j] == 0 && labels[j] == 0 {
                     if seen[j] == 0 {
                         seen[j] = 1;
-                        stack.push(j as u32);
+                        stack.push([uj, vj]);
                     }
                     continue;
                 }
