@@ -610,12 +610,7 @@ fn mmlesac_score(
     let mut tail = [0f32; 8];
     // Residuals and terms of one block; false (terms untouched) if no point is near.
     #[inline(always)]
-    fn block(
-        h: [f32; 4],
-        (x, y, z, w, lc): Points<'_>,
-        r2: &mut [f32],
-        t: &mut [f32],
-    ) -> bool {
+    fn block(h: [f32; 4], (x, y, z, w, lc): Points<'_>, r2: &mut [f32], t: &mut [f32]) -> bool {
         let len = r2.len().min(t.len()).min(x.len());
         let (x, y, z, w, lc) = (&x[..len], &y[..len], &z[..len], &w[..len], &lc[..len]);
         // Near points counted in integer lanes: `f32::min`'s NaN rule keeps a min fold

@@ -660,8 +660,30 @@ fn merge_near(
             let tol = (continuity_m * zz * zz) as f32;
             let tol2 = tol * tol;
             // Pixels closer than `tol` in 3-D are at most `tol f / z` pixels apart.
-            let r = ((tol as f64 * frame.fx.max(frame.fy) / z as f64).ceil() as isize)
-                .clamp(1, MERGE_RADIUS);
+            // `ceil(x)` clamped to `1..=MERGE_RADIUS` by comparisons (`ceil` is a libm call
+            // on baseline x86-64).
+            let x = tol as f64 * frame.fx.max(frame.fy) / z as f64;
+            let r = if x > 1.0 {
+                (2..MERGE_RADIUS)
+                    .find(|&k| x <= k as f64)
+                    .unwrap_or(MERGE_RADIUS)
+            } else {
+                1
+            };
+            // Most boundary pixels have no other component in their window: one
+            // branch-free test per window row (8 columns, a superset) rules that out.
+            let last = (v + r as usize).min(h - 1);
+            if u >= 3 && u + 5 <= w && MERGE_RADIUS <= 3 {
+                let other = (v..=last).any(|vv| {
+                    let s = vv * w + u - 3;
+                    comp[s..s + 8]
+                        .iter()
+                        .fold(false, |o, &b| o | ((b != 0) & (b != a)))
+                });
+                if !other {
+                    continue;
+                }
+            }
             for dv in 0..=r {
                 let vv = v as isize + dv;
                 if vv >= h as isize {
@@ -1043,27 +1065,43 @@ fn fill_enclosed(
     stack: &mut Vec<[u32; 2]>,
 ) {
     let npix = w * h;
+    // Per object label: pixels and box `[u0, v0, u1, v1)`.
     let mut sizes: Vec<u32> = Vec::new();
-    for &l in labels.iter() {
-        let l = l as usize;
-        if l > np {
-            if sizes.len() < l + 1 {
-                sizes.resize(l + 1, 0);
+    let mut boxes: Vec<[usize; 4]> = Vec::new();
+    for (v, row) in labels.chunks_exact(w).enumerate() {
+        for (u, &l) in row.iter().enumerate() {
+            let l = l as usize;
+            if l > np {
+                if sizes.len() < l + 1 {
+                    sizes.resize(l + 1, 0);
+                    boxes.resize(l + 1, [usize::MAX, usize::MAX, 0, 0]);
+                }
+                sizes[l] += 1;
+                let b = &mut boxes[l];
+                *b = [b[0].min(u), b[1].min(v), b[2].max(u + 1), b[3].max(v + 1)];
             }
-            sizes[l] += 1;
         }
     }
+    // An enclosed region lies inside its object's box (it has that object on all four
+    // sides), so only pixels inside some object's box are visited: `seen` is 0 outside every
+    // box, 1 inside one, 2 once visited. A region reaching a pixel outside all boxes is
+    // not enclosed; nothing beyond that pixel could change this.
     seen.clear();
     seen.resize(npix, 0);
+    for b in boxes.iter().filter(|b| b[0] < b[2]) {
+        for v in b[1]..b[3] {
+            seen[v * w + b[0]..v * w + b[2]].fill(1);
+        }
+    }
     let mut region: Vec<u32> = Vec::new();
     for s0 in 0..npix {
-        if depth[s0] != 0 || labels[s0] != 0 || seen[s0] != 0 {
+        if depth[s0] != 0 || labels[s0] != 0 || seen[s0] != 1 {
             continue;
         }
         region.clear();
         stack.clear();
         stack.push(pixel_at(s0, w));
-        seen[s0] = 1;
+        seen[s0] = 2;
         let mut owner: Option<u16> = None;
         let mut ok = true;
         while let Some([u, v]) = stack.pop() {
@@ -1076,9 +1114,13 @@ fn fill_enclosed(
             for [uj, vj] in neighbours4(u, v, w, h).into_iter().flatten() {
                 let j = vj as usize * w + uj as usize;
                 if depth[j] == 0 && labels[j] == 0 {
-                    if seen[j] == 0 {
-                        seen[j] = 1;
-                        stack.push([uj, vj]);
+                    match seen[j] {
+                        0 => ok = false,
+                        1 => {
+                            seen[j] = 2;
+                            stack.push([uj, vj]);
+                        }
+                        _ => {}
                     }
                     continue;
                 }
