@@ -118,8 +118,16 @@ pub struct SegmentConfig {
     pub min_plane_fraction: f64,
     /// ...and at least this many (downsampled) points...
     pub min_plane_points: usize,
-    /// ...and at least this area (m^2), so object faces are not taken for planes.
+    /// ...and at least this area (m^2), so object faces are not taken for planes...
     pub min_plane_area_m2: f64,
+    /// ...and, unless it is within 30 degrees of parallel to the first plane (a support
+    /// such as a turntable top or a shelf, which must stay a plane so objects on it come
+    /// apart from it), its largest connected piece of inliers must span at least this far
+    /// (m) along one in-plane axis (5th to 95th percentile). A cereal box's front (0.19 x
+    /// 0.27 m, 0.05 m^2) passes the area test; walls span more than any object in front of
+    /// them. A plane failing only this test is not extracted, its points stay object
+    /// candidates, and the search goes on for the next plane.
+    pub min_plane_span_m: f64,
     /// Points beyond this range are background.
     pub max_range_m: f64,
     /// Smaller connected components are dropped.
@@ -164,6 +172,7 @@ impl Default for SegmentConfig {
             min_plane_fraction: 0.02,
             min_plane_points: 100,
             min_plane_area_m2: 0.05,
+            min_plane_span_m: 0.35,
             max_range_m: 4.0,
             min_cluster_pixels: 150,
             depth_continuity_m: 0.02,
@@ -226,6 +235,7 @@ impl SegmentConfig {
         for (name, v) in [
             ("min_plane_fraction", self.min_plane_fraction),
             ("min_plane_area_m2", self.min_plane_area_m2),
+            ("min_plane_span_m", self.min_plane_span_m),
             ("depth_continuity_m", self.depth_continuity_m),
             ("support_gap_m", self.support_gap_m),
         ] {

@@ -24,6 +24,11 @@ pub struct SegmentStats {
     pub plane_iterations: Vec<usize>,
     /// Estimated area of each plane's (downsampled) inliers, m^2.
     pub plane_areas_m2: Vec<f64>,
+    /// Fits set aside as too small (points, fraction or area)...
+    pub small_planes: usize,
+    /// ...or big enough but spanning less than `min_plane_span_m` (object faces); their
+    /// points stay with the objects.
+    pub narrow_planes: usize,
     /// Components below `min_cluster_pixels`.
     pub small_clusters: usize,
     /// Segments that did not fit in the table (`MAX_SEGMENTS`; the largest are kept).
@@ -237,13 +242,23 @@ impl Segmenter {
         let total = self.cloud.len();
         self.stats.cloud_points = total;
 
-        // 2. Planes, largest first, until the largest remaining one is too small.
+        // 2. Planes, largest first.
         let params = cfg.fit_params();
         let s2 = (cfg.downsample * cfg.downsample) as f64;
         let pix_area = s2 / (frame.fx * frame.fy);
         let mut planes: Vec<[f64; 4]> = Vec::new();
         std::mem::swap(&mut self.rest, &mut self.cloud);
-        while planes.len() < cfg.max_planes.min(MAX_SEGMENTS) && self.rest.len() >= 3 {
+        // Up to `max_planes` fits. A fit too small or too narrow to keep is set aside (its
+        // inliers leave the fitting cloud) and the search goes on: the consensus search
+        // finds a large plane, not always the largest one, so one small find does not
+        // prove that no plane worth keeping is left (a turntable top next to a strip of a
+        // monitor's frame). It stops when a fit has fewer than `min_plane_points` inliers:
+        // nothing sizeable is left.
+        let max_planes = cfg.max_planes.min(MAX_SEGMENTS);
+        for _ in 0..max_planes {
+            if self.rest.len() < 3 {
+                break;
+            }
             let fit: PlaneFit = match fit_plane(&self.rest, cfg.method, &params, &mut rng) {
                 Ok(f) => f,
                 Err(SegmentError::Degenerate { .. }) | Err(SegmentError::TooFewPoints(_)) => {
@@ -252,16 +267,31 @@ impl Segmenter {
                 Err(e) => return Err(e),
             };
             let n_in = fit.inliers.len();
-            let area = plane_area(&self.rest, &fit, pix_area);
-            let big = n_in >= cfg.min_plane_points
-                && n_in as f64 >= cfg.min_plane_fraction * total as f64
-                && area >= cfg.min_plane_area_m2;
-            if !big {
+            if n_in < cfg.min_plane_points {
                 break;
             }
-            self.stats.plane_iterations.push(fit.iterations);
-            self.stats.plane_areas_m2.push(area);
-            planes.push(fit.coeffs);
+            let area = plane_area(&self.rest, &fit, pix_area);
+            let big = n_in as f64 >= cfg.min_plane_fraction * total as f64
+                && area >= cfg.min_plane_area_m2;
+            // A narrow plane parallel to the first (largest, normally the table or floor) is
+            // a support (a turntable, a shelf) that objects stand on and stays a plane.
+            let n = fit.coeffs;
+            let support = planes.first().is_some_and(|p: &[f64; 4]| {
+                (p[0] * n[0] + p[1] * n[1] + p[2] * n[2]).abs() >= SUPPORT_MIN_COS
+            });
+            let wide = big
+                && (support
+                    || plane_span(&self.rest, &fit, frame.width as usize, cfg.downsample)
+                        >= cfg.min_plane_span_m);
+            if !big {
+                self.stats.small_planes += 1;
+            } else if wide {
+                self.stats.plane_iterations.push(fit.iterations);
+                self.stats.plane_areas_m2.push(area);
+                planes.push(fit.coeffs);
+            } else {
+                self.stats.narrow_planes += 1;
+            }
             self.keep.clear();
             self.keep.resize(self.rest.len(), true);
             for &i in &fit.inliers {
@@ -497,6 +527,9 @@ impl Segmenter {
     }
 }
 
+/// A plane within 30 degrees of parallel to the first plane counts as a support surface.
+const SUPPORT_MIN_COS: f64 = 0.866;
+
 /// Widest run of invalid pixels [`fill_holes`] closes.
 const MAX_HOLE: usize = 8;
 
@@ -546,6 +579,108 @@ fn plane_area(cloud: &Cloud, fit: &PlaneFit, pix_area: f64) -> f64 {
             z * z * pix_area / cos
         })
         .sum()
+}
+
+/// How far a plane reaches along the longer of two in-plane axes (m): the larger 5th-to-
+/// 95th percentile range of the coordinates of its largest connected piece of inliers (4-
+/// connected on the `s`-pixel block grid the cloud was sampled on). The band of an object's
+/// face also catches coplanar strips of other surfaces (a shelf's edge, a line across a
+/// wall); those neither touch the face nor should widen it.
+fn plane_span(cloud: &Cloud, fit: &PlaneFit, width: usize, s: usize) -> f64 {
+    let s = s.max(1);
+    let gw = width.div_ceil(s);
+    let cell = |i: u32| {
+        let p = cloud.pixel[i as usize] as usize;
+        ((p / width) / s) * gw + (p % width) / s
+    };
+    // Inlier index per grid cell (`u32::MAX`: none).
+    let gh = fit
+        .inliers
+        .iter()
+        .map(|&i| cell(i) / gw + 1)
+        .max()
+        .unwrap_or(0);
+    let mut grid = vec![u32::MAX; gw * gh];
+    for &i in &fit.inliers {
+        grid[cell(i)] = i;
+    }
+    let mut take = |c: usize| match grid.get_mut(c) {
+        Some(g) if *g != u32::MAX => Some(std::mem::replace(g, u32::MAX)),
+        _ => None,
+    };
+    let mut best: Vec<u32> = Vec::new();
+    let mut stack = Vec::new();
+    let mut piece = Vec::new();
+    for &i in &fit.inliers {
+        let Some(first) = take(cell(i)) else {
+            continue;
+        };
+        piece.clear();
+        stack.push(first);
+        while let Some(j) = stack.pop() {
+            piece.push(j);
+            let c = cell(j);
+            let (cx, cy) = (c % gw, c / gw);
+            let mut visit = |n: usize| {
+                if let Some(k) = take(n) {
+                    stack.push(k);
+                }
+            };
+            if cx > 0 {
+                visit(c - 1);
+            }
+            if cx + 1 < gw {
+                visit(c + 1);
+            }
+            if cy > 0 {
+                visit(c - gw);
+            }
+            visit(c + gw);
+        }
+        if piece.len() > best.len() {
+            std::mem::swap(&mut best, &mut piece);
+        }
+    }
+    let n = fit.coeffs;
+    // In-plane axes: the camera x axis with its normal part removed (the y axis if the
+    // normal is along x), and n x e1.
+    let pick = if n[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    let dn = pick[0] * n[0] + pick[1] * n[1] + pick[2] * n[2];
+    let e1 = [
+        pick[0] - dn * n[0],
+        pick[1] - dn * n[1],
+        pick[2] - dn * n[2],
+    ];
+    let l1 = (e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+        .sqrt()
+        .max(1e-12);
+    let e1 = [e1[0] / l1, e1[1] / l1, e1[2] / l1];
+    let e2 = [
+        n[1] * e1[2] - n[2] * e1[1],
+        n[2] * e1[0] - n[0] * e1[2],
+        n[0] * e1[1] - n[1] * e1[0],
+    ];
+    let range = |e: [f64; 3]| {
+        let mut c: Vec<f64> = best
+            .iter()
+            .map(|&i| {
+                let p = cloud.point(i as usize);
+                e[0] * p[0] as f64 + e[1] * p[1] as f64 + e[2] * p[2] as f64
+            })
+            .collect();
+        if c.len() < 2 {
+            return 0.0;
+        }
+        let (lo, hi) = (c.len() / 20, c.len() - 1 - c.len() / 20);
+        let a = *c.select_nth_unstable_by(lo, f64::total_cmp).1;
+        let b = *c.select_nth_unstable_by(hi, f64::total_cmp).1;
+        b - a
+    };
+    range(e1).max(range(e2))
 }
 
 /// The plane an object rests on: its lowest point lies within `[-T, support_gap_m]` of the
@@ -908,16 +1043,22 @@ const OVERLAP_MIN_PIXELS: u32 = 20;
 /// Largest object [`merge_overlapping`] builds: footprint diagonal (m).
 const MAX_OBJECT_M: f32 = 0.6;
 
-/// Unites components that rest on no plane ([`support_of`]) and, in the frame of the first
-/// (dominant) plane — two in-plane axes and the height above it — have footprint boxes
-/// within the continuity tolerance of each other and height ranges overlapping by half the
-/// lower one (1 cm at least), as long as the union stays object-sized ([`MAX_OBJECT_M`]).
-/// Greedy to a fixed point, lower ids absorbing higher ones (deterministic).
+/// Unites the parts of one object that self-occlusion cut apart (a bowl's front rim hides
+/// part of its inside, the two come out as separate components). In the frame of the first
+/// (dominant) plane — two in-plane axes and the height above it — two components merge
+/// when their height ranges overlap by half the lower one (1 cm at least), the union stays
+/// object-sized ([`MAX_OBJECT_M`]), and their footprints are close: if at least one rests
+/// on no plane ([`support_of`]), footprint boxes within the continuity tolerance of each
+/// other; if both stand on a plane, at least half of the smaller footprint next to or
+/// under the larger ([`nested_footprints`]). Greedy to a fixed point, lower ids absorbing
+/// higher ones (deterministic).
 ///
-/// Why unsupported only: objects standing on a found plane are separated by it already,
-/// and two objects side by side on one table always overlap in height, so the rule would
-/// join them; the pieces a self-occluded object (a bowl) breaks into hang above the plane
-/// together. Stacked parts (bowl on turntable) touch but do not overlap in height.
+/// Why the stricter test when both are supported: two objects side by side on one table
+/// overlap in height and have touching boxes, so the box test would join them, but their
+/// footprints only meet along one edge. A part resting on nothing hangs in the air, so it
+/// belongs to a neighbour: a bowl's rim cut off by self-occlusion, whose inside stands on a
+/// turntable top found as a plane. Stacked parts (a bowl on the turntable) touch but do not
+/// overlap in height.
 fn merge_overlapping(
     objs: &mut [Acc],
     comp: &mut [u32],
@@ -953,6 +1094,13 @@ fn merge_overlapping(
     ];
     let mut lo = vec![[f32::MAX; 3]; n];
     let mut hi = vec![[f32::MIN; 3]; n];
+    let supported: Vec<bool> = objs
+        .iter()
+        .map(|o| support_of(o, planes, cfg) != 0)
+        .collect();
+    // Footprint of the supported parts: occupied cells of the plane's in-plane grid
+    // (sorted, distinct).
+    let mut cells: Vec<Vec<[i32; 2]>> = vec![Vec::new(); n];
     for v in 0..h {
         let ay = ((v as f64 - frame.cy) / frame.fy) as f32;
         for u in 0..w {
@@ -972,24 +1120,33 @@ fn merge_overlapping(
                 lo[c - 1][k] = lo[c - 1][k].min(q[k]);
                 hi[c - 1][k] = hi[c - 1][k].max(q[k]);
             }
+            if supported[c - 1] {
+                let cell = [footprint_cell(q[0]), footprint_cell(q[1])];
+                // Neighbouring pixels mostly share a cell: skip the repeats before sorting.
+                if cells[c - 1].last() != Some(&cell) {
+                    cells[c - 1].push(cell);
+                }
+            }
         }
+    }
+    for c in cells.iter_mut() {
+        c.sort_unstable();
+        c.dedup();
     }
     let big: Vec<usize> = (0..n)
         .filter(|&c| objs[c].count >= OVERLAP_MIN_PIXELS && lo[c][2] > 0.0)
         .collect();
-    let pad = |c: usize| {
-        let m = objs[c].sum[2] / objs[c].count.max(1) as f64;
-        let zz = m.max(0.5);
-        (cfg.depth_continuity_m * zz * zz) as f32
-    };
-    let supported: Vec<bool> = objs
+    let pads: Vec<f32> = objs
         .iter()
-        .map(|o| support_of(o, planes, cfg) != 0)
+        .map(|o| {
+            let zz = (o.sum[2] / o.count.max(1) as f64).max(0.5);
+            (cfg.depth_continuity_m * zz * zz) as f32
+        })
         .collect();
     let mut parent: Vec<u32> = (0..=n as u32).collect();
     let mut any = false;
     // Greedy to a fixed point: a merged box can reach parts its pieces did not.
-    let mut alive: Vec<usize> = big.into_iter().filter(|&c| !supported[c]).collect();
+    let mut alive: Vec<usize> = big;
     loop {
         let mut changed = false;
         let mut x = 0;
@@ -998,22 +1155,35 @@ fn merge_overlapping(
             let mut y = x + 1;
             while y < alive.len() {
                 let b = alive[y];
-                let (pa, pb) = (pad(a), pad(b));
-                // Footprints within the tolerance of each other...
-                let near = (0..2)
+                let (pa, pb) = (pads[a], pads[b]);
+                // Footprint boxes within the tolerance of each other (most pairs fail here)...
+                let boxes_near = (0..2)
                     .all(|k| lo[a][k] - pa <= hi[b][k] + pb && lo[b][k] - pb <= hi[a][k] + pa);
-                // ...and heights overlapping by half the lower range (1 cm at least).
+                if !boxes_near {
+                    y += 1;
+                    continue;
+                }
+                // ...heights overlapping by half the lower range (1 cm at least)...
                 let ov = hi[a][2].min(hi[b][2]) - lo[a][2].max(lo[b][2]);
                 let ra = (hi[a][2] - lo[a][2]).max(0.01);
                 let rb = (hi[b][2] - lo[b][2]).max(0.01);
                 let ext = |k: usize| hi[a][k].max(hi[b][k]) - lo[a][k].min(lo[b][k]);
-                if near && ov >= 0.5 * ra.min(rb) && ext(0).hypot(ext(1)) <= MAX_OBJECT_M {
+                // ...and, where both parts stand on a plane, one footprint mostly next to or
+                // under the other (tested last: it is the costly one, and needs near boxes).
+                let near = ov >= 0.5 * ra.min(rb)
+                    && ext(0).hypot(ext(1)) <= MAX_OBJECT_M
+                    && (!(supported[a] && supported[b]) || nested_footprints(&cells[a], &cells[b]));
+                if near {
                     // `a < b`: the lower id absorbs the higher.
                     parent[b + 1] = a as u32 + 1;
                     for k in 0..3 {
                         lo[a][k] = lo[a][k].min(lo[b][k]);
                         hi[a][k] = hi[a][k].max(hi[b][k]);
                     }
+                    let cb = std::mem::take(&mut cells[b]);
+                    cells[a].extend(cb);
+                    cells[a].sort_unstable();
+                    cells[a].dedup();
                     alive.remove(y);
                     any = true;
                     changed = true;
@@ -1043,6 +1213,33 @@ fn merge_overlapping(
     for c in comp.iter_mut() {
         *c = root[*c as usize];
     }
+}
+
+/// Footprint grid cell of [`merge_overlapping`] (m).
+const FOOTPRINT_CELL_M: f32 = 0.02;
+
+/// Cell index of in-plane coordinate `x` (m): `floor(x / FOOTPRINT_CELL_M)` by truncating
+/// a shifted value (`floor` is a libm call on baseline x86-64; |x| < 100 m here).
+fn footprint_cell(x: f32) -> i32 {
+    (x as f64 / FOOTPRINT_CELL_M as f64 + 10_000.0) as i32 - 10_000
+}
+
+/// Whether at least half of the smaller footprint's cells touch (8-neighbourhood) or lie
+/// in the larger one. A bowl's front rim, cut off its inside by self-occlusion, lies along
+/// the inside's footprint; two objects side by side touch along one edge only.
+fn nested_footprints(a: &[[i32; 2]], b: &[[i32; 2]]) -> bool {
+    let (small, large) = if a.len() <= b.len() { (a, b) } else { (b, a) };
+    if small.is_empty() {
+        return false;
+    }
+    let touching = small
+        .iter()
+        .filter(|c| {
+            (-1..=1)
+                .any(|dx| (-1..=1).any(|dy| large.binary_search(&[c[0] + dx, c[1] + dy]).is_ok()))
+        })
+        .count();
+    2 * touching >= small.len()
 }
 
 /// Largest enclosed dropout [`fill_enclosed`] gives to an object, as a fraction of the
