@@ -24,9 +24,7 @@ pub struct SegmentStats {
     pub plane_iterations: Vec<usize>,
     /// Estimated area of each plane's (downsampled) inliers, m^2.
     pub plane_areas_m2: Vec<f64>,
-    /// Fits set aside as too small (points, fraction or area)...
-    pub small_planes: usize,
-    /// ...or big enough but spanning less than `min_plane_span_m` (object faces); their
+    /// Planes big enough but spanning less than `min_plane_span_m` (object faces); their
     /// points stay with the objects.
     pub narrow_planes: usize,
     /// Components below `min_cluster_pixels`.
@@ -248,12 +246,12 @@ impl Segmenter {
         let pix_area = s2 / (frame.fx * frame.fy);
         let mut planes: Vec<[f64; 4]> = Vec::new();
         std::mem::swap(&mut self.rest, &mut self.cloud);
-        // Up to `max_planes` fits. A fit too small or too narrow to keep is set aside (its
-        // inliers leave the fitting cloud) and the search goes on: the consensus search
-        // finds a large plane, not always the largest one, so one small find does not
-        // prove that no plane worth keeping is left (a turntable top next to a strip of a
-        // monitor's frame). It stops when a fit has fewer than `min_plane_points` inliers:
-        // nothing sizeable is left.
+        // Up to `max_planes` fits, until one is too small. A narrow fit (an object's face) is
+        // set aside (its inliers leave the fitting cloud) and the search goes on. Going on
+        // past a small fit too (the consensus search finds a large plane, not always the
+        // largest) made the Washington frames' IoU independent of the RNG seed (0.878 at
+        // seeds 1-3, against 0.878/0.842/0.836), but the extra planes it found cost the
+        // desk_1 scenes 5 of 34 soda cans, merged into neighbours.
         let max_planes = cfg.max_planes.min(MAX_SEGMENTS);
         for _ in 0..max_planes {
             if self.rest.len() < 3 {
@@ -267,25 +265,23 @@ impl Segmenter {
                 Err(e) => return Err(e),
             };
             let n_in = fit.inliers.len();
-            if n_in < cfg.min_plane_points {
+            let area = plane_area(&self.rest, &fit, pix_area);
+            let big = n_in >= cfg.min_plane_points
+                && n_in as f64 >= cfg.min_plane_fraction * total as f64
+                && area >= cfg.min_plane_area_m2;
+            if !big {
                 break;
             }
-            let area = plane_area(&self.rest, &fit, pix_area);
-            let big = n_in as f64 >= cfg.min_plane_fraction * total as f64
-                && area >= cfg.min_plane_area_m2;
             // A narrow plane parallel to the first (largest, normally the table or floor) is
             // a support (a turntable, a shelf) that objects stand on and stays a plane.
             let n = fit.coeffs;
             let support = planes.first().is_some_and(|p: &[f64; 4]| {
                 (p[0] * n[0] + p[1] * n[1] + p[2] * n[2]).abs() >= SUPPORT_MIN_COS
             });
-            let wide = big
-                && (support
-                    || plane_span(&self.rest, &fit, frame.width as usize, cfg.downsample)
-                        >= cfg.min_plane_span_m);
-            if !big {
-                self.stats.small_planes += 1;
-            } else if wide {
+            let wide = support
+                || plane_span(&self.rest, &fit, frame.width as usize, cfg.downsample)
+                    >= cfg.min_plane_span_m;
+            if wide {
                 self.stats.plane_iterations.push(fit.iterations);
                 self.stats.plane_areas_m2.push(area);
                 planes.push(fit.coeffs);
@@ -372,38 +368,32 @@ impl Segmenter {
         self.comp.resize(npix, 0);
         let mut objs: Vec<Acc> = Vec::new();
         let (cu, cv) = (w as f64 * 0.5, h as f64 * 0.5);
+        let cm = cfg.depth_continuity_m;
         for seed in 0..npix {
             if labels[seed] != CANDIDATE || self.comp[seed] != 0 {
                 continue;
             }
             let id = objs.len() as u32 + 1;
             let mut acc = Acc::new(np);
-            self.comp[seed] = id;
-            self.stack.clear();
-            self.stack.push(pixel_at(seed, w));
-            while let Some([u, v]) = self.stack.pop() {
-                let (u, v) = (u as usize, v as usize);
-                let i = v * w + u;
-                let z = self.zbuf[i];
-                let p = [ax[u] * z, ay[v] * z, z];
-                acc.add(u as u32, v as u32, p);
-                for (k, c) in pf.iter().enumerate() {
-                    let hgt = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3];
-                    acc.min_h[k] = acc.min_h[k].min(hgt);
-                }
-                let zz = (z as f64).max(0.5);
-                let tol = (cfg.depth_continuity_m * zz * zz) as f32;
-                for [uj, vj] in neighbours4(u, v, w, h).into_iter().flatten() {
-                    let j = vj as usize * w + uj as usize;
-                    if labels[j] == CANDIDATE
-                        && self.comp[j] == 0
-                        && (self.zbuf[j] - z).abs() <= tol
-                    {
-                        self.comp[j] = id;
-                        self.stack.push([uj, vj]);
+            let zbuf = &self.zbuf;
+            fill_runs(
+                pixel_at(seed, w),
+                (w, h),
+                id,
+                &mut self.comp,
+                &mut self.stack,
+                |j| labels[j] == CANDIDATE,
+                |i, j| continuous(zbuf[i], zbuf[j], cm),
+                |u, v| {
+                    let z = zbuf[v * w + u];
+                    let p = [ax[u] * z, ay[v] * z, z];
+                    acc.add(u as u32, v as u32, p);
+                    for (k, c) in pf.iter().enumerate() {
+                        let hgt = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3];
+                        acc.min_h[k] = acc.min_h[k].min(hgt);
                     }
-                }
-            }
+                },
+            );
             objs.push(acc);
         }
 
@@ -740,6 +730,81 @@ fn pixel_at(i: usize, w: usize) -> [u32; 2] {
     [(i % w) as u32, (i / w) as u32]
 }
 
+/// Depth continuity of a step from pixel depth `zi` to its neighbour's `zj` (m): within
+/// `continuity_m max(zi, 0.5)^2` (a Kinect's depth quantisation grows with `z^2`).
+#[inline(always)]
+fn continuous(zi: f32, zj: f32, continuity_m: f64) -> bool {
+    let zz = (zi as f64).max(0.5);
+    (zj - zi).abs() <= (continuity_m * zz * zz) as f32
+}
+
+/// Scanline flood fill: gives `id` (in `comp`) to every pixel with `comp == 0` that
+/// `member` accepts and that is 4-connected to `seed` (`[u, v]`, a member) by steps from a
+/// filled pixel `i` to a neighbour `j` that `joined(i, j)` accepts, and calls `visit(u, v)`
+/// once for each. It extends horizontal runs in a tight loop and seeds the rows above and
+/// below once per run of reachable pixels: a pixel-by-pixel fill mispredicts a branch or
+/// two per pixel on which neighbours are still free, which cost twice the time.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)] // the fill's state and its three tests; one caller each
+fn fill_runs(
+    seed: [u32; 2],
+    (w, h): (usize, usize),
+    id: u32,
+    comp: &mut [u32],
+    stack: &mut Vec<[u32; 2]>,
+    member: impl Fn(usize) -> bool,
+    joined: impl Fn(usize, usize) -> bool,
+    mut visit: impl FnMut(usize, usize),
+) {
+    stack.clear();
+    stack.push(seed);
+    while let Some([su, sv]) = stack.pop() {
+        let (su, v) = (su as usize, sv as usize);
+        let row = v * w;
+        if comp[row + su] != 0 {
+            continue;
+        }
+        comp[row + su] = id;
+        let (mut l, mut r) = (su, su);
+        while l > 0 {
+            let j = row + l - 1;
+            if comp[j] != 0 || !member(j) || !joined(j + 1, j) {
+                break;
+            }
+            comp[j] = id;
+            l -= 1;
+        }
+        while r + 1 < w {
+            let j = row + r + 1;
+            if comp[j] != 0 || !member(j) || !joined(j - 1, j) {
+                break;
+            }
+            comp[j] = id;
+            r += 1;
+        }
+        for u in l..=r {
+            visit(u, v);
+        }
+        for nv in [v.wrapping_sub(1), v + 1] {
+            if nv >= h {
+                continue;
+            }
+            let nrow = nv * w;
+            // One seed per run: a reachable pixel whose left neighbour is reachable and
+            // joined to it is filled from there.
+            let mut prev = false;
+            for u in l..=r {
+                let j = nrow + u;
+                let ok = comp[j] == 0 && member(j) && joined(row + u, j);
+                if ok && !(prev && joined(j - 1, j)) {
+                    stack.push([u as u32, nv as u32]);
+                }
+                prev = ok;
+            }
+        }
+    }
+}
+
 fn find(parent: &mut [u32], mut a: u32) -> u32 {
     while parent[a as usize] != a {
         let g = parent[parent[a as usize] as usize];
@@ -883,39 +948,34 @@ impl Segmenter {
         let px = 1.0 / (frame.fx * frame.fy);
         self.comp.clear();
         self.comp.resize(npix, 0);
-        let mut members: Vec<u32> = Vec::new();
-        let mut id = 0u32;
+        let cm = cfg.depth_continuity_m;
+        // Area of each patch (index: patch id).
+        let mut area: Vec<f64> = vec![0.0];
         for seed in 0..npix {
             let l = labels[seed];
             if l == 0 || l == CANDIDATE || self.comp[seed] != 0 {
                 continue;
             }
-            id += 1;
-            members.clear();
-            let mut area = 0.0f64;
-            self.comp[seed] = id;
-            self.stack.clear();
-            self.stack.push(pixel_at(seed, w));
-            while let Some([u, v]) = self.stack.pop() {
-                let (u, v) = (u as usize, v as usize);
-                let i = v * w + u;
-                members.push(i as u32);
-                let z = self.zbuf[i];
-                area += f64::from(z) * f64::from(z) * px;
-                let zz = (z as f64).max(0.5);
-                let tol = (cfg.depth_continuity_m * zz * zz) as f32;
-                for [uj, vj] in neighbours4(u, v, w, h).into_iter().flatten() {
-                    let j = vj as usize * w + uj as usize;
-                    if labels[j] == l && self.comp[j] == 0 && (self.zbuf[j] - z).abs() <= tol {
-                        self.comp[j] = id;
-                        self.stack.push([uj, vj]);
-                    }
-                }
-            }
-            if area < cfg.min_plane_patch_m2 {
-                for &i in &members {
-                    labels[i as usize] = CANDIDATE;
-                }
+            let zbuf = &self.zbuf;
+            let mut a = 0.0f64;
+            fill_runs(
+                pixel_at(seed, w),
+                (w, h),
+                area.len() as u32,
+                &mut self.comp,
+                &mut self.stack,
+                |j| labels[j] == l,
+                |i, j| continuous(zbuf[i], zbuf[j], cm),
+                |u, v| {
+                    let z = f64::from(zbuf[v * w + u]);
+                    a += z * z * px;
+                },
+            );
+            area.push(a);
+        }
+        for (l, &c) in labels.iter_mut().zip(&self.comp) {
+            if c != 0 && area[c as usize] < cfg.min_plane_patch_m2 {
+                *l = CANDIDATE;
             }
         }
     }
@@ -1047,10 +1107,11 @@ const MAX_OBJECT_M: f32 = 0.6;
 /// part of its inside, the two come out as separate components). In the frame of the first
 /// (dominant) plane — two in-plane axes and the height above it — two components merge
 /// when their height ranges overlap by half the lower one (1 cm at least), the union stays
-/// object-sized ([`MAX_OBJECT_M`]), and their footprints are close: if at least one rests
-/// on no plane ([`support_of`]), footprint boxes within the continuity tolerance of each
-/// other; if both stand on a plane, at least half of the smaller footprint next to or
-/// under the larger ([`nested_footprints`]). Greedy to a fixed point, lower ids absorbing
+/// object-sized ([`MAX_OBJECT_M`], [`MIXED_MAX_M`] if only one of them stands on a plane),
+/// and their footprints are close: if at least one rests on no plane ([`support_of`]),
+/// footprint boxes within the continuity tolerance of each other; if both stand on a
+/// plane, at least half of the smaller footprint next to or under the larger
+/// ([`nested_footprints`]). Greedy to a fixed point, lower ids absorbing
 /// higher ones (deterministic).
 ///
 /// Why the stricter test when both are supported: two objects side by side on one table
@@ -1170,8 +1231,9 @@ fn merge_overlapping(
                 let ext = |k: usize| hi[a][k].max(hi[b][k]) - lo[a][k].min(lo[b][k]);
                 // ...and, where both parts stand on a plane, one footprint mostly next to or
                 // under the other (tested last: it is the costly one, and needs near boxes).
+                let mixed = supported[a] != supported[b];
                 let near = ov >= 0.5 * ra.min(rb)
-                    && ext(0).hypot(ext(1)) <= MAX_OBJECT_M
+                    && ext(0).hypot(ext(1)) <= if mixed { MIXED_MAX_M } else { MAX_OBJECT_M }
                     && (!(supported[a] && supported[b]) || nested_footprints(&cells[a], &cells[b]));
                 if near {
                     // `a < b`: the lower id absorbs the higher.
@@ -1214,6 +1276,11 @@ fn merge_overlapping(
         *c = root[*c as usize];
     }
 }
+
+/// Largest object [`merge_overlapping`] builds from a part resting on no plane and one
+/// standing on a plane: footprint diagonal (m). A cut-off rim joins its bowl; a strip along
+/// a desk's edge does not chain the objects next to it into one.
+const MIXED_MAX_M: f32 = 0.35;
 
 /// Footprint grid cell of [`merge_overlapping`] (m).
 const FOOTPRINT_CELL_M: f32 = 0.02;
