@@ -137,6 +137,8 @@ pub struct Segmenter {
     keep: Vec<bool>,
     comp: Vec<u32>,
     zbuf: Vec<f32>,
+    /// Per pixel: the depth-continuity tolerance of a step from it ([`continuity_tol`]).
+    tol: Vec<f32>,
     /// Flood-fill stack of pixel coordinates `[u, v]`.
     stack: Vec<[u32; 2]>,
     stats: SegmentStats,
@@ -154,6 +156,7 @@ impl Segmenter {
             keep: Vec::new(),
             comp: Vec::new(),
             zbuf: Vec::new(),
+            tol: Vec::new(),
             stack: Vec::new(),
             stats: SegmentStats::default(),
         }
@@ -358,6 +361,12 @@ impl Segmenter {
             }
         }
 
+        // Once per pixel here rather than per step of the flood fills below.
+        self.tol.clear();
+        let cm = cfg.depth_continuity_m;
+        self.tol
+            .extend(self.zbuf.iter().map(|&z| continuity_tol(z, cm)));
+
         // 3b. Small plane patches (slices of objects in a plane's band) are candidates.
         if cfg.min_plane_patch_m2 > 0.0 && np > 0 {
             self.release_small_plane_patches(labels, frame, &cfg);
@@ -368,14 +377,13 @@ impl Segmenter {
         self.comp.resize(npix, 0);
         let mut objs: Vec<Acc> = Vec::new();
         let (cu, cv) = (w as f64 * 0.5, h as f64 * 0.5);
-        let cm = cfg.depth_continuity_m;
         for seed in 0..npix {
             if labels[seed] != CANDIDATE || self.comp[seed] != 0 {
                 continue;
             }
             let id = objs.len() as u32 + 1;
             let mut acc = Acc::new(np);
-            let zbuf = &self.zbuf;
+            let (zbuf, tol) = (&self.zbuf, &self.tol);
             fill_runs(
                 pixel_at(seed, w),
                 (w, h),
@@ -383,7 +391,7 @@ impl Segmenter {
                 &mut self.comp,
                 &mut self.stack,
                 |j| labels[j] == CANDIDATE,
-                |i, j| continuous(zbuf[i], zbuf[j], cm),
+                |i, j| (zbuf[j] - zbuf[i]).abs() <= tol[i],
                 |u, v| {
                     let z = zbuf[v * w + u];
                     let p = [ax[u] * z, ay[v] * z, z];
@@ -730,12 +738,12 @@ fn pixel_at(i: usize, w: usize) -> [u32; 2] {
     [(i % w) as u32, (i / w) as u32]
 }
 
-/// Depth continuity of a step from pixel depth `zi` to its neighbour's `zj` (m): within
-/// `continuity_m max(zi, 0.5)^2` (a Kinect's depth quantisation grows with `z^2`).
+/// Depth-continuity tolerance of a step from a pixel at depth `z` (m) to a neighbour:
+/// `continuity_m max(z, 0.5)^2` (a Kinect's depth quantisation grows with `z^2`).
 #[inline(always)]
-fn continuous(zi: f32, zj: f32, continuity_m: f64) -> bool {
-    let zz = (zi as f64).max(0.5);
-    (zj - zi).abs() <= (continuity_m * zz * zz) as f32
+fn continuity_tol(z: f32, continuity_m: f64) -> f32 {
+    let zz = (z as f64).max(0.5);
+    (continuity_m * zz * zz) as f32
 }
 
 /// Scanline flood fill: gives `id` (in `comp`) to every pixel with `comp == 0` that
@@ -948,7 +956,6 @@ impl Segmenter {
         let px = 1.0 / (frame.fx * frame.fy);
         self.comp.clear();
         self.comp.resize(npix, 0);
-        let cm = cfg.depth_continuity_m;
         // Area of each patch (index: patch id).
         let mut area: Vec<f64> = vec![0.0];
         for seed in 0..npix {
@@ -956,7 +963,7 @@ impl Segmenter {
             if l == 0 || l == CANDIDATE || self.comp[seed] != 0 {
                 continue;
             }
-            let zbuf = &self.zbuf;
+            let (zbuf, tol) = (&self.zbuf, &self.tol);
             let mut a = 0.0f64;
             fill_runs(
                 pixel_at(seed, w),
@@ -965,7 +972,7 @@ impl Segmenter {
                 &mut self.comp,
                 &mut self.stack,
                 |j| labels[j] == l,
-                |i, j| continuous(zbuf[i], zbuf[j], cm),
+                |i, j| (zbuf[j] - zbuf[i]).abs() <= tol[i],
                 |u, v| {
                     let z = f64::from(zbuf[v * w + u]);
                     a += z * z * px;
