@@ -639,29 +639,7 @@ fn plane_span(cloud: &Cloud, fit: &PlaneFit, width: usize, s: usize) -> f64 {
             std::mem::swap(&mut best, &mut piece);
         }
     }
-    let n = fit.coeffs;
-    // In-plane axes: the camera x axis with its normal part removed (the y axis if the
-    // normal is along x), and n x e1.
-    let pick = if n[0].abs() < 0.9 {
-        [1.0, 0.0, 0.0]
-    } else {
-        [0.0, 1.0, 0.0]
-    };
-    let dn = pick[0] * n[0] + pick[1] * n[1] + pick[2] * n[2];
-    let e1 = [
-        pick[0] - dn * n[0],
-        pick[1] - dn * n[1],
-        pick[2] - dn * n[2],
-    ];
-    let l1 = (e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
-        .sqrt()
-        .max(1e-12);
-    let e1 = [e1[0] / l1, e1[1] / l1, e1[2] / l1];
-    let e2 = [
-        n[1] * e1[2] - n[2] * e1[1],
-        n[2] * e1[0] - n[0] * e1[2],
-        n[0] * e1[1] - n[1] * e1[0],
-    ];
+    let [e1, e2] = in_plane_axes([fit.coeffs[0], fit.coeffs[1], fit.coeffs[2]]);
     let range = |e: [f64; 3]| {
         let mut c: Vec<f64> = best
             .iter()
@@ -736,6 +714,25 @@ fn neighbours4(u: usize, v: usize, w: usize, h: usize) -> [Option<[u32; 2]>; 4] 
 #[inline(always)]
 fn pixel_at(i: usize, w: usize) -> [u32; 2] {
     [(i % w) as u32, (i / w) as u32]
+}
+
+/// Two orthonormal axes in the plane with unit normal `n`: the camera x axis with its normal
+/// part removed (the y axis when `n` is nearly x), and `n x e1`.
+fn in_plane_axes(n: [f64; 3]) -> [[f64; 3]; 2] {
+    let mut e1 = [1.0 - n[0] * n[0], -n[0] * n[1], -n[0] * n[2]];
+    if (e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]).sqrt() < 1e-3 {
+        e1 = [-n[1] * n[0], 1.0 - n[1] * n[1], -n[1] * n[2]];
+    }
+    let l1 = (e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+        .sqrt()
+        .max(1e-12);
+    let e1 = [e1[0] / l1, e1[1] / l1, e1[2] / l1];
+    let e2 = [
+        n[1] * e1[2] - n[2] * e1[1],
+        n[2] * e1[0] - n[0] * e1[2],
+        n[0] * e1[1] - n[1] * e1[0],
+    ];
+    [e1, e2]
 }
 
 /// Depth-continuity tolerance of a step from a pixel at depth `z` (m) to a neighbour:
@@ -1145,21 +1142,8 @@ fn merge_overlapping(
     }
     let (w, h) = (frame.width as usize, frame.height as usize);
     let nrm = [plane[0], plane[1], plane[2]];
-    // In-plane axes: the camera x axis with its normal part removed, and n x e1.
-    let mut e1 = [1.0 - nrm[0] * nrm[0], -nrm[0] * nrm[1], -nrm[0] * nrm[2]];
-    let l1 = (e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2]).sqrt();
-    if l1 < 1e-3 {
-        e1 = [0.0, 1.0 - nrm[1] * nrm[1], -nrm[1] * nrm[2]];
-    }
-    let l1 = (e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
-        .sqrt()
-        .max(1e-6);
-    let e1 = [e1[0] / l1, e1[1] / l1, e1[2] / l1];
-    let e2 = [
-        nrm[1] * e1[2] - nrm[2] * e1[1],
-        nrm[2] * e1[0] - nrm[0] * e1[2],
-        nrm[0] * e1[1] - nrm[1] * e1[0],
-    ];
+    let axes = in_plane_axes(nrm.map(f64::from)).map(|e| e.map(|v| v as f32));
+    let [e1, e2] = axes;
     let mut lo = vec![[f32::MAX; 3]; n];
     let mut hi = vec![[f32::MIN; 3]; n];
     let supported: Vec<bool> = objs
