@@ -16,6 +16,7 @@
 //! no threads).
 
 mod cloud;
+mod mask;
 mod plane;
 mod segmenter;
 mod stage;
@@ -145,11 +146,34 @@ pub struct SegmentConfig {
     /// (0.878 -> 0.834 with 8): real Kinect depth silhouettes are already about a pixel
     /// wider than the objects, so the band next to them is sensor bleed, not object.
     pub reclaim_steps: usize,
+    /// Thin objects (a comb, scissors: 8-10 mm) stand partly inside their plane's band: the
+    /// noise puts some of their pixels above the band (object candidates) and the rest in
+    /// it. Plane pixels higher above their plane than
+    /// `max(thin_threshold_m, thin_sigmas * kinect_sigma(z))` ("raised") go to the
+    /// candidates where they lie in the morphological closing, by a square of
+    /// `2 thin_close_px + 1` pixels, of the low candidates (less than 2.5 cm above their
+    /// nearest plane) and farther than `thin_close_px` from every taller candidate (0: off).
+    /// A closing fills gaps between candidates and does not grow past an object's outline,
+    /// so the pixel or two of depth that a Kinect's block matching blends between an object
+    /// and the table behind it (raised too) stays with the plane.
+    ///
+    /// Measured on 100 synthetic scenes, mean object IoU 0.872 -> 0.900 (combs 0.585 ->
+    /// 0.750, scissors 0.585 -> 0.689); Washington full frames 0.8778 -> 0.8776. Tried and
+    /// left: a plain narrower band (plane pixels above 2 sigma become candidates) gave
+    /// 0.924 on the synthetic scenes but 0.845 on the real frames, because it gives the
+    /// blended rim to the objects (the phone frames lost 0.08). Closing all candidates, not
+    /// only the low ones, bridged a soda can and a mug a few pixels apart in desk_1 (found
+    /// 77 -> 74 of 92 objects).
+    pub thin_close_px: usize,
+    pub thin_threshold_m: f64,
+    pub thin_sigmas: f64,
     /// A plane is an infinite band: where it cuts through an object (a shelf's plane through
     /// a mug) the slice falls inside the band too. Plane pixels are grouped into depth-
     /// continuous 4-connected patches, and patches smaller than this area (m^2) go back to
     /// the object candidates (0: off). The slices are small and not connected to the
     /// plane's own surface; the band under an object joins the table's patch and stays.
+    /// A small patch that hugs the plane (the table seen through a ring handle) stays a
+    /// plane too, see `COPLANAR_PATCH_REL` in the segmenter.
     pub min_plane_patch_m2: f64,
     /// Turntable mode: keep only the object cluster nearest the image centre (the larger on ties).
     pub single_object: bool,
@@ -178,6 +202,9 @@ impl Default for SegmentConfig {
             depth_continuity_m: 0.02,
             support_gap_m: 0.03,
             reclaim_steps: 0,
+            thin_close_px: 5,
+            thin_threshold_m: 0.0015,
+            thin_sigmas: 1.5,
             min_plane_patch_m2: 0.01,
             single_object: false,
             max_iterations: 500,
@@ -232,7 +259,15 @@ impl SegmentConfig {
                 self.min_plane_patch_m2
             ));
         }
+        if self.thin_close_px > 64 {
+            return bad(format!(
+                "thin_close_px {} must be <= 64",
+                self.thin_close_px
+            ));
+        }
         for (name, v) in [
+            ("thin_threshold_m", self.thin_threshold_m),
+            ("thin_sigmas", self.thin_sigmas),
             ("min_plane_fraction", self.min_plane_fraction),
             ("min_plane_area_m2", self.min_plane_area_m2),
             ("min_plane_span_m", self.min_plane_span_m),

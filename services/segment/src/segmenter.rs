@@ -3,6 +3,7 @@
 // Index loops over parallel per-pixel buffers read clearer than zipped iterators.
 #![allow(clippy::needless_range_loop)]
 
+use crate::mask::BitMask;
 use crate::{
     Cloud, CloudParams, PlaneFit, SegmentConfig, SegmentError, fit_plane, kinect_sigma,
     threshold_at,
@@ -139,6 +140,8 @@ pub struct Segmenter {
     zbuf: Vec<f32>,
     /// Per pixel: the depth-continuity tolerance of a step from it ([`continuity_tol`]).
     tol: Vec<f32>,
+    /// Per pixel, for [`SegmentConfig::thin_close_px`]: [`RAISED`], [`LOW`] or 0.
+    raised: Vec<u8>,
     /// Flood-fill stack of pixel coordinates `[u, v]`.
     stack: Vec<[u32; 2]>,
     stats: SegmentStats,
@@ -157,6 +160,7 @@ impl Segmenter {
             comp: Vec::new(),
             zbuf: Vec::new(),
             tol: Vec::new(),
+            raised: Vec::new(),
             stack: Vec::new(),
             stats: SegmentStats::default(),
         }
@@ -313,41 +317,79 @@ impl Segmenter {
         self.zbuf.resize(npix, 0.0);
         let ax: Vec<f32> = (0..w).map(|u| ((u as f64 - cx) / fx) as f32).collect();
         let ay: Vec<f32> = (0..h).map(|v| ((v as f64 - cy) / fy) as f32).collect();
-        // Row by row, plane by plane, so each loop runs across the row in vector lanes:
-        // the nearest plane within the pixel's threshold wins (the first on ties).
+        // Row by row, plane by plane, so each loop runs across the row in vector lanes: the
+        // nearest plane (the first on ties) takes the pixel if it lies within the pixel's
+        // threshold (one threshold for all planes, so this is the nearest within it).
+        let mut band = vec![0f32; w];
         let mut best = vec![0f32; w];
         let mut nearest = vec![0u32; w];
+        let mut height = vec![0f32; w];
+        let thin_on = cfg.thin_close_px > 0 && np > 0;
+        let mut thin = vec![0f32; w];
+        self.raised.clear();
+        self.raised.resize(if thin_on { npix } else { 0 }, 0);
         for ((v, drow), (zrow, lrow)) in depth.chunks_exact(w).enumerate().zip(
             self.zbuf
                 .chunks_exact_mut(w)
                 .zip(labels.chunks_exact_mut(w)),
         ) {
             let ay = ay[v];
-            for ((&d, zf), (b, k)) in drow
+            for ((((&d, zf), (b, k)), t), e) in drow
                 .iter()
                 .zip(zrow.iter_mut())
-                .zip(best.iter_mut().zip(nearest.iter_mut()))
+                .zip(band.iter_mut().zip(nearest.iter_mut()))
+                .zip(thin.iter_mut())
+                .zip(best.iter_mut())
             {
                 let z = d as f64 * unit;
                 let ok = d != 0 && z <= cfg.max_range_m;
                 // A valid depth is > 0 in f32 too, so `zbuf == 0` marks the invalid pixels.
                 *zf = if ok { z as f32 } else { 0.0 };
                 *b = threshold_at(z, cfg.threshold_m, cfg.noise_sigmas) as f32;
+                *t = threshold_at(z, cfg.thin_threshold_m, cfg.thin_sigmas) as f32;
                 *k = 0;
+                *e = f32::INFINITY;
             }
             for (pk, c) in pf.iter().enumerate() {
                 let l = pk as u32 + 1;
-                for (((&a, &zf), b), k) in ax
+                for ((((&a, &zf), b), k), hg) in ax
                     .iter()
                     .zip(zrow.iter())
                     .zip(best.iter_mut())
                     .zip(nearest.iter_mut())
+                    .zip(height.iter_mut())
                 {
                     let p = [a * zf, ay * zf, zf];
-                    let e = (c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3]).abs();
+                    let se = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3];
+                    let e = se.abs();
                     let closer = e < *b;
                     *b = if closer { e } else { *b };
                     *k = if closer { l } else { *k };
+                    *hg = if closer { se } else { *hg };
+                }
+            }
+            for (k, (&e, &b)) in nearest.iter_mut().zip(best.iter().zip(band.iter())) {
+                *k = if e < b { *k } else { 0 };
+            }
+            if thin_on {
+                let rrow = &mut self.raised[v * w..(v + 1) * w];
+                for ((((r, &hg), &t), &k), &zf) in rrow
+                    .iter_mut()
+                    .zip(&height)
+                    .zip(&thin)
+                    .zip(&nearest)
+                    .zip(zrow.iter())
+                {
+                    let above = k == 0 && zf > 0.0 && hg > 0.0;
+                    *r = if k != 0 && hg > t {
+                        RAISED
+                    } else if above && hg < THIN_MAX_M {
+                        LOW
+                    } else if above {
+                        TALL
+                    } else {
+                        0
+                    };
                 }
             }
             for ((lab, &zf), &k) in lrow.iter_mut().zip(zrow.iter()).zip(nearest.iter()) {
@@ -369,7 +411,23 @@ impl Segmenter {
 
         // 3b. Small plane patches (slices of objects in a plane's band) are candidates.
         if cfg.min_plane_patch_m2 > 0.0 && np > 0 {
-            self.release_small_plane_patches(labels, frame, &cfg);
+            self.release_small_plane_patches(labels, frame, &pf, &ax, &ay, &cfg);
+        }
+
+        // 3c. Thin objects: raised plane pixels in the closing of the low candidates, away
+        // from the taller ones.
+        if thin_on {
+            let r = cfg.thin_close_px;
+            // LOW and TALL pixels are candidates (3b only adds candidates).
+            let raised = &self.raised;
+            let cand = BitMask::from_fn(labels, w, h, |l| l == CANDIDATE);
+            let mut closed = BitMask::from_fn(raised, w, h, |c| c == LOW);
+            closed.close(r);
+            closed.and(&BitMask::from_fn(raised, w, h, |c| c == RAISED));
+            let mut tall = BitMask::from_fn(raised, w, h, |c| c == TALL);
+            tall.dilate(r);
+            closed.and_not(&tall);
+            closed.added_over(&cand, |i| labels[i] = CANDIDATE);
         }
 
         // 4. Objects: 4-connected components of candidates with a depth-continuity test.
@@ -524,6 +582,29 @@ impl Segmenter {
         Ok(records)
     }
 }
+
+/// A small plane patch (3b) whose pixels lie, on average, closer to the plane than this
+/// fraction of their band's half-width is the plane itself seen through a hole in an object
+/// (a scissors' ring handle, a mug's handle) and stays a plane. A slice of an object's
+/// surface crosses the band and spreads over it: about 0.5 for a uniform spread, against
+/// 0.13-0.17 for the table inside scissors rings (sensor noise alone). Synthetic scenes:
+/// mean object IoU 0.900 -> 0.907 (scissors 0.69 -> 0.74); Washington frames unchanged.
+/// On desk_1 (one fixed model) `found` rose from 77 to 84 of 92 objects: 10 gained, most
+/// of them caps, cans and mugs that released table pieces had glued to their neighbours
+/// (their best segment's box shrank to the object's), 3 caps lost (their flat brim, inside
+/// the band and close to it, now stays with the table).
+const COPLANAR_PATCH_REL: f64 = 0.4;
+
+/// [`Segmenter::raised`] classes: a plane pixel above the thin-object threshold...
+const RAISED: u8 = 1;
+/// ...and a pixel outside every plane's band, less than [`THIN_MAX_M`] above its nearest.
+const LOW: u8 = 2;
+/// ...or higher.
+const TALL: u8 = 3;
+/// Thin objects (combs 8 mm, scissors 10 mm, phones 12-15 mm) stand lower than this above
+/// their plane. Only their candidates are closed: closing taller objects' bridged the gap
+/// between a can and a mug a few pixels apart on the desk_1 frames (3 of 92 objects lost).
+const THIN_MAX_M: f32 = 0.025;
 
 /// A plane within 30 degrees of parallel to the first plane counts as a support surface.
 const SUPPORT_MIN_COS: f64 = 0.866;
@@ -946,6 +1027,9 @@ impl Segmenter {
         &mut self,
         labels: &mut [u16],
         frame: &FrameHeader,
+        pf: &[[f32; 4]],
+        ax: &[f32],
+        ay: &[f32],
         cfg: &SegmentConfig,
     ) {
         let (w, h) = (frame.width as usize, frame.height as usize);
@@ -953,8 +1037,9 @@ impl Segmenter {
         let px = 1.0 / (frame.fx * frame.fy);
         self.comp.clear();
         self.comp.resize(npix, 0);
-        // Area of each patch (index: patch id).
+        // Area and box ([u0, v0, u1, v1], inclusive) of each patch (index: patch id).
         let mut area: Vec<f64> = vec![0.0];
+        let mut boxes: Vec<[usize; 4]> = vec![[0; 4]];
         for seed in 0..npix {
             let l = labels[seed];
             if l == 0 || l == CANDIDATE || self.comp[seed] != 0 {
@@ -962,6 +1047,7 @@ impl Segmenter {
             }
             let (zbuf, tol) = (&self.zbuf, &self.tol);
             let mut a = 0.0f64;
+            let mut b = [usize::MAX, usize::MAX, 0, 0];
             fill_runs(
                 pixel_at(seed, w),
                 (w, h),
@@ -973,12 +1059,41 @@ impl Segmenter {
                 |u, v| {
                     let z = f64::from(zbuf[v * w + u]);
                     a += z * z * px;
+                    b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
                 },
             );
             area.push(a);
+            boxes.push(b);
+        }
+        // A small patch goes to the candidates unless it is coplanar (the mean of |height| /
+        // band half-width over its pixels, visited within its box).
+        let mut release = vec![false; area.len()];
+        for (c, (&a, b)) in area.iter().zip(&boxes).enumerate().skip(1) {
+            if a >= cfg.min_plane_patch_m2 {
+                continue;
+            }
+            let (mut sum, mut n) = (0.0f64, 0u32);
+            for v in b[1]..=b[3] {
+                for u in b[0]..=b[2] {
+                    let i = v * w + u;
+                    let Some(p) = (labels[i] as usize).checked_sub(1).and_then(|k| pf.get(k))
+                    else {
+                        continue;
+                    };
+                    if self.comp[i] as usize != c {
+                        continue;
+                    }
+                    let z = self.zbuf[i];
+                    let hg = p[0] * ax[u] * z + p[1] * ay[v] * z + p[2] * z + p[3];
+                    let t = threshold_at(f64::from(z), cfg.threshold_m, cfg.noise_sigmas);
+                    sum += f64::from(hg.abs()) / t;
+                    n += 1;
+                }
+            }
+            release[c] = sum >= COPLANAR_PATCH_REL * f64::from(n.max(1));
         }
         for (l, &c) in labels.iter_mut().zip(&self.comp) {
-            if c != 0 && area[c as usize] < cfg.min_plane_patch_m2 {
+            if c != 0 && release[c as usize] {
                 *l = CANDIDATE;
             }
         }

@@ -116,7 +116,7 @@ fn washington_mean_iou(single_object: bool) -> Option<f64> {
 }
 
 /// Default config, the check that matters: measured 0.878 (apple 0.930 0.919, ball 0.829
-/// 0.831 0.834, bowl 0.940 0.947 0.952, cell phone 0.823 0.805 0.846).
+/// 0.829 0.834, bowl 0.940 0.947 0.952, cell phone 0.823 0.805 0.846).
 #[test]
 fn washington_default_mode_iou() {
     if let Some(mean) = washington_mean_iou(false) {

@@ -92,13 +92,14 @@ fn evaluate(cfg: SegmentConfig, scenes: u64) -> (f64, f64, f64, usize, usize) {
     )
 }
 
-/// Regression bounds at the measured level over 100 scenes: mean object IoU 0.872, mean
-/// table/floor normal error 0.977 deg (median ~0.03 deg; the mean is dominated by the
-/// few planes not found at all, counted as 90 deg). With the segmenter's RNG seeded 1 and 2
-/// instead: 0.872 and 0.872. Per class (default seed): apple 0.99, banana 0.99, cereal box
-/// 0.98, soda and food cans 0.96, bowl 0.95, coffee mug 0.88, cap 0.83, comb and scissors
-/// 0.585 (8-10 mm thick: inside the table's noise band). The IoU was 0.850 before narrow
-/// planes (a cereal box's face: 0.77 then) were left to the objects (`min_plane_span_m`).
+/// The issue's targets over 100 scenes: table/floor normal error at most 1 deg, mean
+/// object IoU at least 0.9. Measured: IoU 0.907 (0.872 before thin objects were closed and coplanar patches
+/// kept, see `SegmentConfig::thin_close_px`); with the segmenter's RNG seeded 0, 1, 2, 3
+/// instead: 0.906, 0.906, 0.906, 0.905. Per class (default seed): apple 0.99, banana 0.99,
+/// cereal box 0.98, soda and food cans 0.96, bowl 0.95, coffee mug 0.88, cap 0.85, comb
+/// 0.75, scissors 0.74. Combs are lost whole beyond about 1.4 m, where their 8 mm lie
+/// inside the band and the disparity step is 6-7 mm. Mugs lose pixels the fill gives them:
+/// ground truth here counts only pixels with a reading.
 #[test]
 fn synthetic_scenes_planes_and_objects() {
     let (iou, ang, ang_max, n_obj, n_pl) = evaluate(SegmentConfig::default(), 100);
@@ -107,12 +108,5 @@ fn synthetic_scenes_planes_and_objects() {
          normal error mean {ang:.3} deg, max {ang_max:.3} deg over {n_pl} planes"
     );
     assert!(ang <= 1.0, "mean normal error {ang}");
-    assert!(iou >= 0.86, "mean object IoU {iou}");
-}
-
-#[test]
-#[ignore = "target not reached: mean object IoU measures 0.872 (target 0.9). Lost: combs and scissors (8-10 mm thick, inside the table plane's 3-sigma band: 0.585), caps (0.83) and mugs (0.88), whose bottom rims fall in the band (SegmentConfig::reclaim_steps takes them back on synthetic depth but costs 0.04 on the real frames)"]
-fn synthetic_scenes_object_iou_target() {
-    let (iou, ..) = evaluate(SegmentConfig::default(), 100);
     assert!(iou >= 0.9, "mean object IoU {iou}");
 }
