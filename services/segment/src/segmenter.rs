@@ -140,7 +140,7 @@ pub struct Segmenter {
     zbuf: Vec<f32>,
     /// Per pixel: the depth-continuity tolerance of a step from it ([`continuity_tol`]).
     tol: Vec<f32>,
-    /// Per pixel, for [`SegmentConfig::thin_close_px`]: [`RAISED`], [`LOW`] or 0.
+    /// Per pixel, for [`SegmentConfig::thin_close_px`]: [`RAISED`], [`LOW`], [`TALL`] or 0.
     raised: Vec<u8>,
     /// Flood-fill stack of pixel coordinates `[u, v]`.
     stack: Vec<[u32; 2]>,
@@ -409,7 +409,8 @@ impl Segmenter {
         self.tol
             .extend(self.zbuf.iter().map(|&z| continuity_tol(z, cm)));
 
-        // 3b. Small plane patches (slices of objects in a plane's band) are candidates.
+        // 3b. Small plane patches (slices of objects in a plane's band) are candidates, unless
+        // they hug the plane (the plane seen through a hole in an object).
         if cfg.min_plane_patch_m2 > 0.0 && np > 0 {
             self.release_small_plane_patches(labels, frame, &pf, &ax, &ay, &cfg);
         }
@@ -601,7 +602,7 @@ const RAISED: u8 = 1;
 const LOW: u8 = 2;
 /// ...or higher.
 const TALL: u8 = 3;
-/// Thin objects (combs 8 mm, scissors 10 mm, phones 12-15 mm) stand lower than this above
+/// Thin objects (the synthetic combs, 8 mm, and scissors, 10 mm) stand lower than this above
 /// their plane. Only their candidates are closed: closing taller objects' bridged the gap
 /// between a can and a mug a few pixels apart on the desk_1 frames (3 of 92 objects lost).
 const THIN_MAX_M: f32 = 0.025;
