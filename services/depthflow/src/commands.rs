@@ -237,6 +237,7 @@ pub struct EvalArgs {
     pub classes: Option<Vec<String>>,
     pub sweep: Vec<String>,
     pub config: Option<PathBuf>,
+    pub mask: MaskMode,
     pub report: PathBuf,
 }
 
@@ -253,22 +254,14 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
 
     if let Some(path) = &a.model {
         let model = load_model(path)?;
-        let scenes = a
-            .datasets
-            .iter()
-            .any(|d| d.starts_with("washington-scenes:"));
+        let scenes = a.datasets.iter().any(|d| is_scene_spec(d));
         if scenes {
             let scene = scene_eval(&model, &a.datasets, &manifest)?;
             report.extend(scene);
         }
         // Classification of the labelled objects (masks or matched segments).
         let samples = filter_classes(
-            learn::collect(
-                &a.datasets,
-                a.classes.as_deref(),
-                MaskMode::Dataset,
-                &manifest,
-            )?,
+            learn::collect(&a.datasets, a.classes.as_deref(), a.mask, &manifest)?,
             &a.classes,
         );
         let known: Vec<&Sample> = samples
@@ -304,12 +297,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         }
     } else {
         let samples = filter_classes(
-            learn::collect(
-                &a.datasets,
-                a.classes.as_deref(),
-                MaskMode::Dataset,
-                &manifest,
-            )?,
+            learn::collect(&a.datasets, a.classes.as_deref(), a.mask, &manifest)?,
             &a.classes,
         );
         let names = learn::class_names(&samples);
@@ -451,6 +439,12 @@ fn run_sweep(
     Ok(json!(cells))
 }
 
+/// Datasets of whole labelled scenes, on which `eval --model` also scores the graph's
+/// detections against the labelled boxes.
+fn is_scene_spec(spec: &str) -> bool {
+    spec.starts_with("washington-scenes:") || spec.starts_with("synthetic:")
+}
+
 /// The paper's multi-object experiment: segment every frame with the graph's code, classify,
 /// match detections to the labelled boxes.
 fn scene_eval(
@@ -462,13 +456,13 @@ fn scene_eval(
     let (mut known, mut found, mut named) = (0u64, 0u64, 0u64);
     let (mut unknown, mut unknown_found, mut unknown_rejected) = (0u64, 0u64, 0u64);
     let mut frames = 0u64;
+    // Named detections (not "unknown") that match no labelled box: false alarms, or objects
+    // the dataset does not label.
+    let mut unmatched = 0u64;
     // Per labelled class: objects, found, named.
     let mut per_class: std::collections::BTreeMap<String, [u64; 3]> = Default::default();
     let t0 = Instant::now();
-    for spec in datasets
-        .iter()
-        .filter(|d| d.starts_with("washington-scenes:"))
-    {
+    for spec in datasets.iter().filter(|d| is_scene_spec(d)) {
         let mut src = depthflow_ingest::open(spec, &Default::default())?;
         let mut seq = 0;
         while let Some(frame) = src.next_frame() {
@@ -509,6 +503,7 @@ fn scene_eval(
                     truth = ?o.bbox,
                     best_iou = best.map(|b| b.0).unwrap_or(0.0),
                     best_box = ?best.map(|(_, i)| dets[i].bbox),
+                    named = ?hit.map(|i| (dets[i].class_id, dets[i].class_name(), dets[i].score)),
                     "scene object"
                 );
                 let row = per_class.entry(o.class_name.clone()).or_insert([0u64; 3]);
@@ -533,6 +528,20 @@ fn scene_eval(
                     }
                 }
             }
+            for (d, _) in dets
+                .iter()
+                .zip(&used)
+                .filter(|(d, u)| !**u && d.class_id >= 0)
+            {
+                unmatched += 1;
+                tracing::debug!(
+                    frame = %h.stem(),
+                    class = %d.class_name(),
+                    score = d.score,
+                    bbox = ?d.bbox,
+                    "unmatched detection"
+                );
+            }
         }
     }
     let frac = |a: u64, b: u64| if b > 0 { a as f64 / b as f64 } else { 0.0 };
@@ -540,6 +549,10 @@ fn scene_eval(
         "scenes: {frames} frames, {known} labelled objects of known classes: found {:.3}, named {:.3}; {unknown} of unseen classes: found {unknown_found}, called unknown {unknown_rejected}",
         frac(found, known),
         frac(named, found)
+    );
+    println!(
+        "  {unmatched} named detections match no labelled box ({:.2} per frame)",
+        frac(unmatched, frames)
     );
     for (c, [n, f, k]) in &per_class {
         println!("  {c:<12} {n:>4} labelled, found {f:>4}, named {k:>4}");
@@ -561,6 +574,7 @@ fn scene_eval(
         json!({"frames": frames, "known": known, "found": found, "named": named,
                "unseen_class_objects": unknown, "unseen_found": unknown_found,
                "unseen_called_unknown": unknown_rejected,
+               "unmatched_detections": unmatched,
                "seconds": t0.elapsed().as_secs_f64()}),
     );
     Ok(m)
@@ -590,6 +604,9 @@ pub fn dataset_synth(seed: u64, frames: usize, out: &Path, layout: &str) -> anyh
 
 /// Synthetic scenes the default model is trained on (a different stream from the demo's).
 const DEFAULT_MODEL_SOURCE: &str = "synthetic:1000?frames=400";
+/// Bumped when the default model's training changes with the same code versions, so a
+/// cached model from the old recipe is retrained. 2: segment-stage outlines (`MaskMode::Auto`).
+const DEFAULT_MODEL_RECIPE: u32 = 2;
 
 /// The default model: cached under `$XDG_CACHE_HOME/depthflow` (or `~/.cache/depthflow`),
 /// trained once on synthetic scenes when missing.
@@ -600,10 +617,11 @@ pub fn default_model() -> anyhow::Result<PathBuf> {
         .unwrap_or_else(|| PathBuf::from("target"));
     let dir = base.join("depthflow");
     let path = dir.join(format!(
-        "default-{}-v{}-s{}.dfm",
+        "default-{}-v{}-s{}-r{}.dfm",
         env!("CARGO_PKG_VERSION"),
         depthflow_classify::FORMAT_VERSION,
-        depthflow_synth::GENERATOR_VERSION
+        depthflow_synth::GENERATOR_VERSION,
+        DEFAULT_MODEL_RECIPE
     ));
     if path.exists() && DepthflowModel::load(&path).is_ok() {
         return Ok(path);
@@ -617,7 +635,7 @@ pub fn default_model() -> anyhow::Result<PathBuf> {
         &[DEFAULT_MODEL_SOURCE.to_string()],
         None,
         &TrainConfig::default(),
-        MaskMode::Dataset,
+        MaskMode::Auto,
     )?;
     model.save(&path)?;
     Ok(path)

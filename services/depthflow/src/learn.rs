@@ -25,6 +25,26 @@ pub enum MaskMode {
     Dataset,
     /// The segment stage's objects (matched to the dataset's boxes or masks for the label).
     Segment,
+    /// `segment` for whole scenes, `dataset` for object crops (frames with no scene around
+    /// the object, where the segment stage has no planes to fit). The training default: a
+    /// classifier should learn the outlines the live segment stage will hand it (the blended
+    /// rim, filled holes, a brim left in the table), and on crops only the mask exists.
+    /// Scenes v1 desk_1 with a model trained on `washington-object` + `synthetic:S`
+    /// (2026-12-16), S = 1-4: named 0.857, 0.905, 0.881, 0.881 with `auto` against 0.833,
+    /// 0.869, 0.869, 0.833 with `dataset`; `segment` (S = 1: 0.905) drops most turntable
+    /// crops (ball: 127 of 820 kept).
+    Auto,
+}
+
+impl MaskMode {
+    /// Whether this frame's samples come from the segment stage.
+    fn use_segments(self, cropped: bool, has_instances: bool) -> bool {
+        match self {
+            MaskMode::Dataset => !has_instances,
+            MaskMode::Segment => true,
+            MaskMode::Auto => !(cropped && has_instances),
+        }
+    }
 }
 
 /// One object: its names and its patch-level features.
@@ -105,10 +125,10 @@ pub fn collect(
                 continue;
             };
             let want = |c: &str| classes.is_none_or(|cs| cs.iter().any(|x| x == c));
-            let until = if mask == MaskMode::Dataset && truth.instance.is_some() {
-                StageId::Preprocess
-            } else {
+            let until = if mask.use_segments(frame.meta.cropped, truth.instance.is_some()) {
                 StageId::Segment
+            } else {
+                StageId::Preprocess
             };
             let out = match offline.run(&h, &frame.depth, until) {
                 Ok(o) => o,
@@ -534,4 +554,21 @@ pub fn cross_validate(
 
 pub fn confusion(truth: &[usize], preds: &[i32], n: usize) -> Vec<Vec<u64>> {
     confusion_matrix(truth, preds, n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::MaskMode;
+
+    #[test]
+    fn mask_modes_pick_the_outline_source() {
+        // (cropped, has per-pixel instances) -> segment stage?
+        let cases = [(false, true), (true, true), (false, false), (true, false)];
+        let pick = |m: MaskMode| cases.map(|(c, i)| m.use_segments(c, i));
+        // boxes-only data (no instances) always goes through the segment stage
+        assert_eq!(pick(MaskMode::Dataset), [false, false, true, true]);
+        assert_eq!(pick(MaskMode::Segment), [true, true, true, true]);
+        // whole scenes through the segment stage, crops keep their masks
+        assert_eq!(pick(MaskMode::Auto), [true, false, true, true]);
+    }
 }

@@ -160,7 +160,9 @@ enum Cmd {
         /// Training configuration (TOML: descriptor, isomap, classifier tables).
         #[arg(long)]
         config: Option<PathBuf>,
-        #[arg(long, value_enum, default_value_t = learn::MaskMode::Dataset)]
+        /// Object outlines to learn from: `auto` takes the segment stage's for whole scenes
+        /// and the dataset's masks for object crops.
+        #[arg(long, value_enum, default_value_t = learn::MaskMode::Auto)]
         mask: learn::MaskMode,
     },
     /// Evaluate a model, or cross-validate, and write a report.
@@ -184,6 +186,10 @@ enum Cmd {
         sweep: Vec<String>,
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Object outlines the labelled objects are classified (and cross-validation trains)
+        /// with; `dataset` by default, the paper's protocol.
+        #[arg(long, value_enum, default_value_t = learn::MaskMode::Dataset)]
+        mask: learn::MaskMode,
         #[arg(long)]
         report: PathBuf,
     },
@@ -354,6 +360,7 @@ fn main() -> anyhow::Result<()> {
             classes,
             sweep,
             config,
+            mask,
             report,
         } => commands::eval(commands::EvalArgs {
             datasets: dataset,
@@ -365,6 +372,7 @@ fn main() -> anyhow::Result<()> {
             classes,
             sweep,
             config,
+            mask,
             report,
         })?,
         Cmd::Dataset {

@@ -66,6 +66,9 @@ pub struct FrameMeta {
     pub path: Option<PathBuf>,
     /// The recording's own time stamp of this frame (TUM, MCAP), ns; used by `--realtime`.
     pub timestamp_ns: Option<u64>,
+    /// The frame holds one object crop put back into an otherwise empty sensor frame
+    /// (Washington crops): there is no scene around the object for the segment stage.
+    pub cropped: bool,
 }
 
 /// Ground truth that travels with a frame.

@@ -280,6 +280,7 @@ fn load(e: &Entry, unit: f64) -> Result<crate::Frame, SourceError> {
             frame: Some(e.frame),
             path: Some(e.depth.clone()),
             timestamp_ns: None,
+            cropped: matches!(e.layout, Layout::Crop { .. }),
         },
         truth: Some(GroundTruth {
             instance: Some(instance_img),
@@ -375,6 +376,7 @@ mod tests {
         assert_eq!(inst.iter().filter(|&&v| v == 1).count(), 6);
         assert_eq!(f.meta.video, Some(1));
         assert_eq!(f.meta.frame, Some(2));
+        assert!(f.meta.cropped);
 
         let e = got[1].as_ref().unwrap_err().to_string();
         assert!(e.contains("apple_1_1_3_loc.txt"), "{e}");
@@ -548,6 +550,7 @@ mod tests {
         assert_eq!(s.len_hint(), Some(11));
         while let Some(f) = s.next_frame() {
             let f = f.unwrap();
+            assert!(!f.meta.cropped);
             let t = f.truth.as_ref().unwrap();
             let o = &t.objects[0];
             let px = t
