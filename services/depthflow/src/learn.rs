@@ -25,14 +25,14 @@ pub enum MaskMode {
     Dataset,
     /// The segment stage's objects (matched to the dataset's boxes or masks for the label).
     Segment,
+    // The training default: a classifier should learn the outlines the live segment stage
+    // will hand it (the blended rim, filled holes, a brim left in the table), and on crops
+    // only the mask exists. Scenes v1 desk_1 with a model trained on `washington-object` +
+    // `synthetic:S` (2026-12-16), S = 1-4: named 0.857, 0.905, 0.881, 0.881 with `auto`
+    // against 0.833, 0.869, 0.869, 0.833 with `dataset`; `segment` (S = 1: 0.905) drops
+    // most turntable crops (ball: 127 of 820 kept).
     /// `segment` for whole scenes, `dataset` for object crops (frames with no scene around
-    /// the object, where the segment stage has no planes to fit). The training default: a
-    /// classifier should learn the outlines the live segment stage will hand it (the blended
-    /// rim, filled holes, a brim left in the table), and on crops only the mask exists.
-    /// Scenes v1 desk_1 with a model trained on `washington-object` + `synthetic:S`
-    /// (2026-12-16), S = 1-4: named 0.857, 0.905, 0.881, 0.881 with `auto` against 0.833,
-    /// 0.869, 0.869, 0.833 with `dataset`; `segment` (S = 1: 0.905) drops most turntable
-    /// crops (ball: 127 of 820 kept).
+    /// the object, where the segment stage has no planes to fit).
     Auto,
 }
 
