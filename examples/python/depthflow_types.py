@@ -86,6 +86,7 @@ class Detection(ctypes.Structure):
         ("bbox", PixelBox),
         ("centroid", ctypes.c_float * 3),
         ("extent", ctypes.c_float * 3),
+        ("novelty", ctypes.c_float),
         ("class_name", ctypes.c_uint8 * CLASS_NAME_LEN),
     ]
 

@@ -3,8 +3,23 @@
 use crate::{Classifier, ClassifyError};
 use depthflow_contract::{Detection, DetectionsHeader, VectorsHeader};
 
+/// A segment whose novelty ([`depthflow_contract::SegmentRef::novelty`]) exceeds this is
+/// called unknown. The novelty is already scaled to the model's radius (a quantile of the
+/// training points' own nearest-neighbour distances, `isomap.novelty_quantile` of the
+/// training config), so that quantile is the knob, and this stays 1.
+pub const NOVEL_ABOVE: f32 = 1.0;
+
+/// The class a segment is given: the classifier's (`class`, -1 when rejected by its score) unless
+/// the segment is novel. The offline commands decide with this too.
+pub fn decide(class: i32, novelty: f32) -> i32 {
+    if novelty > NOVEL_ABOVE { -1 } else { class }
+}
+
 /// Classifies every embedding row of `data` into `dets` (a loaned sample in the live stage:
-/// `count` detections) and sets `out.count`.
+/// `count` detections) and sets `out.count`. A segment unlike everything the model was trained
+/// on (novelty above [`NOVEL_ABOVE`]) is called unknown (class -1) but keeps its best score:
+/// a classifier scores every input against the known classes only, and table legs, cables
+/// or a laptop's screen would otherwise be named whatever class they are least unlike.
 pub fn classify_into(
     classifier: &Classifier,
     class_names: &[String],
@@ -21,15 +36,16 @@ pub fn classify_into(
         let p = classifier.predict(x)?;
         *d = Detection {
             label: r.label,
-            class_id: p.class,
+            class_id: decide(p.class, r.novelty),
             score: p.score,
             margin: p.margin,
             bbox: r.bbox,
             centroid: r.centroid,
             extent: r.extent,
+            novelty: r.novelty,
             ..Default::default()
         };
-        let name = usize::try_from(p.class)
+        let name = usize::try_from(d.class_id)
             .ok()
             .and_then(|c| class_names.get(c))
             .map(String::as_str)

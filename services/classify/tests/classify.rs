@@ -543,3 +543,44 @@ fn inconsistent_model_is_rejected() {
     println!("{e}");
     assert!(e.to_string().contains("non-finite"));
 }
+
+/// The classify stage's step: a segment the reduce stage marked novel (novelty above
+/// `NOVEL_ABOVE`) is called unknown but keeps its best score; the others get the
+/// classifier's class.
+#[test]
+fn classify_into_calls_novel_segments_unknown() {
+    use depthflow_contract::{Detection, DetectionsHeader, SegmentRef, VectorsHeader};
+    let (x, y) = separable(300, 1);
+    let c = train(&x, 4, &y, 3, &ksp_cfg(KspConfig::default()));
+    let names: Vec<String> = ["a", "b", "c"].iter().map(|s| s.to_string()).collect();
+    let mut input = VectorsHeader::default();
+    let refs: Vec<SegmentRef> = [0.0, 0.99, 1.01, 7.5]
+        .iter()
+        .enumerate()
+        .map(|(i, &novelty)| SegmentRef {
+            label: i as u32 + 1,
+            novelty,
+            ..Default::default()
+        })
+        .collect();
+    input.set_records(&refs, 4, &[]);
+    let rows = &x[..4 * 4];
+    let mut out = DetectionsHeader::default();
+    let mut dets = vec![Detection::default(); 4];
+    classify_into(&c, &names, &input, rows, &mut out, &mut dets).unwrap();
+    assert_eq!(out.count, 4);
+    for (i, d) in dets.iter().enumerate() {
+        let p = c.predict(&rows[i * 4..(i + 1) * 4]).unwrap();
+        assert_eq!(d.novelty, refs[i].novelty);
+        assert_eq!(d.score, p.score);
+        if refs[i].novelty > NOVEL_ABOVE {
+            assert_eq!((d.class_id, d.class_name().as_str()), (-1, "unknown"));
+        } else {
+            assert_eq!(d.class_id, p.class);
+            assert_eq!(d.class_name(), names[p.class as usize]);
+        }
+    }
+    assert_eq!(decide(2, 1.0), 2);
+    assert_eq!(decide(2, 1.000_001), -1);
+    assert_eq!(decide(-1, 0.0), -1);
+}

@@ -200,8 +200,13 @@ pub fn train_model(
     let mut t = Timings::default();
     let model = learn::fit(cfg, &refs, &names, info, &mut t)?;
     eprintln!(
-        "codebooks {:.1} s, descriptors {:.1} s, isomap {:.1} s, classifier {:.1} s",
-        t.codebook_s, t.descriptor_s, t.isomap_s, t.classifier_s
+        "codebooks {:.1} s, descriptors {:.1} s, isomap {:.1} s, classifier {:.1} s; novelty radius {:.3} (quantile {} of the distances from each training descriptor to the nearest one of another recording)",
+        t.codebook_s,
+        t.descriptor_s,
+        t.isomap_s,
+        t.classifier_s,
+        model.isomap.novelty_radius(),
+        model.isomap.config().novelty_quantile
     );
     Ok(model)
 }
@@ -459,6 +464,9 @@ fn scene_eval(
     // Named detections (not "unknown") that match no labelled box: false alarms, or objects
     // the dataset does not label.
     let mut unmatched = 0u64;
+    // Detections called unknown (novel, or below the reject threshold): among the found
+    // objects of known classes, and among those matching no labelled box.
+    let (mut found_unknown, mut unmatched_unknown) = (0u64, 0u64);
     // Per labelled class: objects, found, named.
     let mut per_class: std::collections::BTreeMap<String, [u64; 3]> = Default::default();
     let t0 = Instant::now();
@@ -517,6 +525,9 @@ fn scene_eval(
                             named += 1;
                             row[2] += 1;
                         }
+                        if dets[i].class_id < 0 {
+                            found_unknown += 1;
+                        }
                     }
                 } else {
                     unknown += 1;
@@ -528,6 +539,11 @@ fn scene_eval(
                     }
                 }
             }
+            unmatched_unknown += dets
+                .iter()
+                .zip(&used)
+                .filter(|(d, u)| !**u && d.class_id < 0)
+                .count() as u64;
             for (d, _) in dets
                 .iter()
                 .zip(&used)
@@ -551,7 +567,7 @@ fn scene_eval(
         frac(named, found)
     );
     println!(
-        "  {unmatched} named detections match no labelled box ({:.2} per frame)",
+        "  {unmatched} named detections match no labelled box ({:.2} per frame), {unmatched_unknown} more are called unknown; {found_unknown} of the found objects of known classes are called unknown",
         frac(unmatched, frames)
     );
     for (c, [n, f, k]) in &per_class {
@@ -575,6 +591,8 @@ fn scene_eval(
                "unseen_class_objects": unknown, "unseen_found": unknown_found,
                "unseen_called_unknown": unknown_rejected,
                "unmatched_detections": unmatched,
+               "unmatched_unknown": unmatched_unknown,
+               "found_called_unknown": found_unknown,
                "seconds": t0.elapsed().as_secs_f64()}),
     );
     Ok(m)

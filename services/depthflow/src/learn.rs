@@ -255,6 +255,21 @@ pub struct Timings {
     pub predict_s: f64,
 }
 
+/// Group of each sample for [`LandmarkIsomap::calibrate_novelty`]: its recording (instance and
+/// video; a synthetic or Scenes video holds all of its objects), so that a sample's neighbours
+/// from the same turntable sweep do not count.
+fn novelty_groups(train: &[&Sample]) -> Vec<u32> {
+    let mut ids: BTreeMap<(&str, &str), u32> = BTreeMap::new();
+    train
+        .iter()
+        .map(|s| {
+            let n = ids.len() as u32;
+            *ids.entry((s.instance.as_str(), s.video.as_str()))
+                .or_insert(n)
+        })
+        .collect()
+}
+
 /// Fits descriptor codebooks, Isomap and the classifier on `train`.
 pub fn fit(
     cfg: &TrainConfig,
@@ -272,7 +287,8 @@ pub fn fit(
     t.descriptor_s += t0.elapsed().as_secs_f64();
     let dim = ex.model().dim();
     let t0 = Instant::now();
-    let (isomap, emb) = LandmarkIsomap::fit(&x, dim, &cfg.isomap)?;
+    let (mut isomap, emb) = LandmarkIsomap::fit(&x, dim, &cfg.isomap)?;
+    isomap.calibrate_novelty(&novelty_groups(train))?;
     let isomap = isomap.with_passthrough(dm.global_indices())?;
     let emb = isomap.extend_embedding(&x, &emb);
     t.isomap_s += t0.elapsed().as_secs_f64();
@@ -311,7 +327,8 @@ pub fn fit(
     })
 }
 
-/// Predicted class index (-1 unknown) of each sample.
+/// Predicted class index of each sample: -1 (unknown) when rejected by score or novel, as
+/// the classify stage decides ([`depthflow_classify::decide`]).
 pub fn predict(
     model: &DepthflowModel,
     samples: &[&Sample],
@@ -326,8 +343,10 @@ pub fn predict(
     let preds: Vec<_> = x
         .par_chunks(dim.max(1))
         .map(|row| -> anyhow::Result<i32> {
-            let e = model.isomap.transform(row)?;
-            Ok(model.classifier.predict(&e)?.class)
+            let mut e = vec![0f32; model.isomap.out_dim()];
+            let novelty = model.isomap.transform_into(row, &mut e)?;
+            let class = model.classifier.predict(&e)?.class;
+            Ok(depthflow_classify::decide(class, novelty))
         })
         .collect();
     t.predict_s += t0.elapsed().as_secs_f64();

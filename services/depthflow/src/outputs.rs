@@ -150,6 +150,7 @@ pub fn detections_json(h: &DetectionsHeader, d: &[Detection]) -> serde_json::Val
                 "bbox": [x.bbox.x0, x.bbox.y0, x.bbox.x1, x.bbox.y1],
                 "centroid": x.centroid,
                 "extent": x.extent,
+                "novelty": x.novelty,
             })
         })
         .collect();
@@ -169,20 +170,18 @@ fn write_json(path: &Path, v: &serde_json::Value) -> anyhow::Result<()> {
     std::fs::write(path, text).with_context(|| format!("write {}", path.display()))
 }
 
-/// One line per frame for the console (demo).
+/// One line per frame for the console (demo): the named objects, then how many segments
+/// were called unknown (their details are in `echo detections` and the JSON outputs).
 pub fn detections_line(h: &DetectionsHeader, d: &[Detection]) -> String {
     let mut s = format!("frame {:>5} {}:", h.frame.sequence, stem_of(&h.frame));
-    if d.is_empty() {
+    let unknown = d.iter().filter(|x| x.class_id < 0).count();
+    if unknown == d.len() {
         s.push_str(" no objects");
     }
-    for x in d {
-        let name = if x.class_id < 0 {
-            "unknown".to_string()
-        } else {
-            x.class_name()
-        };
+    for x in d.iter().filter(|x| x.class_id >= 0) {
         s.push_str(&format!(
-            " [{name} {:.2} box ({},{})-({},{}) at ({:.2}, {:.2}, {:.2}) m]",
+            " [{} {:.2} box ({},{})-({},{}) at ({:.2}, {:.2}, {:.2}) m]",
+            x.class_name(),
             x.score,
             x.bbox.x0,
             x.bbox.y0,
@@ -192,6 +191,9 @@ pub fn detections_line(h: &DetectionsHeader, d: &[Detection]) -> String {
             x.centroid[1],
             x.centroid[2]
         ));
+    }
+    if unknown > 0 {
+        s.push_str(&format!(" (+{unknown} unknown)"));
     }
     s
 }

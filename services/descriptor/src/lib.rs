@@ -575,6 +575,7 @@ pub fn segment_ref(index: usize, s: &SegmentRecord) -> SegmentRef {
         bbox: s.bbox,
         centroid: s.centroid,
         extent: s.extent,
+        novelty: 0.0,
     }
 }
 

@@ -16,11 +16,17 @@ pub(crate) struct NeighbourGraph {
     pub graph: UnGraph<(), f64, u32>,
     /// Edges added to join disconnected components (0 when the kNN graph was connected).
     pub bridges: usize,
+    /// Distance of every point to its nearest other point.
+    pub nearest: Vec<f32>,
 }
 
 pub(crate) fn build_graph(c: &Centred, k: usize) -> NeighbourGraph {
     let n = c.n;
     let nb = knn(c, k);
+    let nearest = nb
+        .iter()
+        .map(|l| l.first().map_or(0.0, |&(d, _)| d))
+        .collect();
     let mut edges: Vec<(u32, u32, f32)> = Vec::with_capacity(n * k);
     for (i, list) in nb.iter().enumerate() {
         for &(d, j) in list {
@@ -84,7 +90,11 @@ pub(crate) fn build_graph(c: &Centred, k: usize) -> NeighbourGraph {
             f64::from(d),
         );
     }
-    NeighbourGraph { graph, bridges }
+    NeighbourGraph {
+        graph,
+        bridges,
+        nearest,
+    }
 }
 
 /// Shortest-path lengths from `src` to every node.

@@ -39,6 +39,17 @@
 //! the recall high on manifold data (see the tests). `search_dims = 0` (or dim ≤
 //! search_dims) searches exactly.
 
+//! # Novelty
+//! A classifier scores every input against the classes it knows, so a table leg, a cable or
+//! a laptop's screen is named whichever class it is least unlike, often with a high score.
+//! [`LandmarkIsomap::transform_into`] therefore also returns the vector's *novelty*: its
+//! distance to the nearest training vector (the neighbour search finds it anyway) divided by
+//! a radius learnt from the training data, the [`IsomapConfig::novelty_quantile`] quantile
+//! of the training vectors' own nearest-neighbour distances. `depthflow train` measures those
+//! to the nearest vector of another recording ([`LandmarkIsomap::calibrate_novelty`]), because
+//! a new view is never as close to the training set as the next frame of the same video. The
+//! classify stage calls a segment of novelty above 1 unknown. This is not in the paper.
+
 mod geodesic;
 mod knn;
 mod linalg;
@@ -96,6 +107,16 @@ pub enum ReduceError {
     InvalidModel(String),
 }
 
+/// Default [`IsomapConfig::novelty_quantile`]. Chosen with a model trained on
+/// `washington-object` + `synthetic:1` and evaluated on Scenes `desk_1` (quantiles 0.99,
+/// 0.995, 0.999 and 1 of plain nearest-neighbour distances looked at), so desk_1 is not
+/// evidence for it. With the per-recording radius ([`LandmarkIsomap::calibrate_novelty`], as
+/// `depthflow train` fits it): desk_1, 0 of the 84 found objects called unknown and 258 of
+/// the 1,083 detections matching no labelled box; `synthetic:5` (100 frames, model from
+/// `synthetic:1`), 0 of 298 and 79 of 115; `washington-object` apple/ball/bowl/banana
+/// leaving videos out, 99.78 % as without novelty, no sample called unknown.
+pub const NOVELTY_QUANTILE: f64 = 0.999;
+
 /// How landmarks are chosen.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
@@ -126,6 +147,9 @@ pub struct IsomapConfig {
     pub search_dims: usize,
     /// Candidates kept from the PCA search before exact re-ranking (at least k).
     pub search_candidates: usize,
+    /// Quantile of the training points' nearest-neighbour distances that becomes the novelty
+    /// radius (see the crate docs); 0 turns novelty off (every vector scores 0).
+    pub novelty_quantile: f64,
 }
 
 impl Default for IsomapConfig {
@@ -138,6 +162,7 @@ impl Default for IsomapConfig {
             landmark_selection: LandmarkSelection::MaxMin,
             search_dims: 32,
             search_candidates: 64,
+            novelty_quantile: NOVELTY_QUANTILE,
         }
     }
 }
@@ -183,8 +208,21 @@ pub struct LandmarkIsomap {
     candidates: usize,
     /// Edges added to join a disconnected kNN graph.
     bridges: usize,
+    /// Nearest-training-point distance at which novelty is 1 (infinite: novelty off).
+    novelty_radius: f32,
     /// Input indices copied after the embedding (see the crate docs).
     passthrough: Vec<u32>,
+}
+
+/// The `q` quantile (nearest rank) of the nearest-neighbour distances; infinite for `q = 0`
+/// (novelty off) and never 0, so that a novelty is always finite for a finite distance.
+fn novelty_radius(mut nearest: Vec<f32>, q: f64) -> f32 {
+    if q <= 0.0 || nearest.is_empty() {
+        return f32::INFINITY;
+    }
+    nearest.sort_by(f32::total_cmp);
+    let rank = ((q * nearest.len() as f64).ceil() as usize).clamp(1, nearest.len());
+    nearest[rank - 1].max(f32::MIN_POSITIVE)
 }
 
 /// Upper bound of the largest eigenvalue of `B Bᵀ` (the squared spectral norm of the `p x dim`
@@ -277,6 +315,12 @@ impl LandmarkIsomap {
                 landmarks: m,
                 components: cfg.components,
             });
+        }
+        if !(0.0..=1.0).contains(&cfg.novelty_quantile) {
+            return Err(ReduceError::Config(format!(
+                "novelty_quantile = {} must be in 0..=1",
+                cfg.novelty_quantile
+            )));
         }
         check_finite(data, dim)?;
 
@@ -402,6 +446,7 @@ impl LandmarkIsomap {
             search_dims: p,
             candidates,
             bridges: ng.bridges,
+            novelty_radius: novelty_radius(ng.nearest, cfg.novelty_quantile),
             passthrough: Vec::new(),
         };
         let mut emb = vec![0f32; n * c];
@@ -479,14 +524,16 @@ impl LandmarkIsomap {
         let mut out = vec![0f32; data.len() / self.dim * o];
         out.par_chunks_mut(o)
             .zip(data.par_chunks(self.dim))
-            .try_for_each(|(o, x)| self.transform_into(x, o))?;
+            .try_for_each(|(o, x)| self.transform_into(x, o).map(|_| ()))?;
         Ok(out)
     }
 
     /// Embeds one vector into `out` (length out_dim) without heap allocation: the
     /// search buffers live on the stack (bounded by [`MAX_K`], [`MAX_CANDIDATES`],
-    /// [`MAX_SEARCH_DIMS`], [`MAX_COMPONENTS`]).
-    pub fn transform_into(&self, x: &[f32], out: &mut [f32]) -> Result<(), ReduceError> {
+    /// [`MAX_SEARCH_DIMS`], [`MAX_COMPONENTS`]). Returns the vector's novelty: the distance
+    /// to its nearest training vector (as found by the neighbour search) over the model's
+    /// novelty radius.
+    pub fn transform_into(&self, x: &[f32], out: &mut [f32]) -> Result<f32, ReduceError> {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (checked just above).
@@ -499,12 +546,12 @@ impl LandmarkIsomap {
     /// fixed 8-lane sums then fill one register, and round exactly as the baseline build does.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn transform_avx2(&self, x: &[f32], out: &mut [f32]) -> Result<(), ReduceError> {
+    fn transform_avx2(&self, x: &[f32], out: &mut [f32]) -> Result<f32, ReduceError> {
         self.transform_body(x, out)
     }
 
     #[inline(always)]
-    fn transform_body(&self, x: &[f32], out: &mut [f32]) -> Result<(), ReduceError> {
+    fn transform_body(&self, x: &[f32], out: &mut [f32]) -> Result<f32, ReduceError> {
         if x.len() != self.dim {
             return Err(ReduceError::DimMismatch {
                 expected: self.dim,
@@ -593,7 +640,45 @@ impl LandmarkIsomap {
             },
             out,
         );
+        let nearest = links.first().map_or(f32::INFINITY, |l| l.0);
+        Ok((nearest / self.novelty_radius).min(f32::MAX))
+    }
+
+    /// Re-derives the novelty radius from each training vector's distance to the nearest
+    /// training vector of *another* group (`groups[i]` of row i: e.g. one per video). `fit`
+    /// uses the plain nearest neighbour, which for data recorded as videos is the next frame
+    /// of the same video: far closer than anything a new view or a new instance has in the
+    /// training set, so nearly every new view would be novel (leaving one bowl video out of
+    /// `washington-object` marked all of its crops unknown). A group whose rows have no
+    /// other group (a single group) keeps the radius `fit` gave.
+    pub fn calibrate_novelty(&mut self, groups: &[u32]) -> Result<(), ReduceError> {
+        if groups.len() != self.n_train {
+            return Err(ReduceError::Config(format!(
+                "{} novelty groups for {} training vectors",
+                groups.len(),
+                self.n_train
+            )));
+        }
+        if self.config.novelty_quantile <= 0.0 {
+            return Ok(());
+        }
+        let comp: Vec<usize> = groups.iter().map(|&g| g as usize).collect();
+        let c = Centred::new(&self.train, self.dim, &self.mean);
+        let foreign: Vec<f32> = knn::nearest_foreign(&c, &comp)
+            .into_iter()
+            .flatten()
+            .map(|(d, _)| d)
+            .collect();
+        if !foreign.is_empty() {
+            self.novelty_radius = novelty_radius(foreign, self.config.novelty_quantile);
+        }
         Ok(())
+    }
+
+    /// Distance to the nearest training vector at which [`Self::transform_into`]'s novelty is
+    /// 1 (infinite when novelty is off).
+    pub fn novelty_radius(&self) -> f32 {
+        self.novelty_radius
     }
 
     /// Input vector dimension.
@@ -704,6 +789,9 @@ impl LandmarkIsomap {
         }
         if let Some(i) = self.landmark_indices.iter().find(|&&i| i as usize >= n) {
             return bad(format!("landmark index {i} out of range {n}"));
+        }
+        if self.novelty_radius.is_nan() || self.novelty_radius <= 0.0 {
+            return bad(format!("novelty radius {} is not > 0", self.novelty_radius));
         }
         let f64s = [
             ("eigenvalues", &self.eigenvalues),

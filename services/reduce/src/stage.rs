@@ -4,7 +4,8 @@ use crate::{LandmarkIsomap, ReduceError};
 use depthflow_contract::VectorsHeader;
 
 /// Embeds every descriptor row of `input` into `out_data` (a loaned sample in the live
-/// stage: `count * components` values) and copies the segment references into `out`.
+/// stage: `count * components` values) and copies the segment references into `out`, each
+/// with its novelty (see [`LandmarkIsomap::transform_into`]).
 pub fn embed_into(
     isomap: &LandmarkIsomap,
     input: &VectorsHeader,
@@ -20,7 +21,8 @@ pub fn embed_into(
             got: input.dim as usize,
         });
     }
-    for i in 0..n {
+    out.set_records(input.records(), k, &[]);
+    for (i, r) in out.records.iter_mut().take(n).enumerate() {
         let (Some(x), Some(y)) = (
             data.get(i * d..(i + 1) * d),
             out_data.get_mut(i * k..(i + 1) * k),
@@ -30,8 +32,7 @@ pub fn embed_into(
                 got: data.len(),
             });
         };
-        isomap.transform_into(x, y)?;
+        r.novelty = isomap.transform_into(x, y)?;
     }
-    out.set_records(input.records(), k, &[]);
     Ok(())
 }

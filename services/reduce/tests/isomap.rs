@@ -456,3 +456,73 @@ fn passthrough_values_follow_the_embedding() {
         assert!((b[0] - row[0]).abs() <= 1e-4 && (b[1] - row[1]).abs() <= 1e-4);
     }
 }
+
+/// The novelty radius is the configured quantile of the training points' nearest-neighbour
+/// distances: held-out points of the same roll are within it, points off the roll are not, and
+/// grouping the training points into "videos" (runs of neighbouring points) widens it.
+#[test]
+fn novelty_separates_held_out_points_from_far_ones() {
+    let (data, _) = swiss_roll(2000, 1);
+    let (mut model, _) =
+        LandmarkIsomap::fit(&data, 3, &roll_cfg(LandmarkSelection::MaxMin)).unwrap();
+    let r = model.novelty_radius();
+    assert!(r.is_finite() && r > 0.0, "radius {r}");
+    let mut out = [0f32; 2];
+    // A training point is its own nearest neighbour.
+    assert_eq!(model.transform_into(&data[..3], &mut out).unwrap(), 0.0);
+
+    let (test, _) = swiss_roll(300, 99);
+    let novel = |m: &LandmarkIsomap, x: &[f32]| m.transform_into(x, &mut [0f32; 2]).unwrap();
+    let held: Vec<f32> = test.chunks_exact(3).map(|x| novel(&model, x)).collect();
+    let inside = held.iter().filter(|&&v| v <= 1.0).count();
+    println!("held-out roll points within the radius {r:.3}: {inside} of 300");
+    assert!(
+        inside >= 297,
+        "{inside} of 300 held-out points within the radius"
+    );
+    // Off the roll: the axis of the spiral (x = z = 0) lies at least 1.5π from every sheet,
+    // and a point 40 units above the top edge.
+    for far in [[0.0f32, 10.0, 0.0], [0.0, 61.0, 0.0], [30.0, -40.0, 30.0]] {
+        let v = novel(&model, &far);
+        assert!(v > 1.0, "{far:?}: novelty {v}");
+    }
+
+    // Runs of 50 points sorted along the roll's first coordinate: the nearest point of
+    // another run is farther than the plain nearest neighbour.
+    let mut order: Vec<usize> = (0..2000).collect();
+    order.sort_by(|&a, &b| data[a * 3].total_cmp(&data[b * 3]));
+    let mut groups = vec![0u32; 2000];
+    for (rank, &i) in order.iter().enumerate() {
+        groups[i] = (rank / 50) as u32;
+    }
+    model.calibrate_novelty(&groups).unwrap();
+    assert!(
+        model.novelty_radius() > r,
+        "{} <= {r}",
+        model.novelty_radius()
+    );
+    // One group: nothing to compare with, the radius stays.
+    let before = model.novelty_radius();
+    model.calibrate_novelty(&vec![3; 2000]).unwrap();
+    assert_eq!(model.novelty_radius(), before);
+    assert!(matches!(
+        model.calibrate_novelty(&[0, 1]),
+        Err(ReduceError::Config(_))
+    ));
+
+    // Quantile 0: novelty off.
+    let cfg = IsomapConfig {
+        novelty_quantile: 0.0,
+        ..roll_cfg(LandmarkSelection::MaxMin)
+    };
+    let (off, _) = LandmarkIsomap::fit(&data, 3, &cfg).unwrap();
+    assert_eq!(novel(&off, &[0.0, 61.0, 0.0]), 0.0);
+    let bad = IsomapConfig {
+        novelty_quantile: 1.5,
+        ..roll_cfg(LandmarkSelection::MaxMin)
+    };
+    assert!(matches!(
+        LandmarkIsomap::fit(&data, 3, &bad),
+        Err(ReduceError::Config(_))
+    ));
+}

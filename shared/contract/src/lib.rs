@@ -21,7 +21,8 @@ pub use stats::*;
 use thiserror::Error;
 
 /// Version of the binary layout of every type in this crate. Bumped on any layout change.
-pub const FORMAT_VERSION: u32 = 1;
+/// 2: `SegmentRef` and `Detection` carry `novelty`.
+pub const FORMAT_VERSION: u32 = 2;
 /// Largest width or height accepted on an edge (8 MP frames fit; a corrupt header does not).
 pub const MAX_DIMENSION: u32 = 8192;
 /// Most hop stamps a frame can carry (six stages plus two swapped-in or extra processes).

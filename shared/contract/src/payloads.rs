@@ -190,6 +190,11 @@ pub struct SegmentRef {
     pub bbox: PixelBox,
     pub centroid: [f32; 3],
     pub extent: [f32; 3],
+    /// How far the segment's descriptor lies from the model's training data: the distance to
+    /// the nearest training descriptor over the model's novelty radius, so above 1 it is
+    /// farther out than all but a fraction of the training points are from their own nearest
+    /// neighbour (see the reduce crate). Set by the reduce stage; 0 before it.
+    pub novelty: f32,
 }
 
 /// User header of the descriptors and embeddings edges; payload `[f32]` of `count * dim`,
@@ -297,6 +302,9 @@ pub struct Detection {
     pub bbox: PixelBox,
     pub centroid: [f32; 3],
     pub extent: [f32; 3],
+    /// [`SegmentRef::novelty`] of the segment; above 1 the classify stage calls it unknown
+    /// (`class_id` -1) whatever its best score.
+    pub novelty: f32,
     pub class_name: [u8; CLASS_NAME_LEN],
 }
 
@@ -310,6 +318,7 @@ impl Default for Detection {
             bbox: PixelBox::default(),
             centroid: [0.0; 3],
             extent: [0.0; 3],
+            novelty: 0.0,
             class_name: [0; CLASS_NAME_LEN],
         }
     }
@@ -326,6 +335,12 @@ impl Detection {
         self.bbox.check(width, height)?;
         if !(self.score.is_finite() && self.margin.is_finite()) {
             return Err("non-finite score".into());
+        }
+        if !(self.novelty.is_finite() && self.novelty >= 0.0) {
+            return Err(format!(
+                "novelty {} is not a finite value >= 0",
+                self.novelty
+            ));
         }
         if !self
             .centroid
