@@ -5,8 +5,9 @@ use depthflow_contract::{Detection, DetectionsHeader, VectorsHeader};
 
 /// A segment whose novelty ([`depthflow_contract::SegmentRef::novelty`]) exceeds this is
 /// called unknown. The novelty is already scaled to the model's radius (a quantile of the
-/// training points' own nearest-neighbour distances, `isomap.novelty_quantile` of the
-/// training config), so that quantile is the knob, and this stays 1.
+/// distances from each training descriptor to the nearest one of another recording,
+/// `isomap.novelty_quantile` of the training config), so that quantile is the knob, and this
+/// stays 1.
 pub const NOVEL_ABOVE: f32 = 1.0;
 
 /// The class a segment is given: the classifier's (`class`, -1 when rejected by its score) unless
