@@ -623,8 +623,10 @@ pub fn dataset_synth(seed: u64, frames: usize, out: &Path, layout: &str) -> anyh
 /// Synthetic scenes the default model is trained on (a different stream from the demo's).
 const DEFAULT_MODEL_SOURCE: &str = "synthetic:1000?frames=400";
 /// Bumped when the default model's training changes with the same code versions, so a
-/// cached model from the old recipe is retrained. 2: segment-stage outlines (`MaskMode::Auto`).
-const DEFAULT_MODEL_RECIPE: u32 = 2;
+/// cached model from the old recipe is retrained (also when the segment stage cuts the
+/// training scenes differently). 2: segment-stage outlines (`MaskMode::Auto`). 3: raised
+/// plane patches go to the objects.
+const DEFAULT_MODEL_RECIPE: u32 = 3;
 
 /// The default model: cached under `$XDG_CACHE_HOME/depthflow` (or `~/.cache/depthflow`),
 /// trained once on synthetic scenes when missing.

@@ -8,7 +8,9 @@
 //! tolerance (within a few pixels; Kinect edge dropouts), and pieces that rest on no plane
 //! and overlap in height above the dominant plane with nearly touching footprints
 //! (self-occlusion: a bowl's front wall hides the rim from its inside while the bowl stands
-//! on a turntable too small to be a plane). Dropouts enclosed by one object are given to it.
+//! on a turntable too small to be a plane), and small pieces that touch a larger one in the
+//! image and float above its foot within its height (a mug's handle, the inside of its far
+//! wall seen over the front rim). Dropouts enclosed by one object are given to it.
 //! Each object is given the plane it rests on.
 //!
 //! [`Segmenter::segment`] is the one entry point of both the live stage and the offline
@@ -173,7 +175,8 @@ pub struct SegmentConfig {
     /// the object candidates (0: off). The slices are small and not connected to the
     /// plane's own surface; the band under an object joins the table's patch and stays.
     /// A small patch that hugs the plane (the table seen through a ring handle) stays a
-    /// plane too, see `COPLANAR_PATCH_REL` in the segmenter.
+    /// plane too, see `COPLANAR_PATCH_REL` in the segmenter, unless it is a patch of a
+    /// secondary plane standing above the first one (a cap's brim, `RAISED_PATCH_M`).
     pub min_plane_patch_m2: f64,
     /// Turntable mode: keep only the object cluster nearest the image centre (the larger on ties).
     pub single_object: bool,

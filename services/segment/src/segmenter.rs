@@ -593,8 +593,16 @@ impl Segmenter {
 /// On desk_1 (one fixed model) `found` rose from 77 to 84 of 92 objects: 10 gained, most
 /// of them caps, cans and mugs that released table pieces had glued to their neighbours
 /// (their best segment's box shrank to the object's), 3 caps lost (their flat brim, inside
-/// the band and close to it, now stays with the table).
+/// the band and close to it, now stays with the table; [`RAISED_PATCH_M`] gives them back).
 const COPLANAR_PATCH_REL: f64 = 0.4;
+
+/// A small patch of any plane but the first (dominant) one whose mean height above the
+/// first plane lies between this (m) and [`MAX_OBJECT_M`] goes to the candidates even when
+/// it hugs its own plane: it is a flat part of an object standing on the dominant plane (a
+/// cap's brim, found as a plane of its own or as a slice of a desk's second, slightly
+/// tilted plane), not a plane seen through a hole. desk_1: the brims of 3 caps, 4 cm above
+/// the table, were kept as planes and cut the caps in two.
+const RAISED_PATCH_M: f64 = 0.015;
 
 /// [`Segmenter::raised`] classes: a plane pixel above the thin-object threshold...
 const RAISED: u8 = 1;
@@ -1073,7 +1081,7 @@ impl Segmenter {
             if a >= cfg.min_plane_patch_m2 {
                 continue;
             }
-            let (mut sum, mut n) = (0.0f64, 0u32);
+            let (mut sum, mut n, mut above, mut secondary) = (0.0f64, 0u32, 0.0f64, false);
             for v in b[1]..=b[3] {
                 for u in b[0]..=b[2] {
                     let i = v * w + u;
@@ -1089,9 +1097,16 @@ impl Segmenter {
                     let t = threshold_at(f64::from(z), cfg.threshold_m, cfg.noise_sigmas);
                     sum += f64::from(hg.abs()) / t;
                     n += 1;
+                    if labels[i] > 1 {
+                        let d = pf[0];
+                        secondary = true;
+                        above += f64::from(d[0] * ax[u] * z + d[1] * ay[v] * z + d[2] * z + d[3]);
+                    }
                 }
             }
-            release[c] = sum >= COPLANAR_PATCH_REL * f64::from(n.max(1));
+            let n = f64::from(n.max(1));
+            let lifted = secondary && (RAISED_PATCH_M..=MAX_OBJECT_M as f64).contains(&(above / n));
+            release[c] = lifted || sum >= COPLANAR_PATCH_REL * n;
         }
         for (l, &c) in labels.iter_mut().zip(&self.comp) {
             if c != 0 && release[c as usize] {
@@ -1231,7 +1246,9 @@ const MAX_OBJECT_M: f32 = 0.6;
 /// and their footprints are close: if at least one rests on no plane ([`support_of`]),
 /// footprint boxes within the continuity tolerance of each other; if both stand on a
 /// plane, at least half of the smaller footprint next to or under the larger
-/// ([`nested_footprints`]). Greedy to a fixed point, lower ids absorbing
+/// ([`nested_footprints`]), or the smaller a fragment of the larger (under half its pixels,
+/// its lowest point [`FRAGMENT_LIFT_M`] above the larger's, its top not above it, touching
+/// it in the image; union within [`MIXED_MAX_M`]). Greedy to a fixed point, lower ids absorbing
 /// higher ones (deterministic).
 ///
 /// Why the stricter test when both are supported: two objects side by side on one table
@@ -1301,6 +1318,8 @@ fn merge_overlapping(
         c.sort_unstable();
         c.dedup();
     }
+    // The original parts each alive part holds (for the adjacency of merged parts).
+    let mut members: Vec<Vec<usize>> = (0..n).map(|c| vec![c]).collect();
     let big: Vec<usize> = (0..n)
         .filter(|&c| objs[c].count >= OVERLAP_MIN_PIXELS && lo[c][2] > 0.0)
         .collect();
@@ -1337,11 +1356,27 @@ fn merge_overlapping(
                 let rb = (hi[b][2] - lo[b][2]).max(0.01);
                 let ext = |k: usize| hi[a][k].max(hi[b][k]) - lo[a][k].min(lo[b][k]);
                 // ...and, where both parts stand on a plane, one footprint mostly next to or
-                // under the other (tested last: it is the costly one, and needs near boxes).
+                // under the other, or the smaller a fragment of the larger (tested last: they
+                // are the costly ones, and need near boxes).
                 let mixed = supported[a] != supported[b];
+                let diag = ext(0).hypot(ext(1));
+                let fragment = || {
+                    let (small, large) = if objs[a].count <= objs[b].count {
+                        (a, b)
+                    } else {
+                        (b, a)
+                    };
+                    diag <= MIXED_MAX_M
+                        && 2 * objs[small].count < objs[large].count
+                        && lo[small][2] >= lo[large][2] + FRAGMENT_LIFT_M
+                        && hi[small][2] <= hi[large][2] + pads[small].max(pads[large])
+                        && parts_touch(comp, w, h, objs, &members[small], &members[large])
+                };
                 let near = ov >= 0.5 * ra.min(rb)
-                    && ext(0).hypot(ext(1)) <= if mixed { MIXED_MAX_M } else { MAX_OBJECT_M }
-                    && (!(supported[a] && supported[b]) || nested_footprints(&cells[a], &cells[b]));
+                    && diag <= if mixed { MIXED_MAX_M } else { MAX_OBJECT_M }
+                    && (!(supported[a] && supported[b])
+                        || nested_footprints(&cells[a], &cells[b])
+                        || fragment());
                 if near {
                     // `a < b`: the lower id absorbs the higher.
                     parent[b + 1] = a as u32 + 1;
@@ -1349,6 +1384,8 @@ fn merge_overlapping(
                         lo[a][k] = lo[a][k].min(lo[b][k]);
                         hi[a][k] = hi[a][k].max(hi[b][k]);
                     }
+                    let mb = std::mem::take(&mut members[b]);
+                    members[a].extend(mb);
                     let cb = std::mem::take(&mut cells[b]);
                     cells[a].extend(cb);
                     cells[a].sort_unstable();
@@ -1388,6 +1425,53 @@ fn merge_overlapping(
 /// standing on a plane: footprint diagonal (m). A cut-off rim joins its bowl; a strip along
 /// a desk's edge does not chain the objects next to it into one.
 const MIXED_MAX_M: f32 = 0.35;
+
+/// How far (m) the lowest point of a part must float above the lowest point of a larger
+/// neighbour for [`merge_overlapping`] to take it as a fragment of that neighbour, even
+/// though both seem to rest on planes: a mug's handle (its foot 2 cm above the table) and
+/// the inside of its far wall (seen over the front rim, 7-9 cm up) come out as components
+/// of their own, and with several planes in view (a desk has five or six) some plane's
+/// extension passes under them within the support gap. An object standing beside another
+/// reaches down to the table as its neighbour does. Scenes `desk_1`: such parts split 6 of
+/// the 7 misnamed mugs.
+const FRAGMENT_LIFT_M: f32 = 0.015;
+
+/// A fragment must also touch its larger neighbour in the image: pixels at most this far
+/// apart (right or down). A small thing lying on the table beyond a cap overlaps the cap's
+/// height range and footprint box too, but table lies between them.
+const FRAGMENT_GAP_PX: usize = 2;
+
+/// Whether a pixel of one of the parts `xs` (0-based ids) lies within [`FRAGMENT_GAP_PX`]
+/// along its row or column of a pixel of one of the parts `ys`. Visits only the boxes of
+/// `xs`; called only for the rare pairs that pass every other fragment test.
+fn parts_touch(comp: &[u32], w: usize, h: usize, objs: &[Acc], xs: &[usize], ys: &[usize]) -> bool {
+    let is_y = |j: usize| {
+        let d = comp[j] as usize;
+        d != 0 && ys.contains(&(d - 1))
+    };
+    for &x in xs {
+        let b = objs[x].bbox;
+        let (u1, v1) = ((b.x1 as usize).min(w), (b.y1 as usize).min(h));
+        for v in (b.y0 as usize)..v1 {
+            for u in (b.x0 as usize)..u1 {
+                let i = v * w + u;
+                if comp[i] as usize != x + 1 {
+                    continue;
+                }
+                let hit = (1..=FRAGMENT_GAP_PX).any(|k| {
+                    (u + k < w && is_y(i + k))
+                        || (u >= k && is_y(i - k))
+                        || (v + k < h && is_y(i + k * w))
+                        || (v >= k && is_y(i - k * w))
+                });
+                if hit {
+                    return true;
+                }
+            }
+        }
+    }
+    false
+}
 
 /// Footprint grid cell of [`merge_overlapping`] (m).
 const FOOTPRINT_CELL_M: f32 = 0.02;
