@@ -1437,7 +1437,7 @@ const MIXED_MAX_M: f32 = 0.35;
 const FRAGMENT_LIFT_M: f32 = 0.015;
 
 /// A fragment must also touch its larger neighbour in the image: pixels at most this far
-/// apart (right or down). A small thing lying on the table beyond a cap overlaps the cap's
+/// apart along a row or column. A small thing lying on the table beyond a cap overlaps the cap's
 /// height range and footprint box too, but table lies between them.
 const FRAGMENT_GAP_PX: usize = 2;
 
