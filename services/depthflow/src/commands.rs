@@ -625,8 +625,8 @@ const DEFAULT_MODEL_SOURCE: &str = "synthetic:1000?frames=400";
 /// Bumped when the default model's training changes with the same code versions, so a
 /// cached model from the old recipe is retrained (also when the segment stage cuts the
 /// training scenes differently). 2: segment-stage outlines (`MaskMode::Auto`). 3: raised
-/// plane patches go to the objects.
-const DEFAULT_MODEL_RECIPE: u32 = 3;
+/// plane patches go to the objects. 4: descriptor `global_weight` 8 -> 4.
+const DEFAULT_MODEL_RECIPE: u32 = 4;
 
 /// The default model: cached under `$XDG_CACHE_HOME/depthflow` (or `~/.cache/depthflow`),
 /// trained once on synthetic scenes when missing.

@@ -137,6 +137,15 @@ pub struct DescriptorConfig {
     /// appearance, not the object's size). Weighting them makes them count. Leave-video-out
     /// linear SVM (scikit-learn `LinearSVC`, Washington apple/ball/bowl): weight 1: 91.3 %
     /// (apple video 4: 21 %), 3: 95.3 %, 4: 98.9 %, 5 and above: 100 %.
+    ///
+    /// Too much weight and size is all that counts: a real cap seen nearer and more from
+    /// above has a rounder footprint, close to a bowl's extents, and was called `bowl`.
+    /// Default 4 (8 until 2026-12-17), chosen on new views of a real scene: trained as the
+    /// scenes must-show trains (`washington-object` + Scenes desk_1 + `synthetic:1`) on one
+    /// half of desk_1 (frames 1-49 or 51-97 of the camera's sweep) and evaluated on the
+    /// other, `named` (mean of both directions) is 0.964, 0.977, 0.979, 0.956, 0.922 for
+    /// weights 2, 3, 4, 6, 8. With 4, the `ksp` leave-video-out accuracy on the four
+    /// Washington classes is 99.83 % (99.78 % with 8) and synthetic 10-fold 98.0 % (98.3 %).
     pub global_weight: f32,
 }
 
@@ -157,7 +166,7 @@ impl Default for DescriptorConfig {
             min_valid_pixels: 32,
             kmeans_iterations: 20,
             kmeans_max_samples: 40_000,
-            global_weight: 8.0,
+            global_weight: 4.0,
         }
     }
 }

@@ -37,7 +37,8 @@
 //!
 //! Bowls vary most: the two real bowls of `washington-object` are 15 and 18 cm across (mask
 //! width), and with the earlier 16 cm +-5 % a model trained on synthetic bowls called 99.7 %
-//! of the real bowl_1 crops `cap` (91.9 % right with 16.5 cm +-12 %).
+//! of the real bowl_1 crops `cap` (91.9 % right with 16.5 cm +-12 % on 2026-12-15; 32.1 % on
+//! 2026-12-17, see the README's Measured section).
 //!
 //! # Sensor model (Kinect v1), see [`NoiseParams`]
 //! In order: grazing-incidence loss on objects (a pixel whose viewing ray meets the surface
