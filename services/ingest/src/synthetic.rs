@@ -1,4 +1,4 @@
-//! `synthetic:SEED[?frames=N&classes=a,b&objects=MIN-MAX&width=&height=&noise=0|1]`: rendered
+//! `synthetic:SEED[?frames=N&classes=a,b&objects=MIN-MAX&width=&height=&noise=0|1|correlated]`: rendered
 //! tabletop scenes from `depthflow-synth`, with full ground truth. Finite (`frames` per pass,
 //! default 1000) so that it behaves like a dataset; `--loop` rewinds to index 0, and the same
 //! seed and index always give the same frame.
@@ -79,7 +79,16 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
         None => {}
         Some("0") => cfg.noise = false,
         Some("1") => cfg.noise = true,
-        Some(v) => return Err(spec_err(spec, format!("noise=`{v}` must be 0 or 1"))),
+        Some("correlated") => {
+            cfg.noise = true;
+            cfg.noise_params = depthflow_synth::NoiseParams::correlated();
+        }
+        Some(v) => {
+            return Err(spec_err(
+                spec,
+                format!("noise=`{v}` must be 0, 1 or correlated"),
+            ));
+        }
     }
     cfg.validate().map_err(|e| spec_err(spec, e.to_string()))?;
     Ok(Box::new(SyntheticSource {
@@ -219,6 +228,18 @@ mod tests {
                 assert_eq!(obj.class_name, "bowl");
             }
         }
+        // The correlated sensor model: same scene and valid pixels up to the noise, other depths.
+        let one = |spec: &str| {
+            let mut s = open_spec(spec, &o).unwrap();
+            s.next_frame().unwrap().unwrap()
+        };
+        let white = one("synthetic:7?frames=1&width=160&height=120&noise=1");
+        let corr = one("synthetic:7?frames=1&width=160&height=120&noise=correlated");
+        assert_eq!(
+            white.truth.as_ref().unwrap().objects,
+            corr.truth.as_ref().unwrap().objects
+        );
+        assert_ne!(white.depth, corr.depth);
         for bad in [
             "synthetic:x",
             "synthetic:1?frames=0",

@@ -49,7 +49,8 @@
 //! pure x baseline because the projector's epipolar lines are the rows), edge dropouts (a pixel
 //! beside a jump of more than 2 cm is lost with probability 0.1), random dropouts (0.05 %),
 //! near-Gaussian disparity noise (sigma_d px; an Irwin-Hall sum of four uniforms, so no libm
-//! function is involved), quantisation of disparity `f b / z` (f = 580 px,
+//! function is involved; white by default, correlated across neighbours with
+//! [`NoiseParams::correlated`]), quantisation of disparity `f b / z` (f = 580 px,
 //! b = 7.5 cm) to 1/8 px, rounding to mm, and the valid range 0.5-4 m (outside: 0). The range
 //! also applies with `noise: false`, which otherwise gives the exact ray-cast depth in mm.
 //!
@@ -59,12 +60,19 @@
 //!
 //! | measure | real | synthetic (defaults) |
 //! |---|---|---|
-//! | plane residual, flat board behind the turntable (`washington-object-full` apple + bowl, 5 frames) | 1.39 mm at z = 1.065 m (1.22e-3 z^2) | 1.41 mm at z = 1.051 m (1.27e-3 z^2) |
+//! | plane residual, flat board behind the turntable (`washington-object-full` apple + bowl, 5 frames) | 1.39 mm at z = 1.065 m (1.22e-3 z^2) | 1.49 mm at z = 1.057 m (1.33e-3 z^2); correlated 1.39 mm at z = 1.057 m (1.24e-3 z^2) |
+//! | lag-1 autocorrelation of that residual, along rows / columns | 0.72 / 0.61 | 0.01 / -0.01; correlated 0.69 / 0.61 |
 //! | invalid fraction within 2 px of a 5-30 cm depth edge, median per frame | 0.118 (`washington-object-full`), 0.301 (Scenes `desk_1`, 49 frames) | 0.316 (20 scenes; 0.248 before the grazing loss) |
 //!
 //! The disparity sigma of 0.045 px (1.03e-3 z^2 before quantisation) was chosen for the first
-//! row: with the brief's 1.2e-3 z^2 plus the 1/8 px quantisation the residual would be about
-//! 1.7 mm, above the real 1.4 mm. Edge loss is dominated by the projector shadow, which follows
+//! row with the synthetic board turned 10 degrees about the vertical axis, where it gave
+//! 1.41 mm. The test's board now slopes as the real one does (0.48 mm/px down the image,
+//! 0.07 across), which crosses more quantisation steps per patch: 1.49 mm, 9 % above the
+//! real figure (the test allows 30 %). The default white noise misses the second row: real Kinect
+//! error is shared by neighbouring pixels (on the real turntable crops at 0.65-0.85 m, 65 %
+//! of horizontal neighbours have equal depth, against 44-48 % synthetic with white noise and
+//! 53-60 % with [`NoiseParams::correlated`], which matches both rows but is not the default;
+//! its doc comment says why). Edge loss is dominated by the projector shadow, which follows
 //! from the geometry (7.5 cm baseline); it depends on the scene's jumps and distances, so the
 //! test only asks the synthetic value to lie in the span of the two real sets (widened 1.5x).
 //! Random dropouts (0.05 %) match the 0.04-0.1 % of invalid pixels inside flat real patches.

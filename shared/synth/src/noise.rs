@@ -23,6 +23,11 @@ pub struct NoiseParams {
     pub edge_jump_m: f64,
     /// Probability that any pixel is lost.
     pub dropout: f64,
+    /// Spatial correlation of the disparity noise: the white noise is filtered, along rows
+    /// and then along columns, by the two-sided kernel `w_k = noise_decay^|k|` (correlation
+    /// length `-1 / ln(noise_decay)` px). 0 (the default) gives white noise; see
+    /// [`NoiseParams::correlated`].
+    pub noise_decay: f64,
 }
 
 impl Default for NoiseParams {
@@ -35,6 +40,34 @@ impl Default for NoiseParams {
             edge_dropout: 0.1,
             edge_jump_m: 0.02,
             dropout: 0.0005,
+            noise_decay: 0.0,
+        }
+    }
+}
+
+impl NoiseParams {
+    /// White disparity noise (the default) leaves a per-pixel speckle that real Kinect
+    /// frames do not have: the sensor computes disparity by matching a window of its
+    /// speckle pattern, so neighbouring pixels share their error. On the real board behind
+    /// the turntable the plane residual's lag-1 autocorrelation is 0.72 along rows and 0.61
+    /// along columns; with white noise 0.00, with this model 0.69 and 0.61 at the same
+    /// 1.39 mm residual (`calibration` test; the larger sigma because plane fits absorb
+    /// part of a correlated error).
+    ///
+    /// Not the default, because on 2026-12-17 it lost more than it gained. The synthetic
+    /// segmentation test fell from mean object IoU 0.907 to 0.892 (thin objects in the
+    /// band; 3 of 100 floors instead of 1 not found). Desk_1 objects named right, trained
+    /// on the Washington crops + `synthetic:S` (+ the other half of desk_1): halves
+    /// 0.958/1.000 -> 0.938/0.974; without desk_1 data, S = 1-4, 0.931/0.954/0.954/0.943
+    /// (mean 0.946) -> 0.874/0.989/0.897/0.989 (mean 0.937). What it does carry over is
+    /// appearance: with bowl_1 left out of training, its 580 real crops were named `bowl`
+    /// 66.2 -> 73.8 % (gradient and LBP families alone: 0 -> 37 %). Select it with
+    /// `synthetic:SEED?noise=correlated`.
+    pub fn correlated() -> Self {
+        NoiseParams {
+            disparity_sigma_px: 0.052,
+            noise_decay: 0.72,
+            ..NoiseParams::default()
         }
     }
 }
@@ -193,27 +226,112 @@ pub fn apply(z: &mut [f64], width: usize, height: usize, p: &NoiseParams, rng: &
     // Disparity noise and 1/8 px quantisation. The noise is the Irwin-Hall sum of four 16-bit
     // uniforms scaled to unit variance: near-Gaussian (bounded at +-3.46 sigma), one draw per
     // pixel and only integer-to-float arithmetic, so no libm function enters the bytes and it
-    // is several times faster than Box-Muller.
+    // is several times faster than Box-Muller. It is then correlated (`noise_decay`) with
+    // every pixel kept at unit variance.
+    let mut g = vec![0.0f64; n];
+    let mut drop = vec![false; n];
     for i in 0..n {
-        let d = z[i];
         let x = rng.next_u64();
         let sum = (x & 0xffff) + (x >> 16 & 0xffff) + (x >> 32 & 0xffff) + (x >> 48);
-        let g = (sum as f64 + 2.0) * (1.0 / 65536.0) - 2.0;
-        let g = g * 3f64.sqrt();
-        let drop = unit(rng) < p.dropout;
-        if d <= 0.0 || lost[i] || drop {
+        g[i] = ((sum as f64 + 2.0) * (1.0 / 65536.0) - 2.0) * 3f64.sqrt();
+        drop[i] = unit(rng) < p.dropout;
+    }
+    let g = if p.noise_decay > 0.0 {
+        correlate(&g, width, height, p.noise_decay)
+    } else {
+        g
+    };
+    for i in 0..n {
+        let d = z[i];
+        if d <= 0.0 || lost[i] || drop[i] {
             z[i] = 0.0;
             continue;
         }
-        let disp = fb / d + p.disparity_sigma_px * g;
+        let disp = fb / d + p.disparity_sigma_px * g[i];
         let q = (disp / p.disparity_step_px).round() * p.disparity_step_px;
         z[i] = if q > 0.0 { fb / q } else { 0.0 };
     }
 }
 
+/// Filters a row-major field of unit-variance white noise along rows and then along columns
+/// with `w_k = decay^|k|`, `|k| <= r` (`decay^r` just under 1 %). Each output is divided by
+/// the root of the sum of the squared weights it used, so every pixel keeps unit variance,
+/// also at the border where the kernel is cut. Powers by repeated multiplication: no libm.
+fn correlate(g: &[f64], width: usize, height: usize, decay: f64) -> Vec<f64> {
+    if !(decay > 0.0 && decay < 1.0) || g.len() != width * height {
+        return g.to_vec();
+    }
+    let mut w = vec![1.0f64];
+    while *w.last().unwrap_or(&0.0) >= 0.01 && w.len() < 64 {
+        w.push(w[w.len() - 1] * decay);
+    }
+    let r = w.len() - 1;
+    // One pass along a line of `len` samples `stride` apart, starting at `start`.
+    let pass = |src: &[f64], dst: &mut [f64], start: usize, stride: usize, len: usize| {
+        for i in 0..len {
+            let (lo, hi) = (i.saturating_sub(r), (i + r).min(len - 1));
+            let (mut s, mut e) = (0.0, 0.0);
+            for j in lo..=hi {
+                let wk = w[i.abs_diff(j)];
+                s += wk * src[start + j * stride];
+                e += wk * wk;
+            }
+            dst[start + i * stride] = s / e.sqrt();
+        }
+    };
+    let mut rows = vec![0.0f64; g.len()];
+    for v in 0..height {
+        pass(g, &mut rows, v * width, 1, width);
+    }
+    let mut out = vec![0.0f64; g.len()];
+    for u in 0..width {
+        pass(&rows, &mut out, u, width, height);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The correlated field keeps unit variance and has the kernel's lag-1 correlation
+    /// along rows and columns; decay 0 leaves the field as it is.
+    #[test]
+    fn correlated_noise_statistics() {
+        use rand::SeedableRng;
+        let (w, h) = (300usize, 300usize);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let g: Vec<f64> = (0..w * h)
+            .map(|_| {
+                let x = rng.next_u64();
+                let s = (x & 0xffff) + (x >> 16 & 0xffff) + (x >> 32 & 0xffff) + (x >> 48);
+                ((s as f64 + 2.0) / 65536.0 - 2.0) * 3f64.sqrt()
+            })
+            .collect();
+        assert_eq!(correlate(&g, w, h, 0.0), g);
+        let a = 0.72f64;
+        let c = correlate(&g, w, h, a);
+        let var = c.iter().map(|x| x * x).sum::<f64>() / c.len() as f64;
+        assert!((var - 1.0).abs() < 0.05, "variance {var}");
+        // Kernel autocorrelation at lag 1: sum_k w_k w_(k+1) / sum_k w_k^2 over |k| <= 15 (the kernel stops at the first weight under 1 %).
+        let wk = |k: i32| a.powi(k.abs());
+        let num: f64 = (-15..15).map(|k| wk(k) * wk(k + 1)).sum();
+        let den: f64 = (-15..=15).map(|k| wk(k) * wk(k)).sum();
+        let want = num / den;
+        let lag = |step: usize, ok: &dyn Fn(usize) -> bool| {
+            let (mut s, mut n) = (0.0, 0usize);
+            for i in (0..w * h - step).filter(|&i| ok(i)) {
+                s += c[i] * c[i + step];
+                n += 1;
+            }
+            s / n as f64
+        };
+        let rows = lag(1, &|i| i % w + 1 < w);
+        let cols = lag(w, &|_| true);
+        for got in [rows, cols] {
+            assert!((got - want).abs() < 0.05, "lag-1 {got}, kernel {want}");
+        }
+    }
 
     /// A vertical cylinder (axis along image y) in front of the camera: exactly the pixels
     /// whose analytic incidence angle exceeds `theta_max` are lost (up to the one-pixel

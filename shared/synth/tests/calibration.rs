@@ -31,39 +31,95 @@ fn patch_stats(
     out
 }
 
+/// Lag-1 autocorrelation of the plane residual along rows and along columns, median over the
+/// fully valid 20 x 20 patches of `window` (plane `z = a u + b v + c` fitted in image
+/// coordinates; on a centred regular grid the three terms are orthogonal, so each is a
+/// plain projection).
+fn residual_autocorr(depth: &[u16], w: usize, window: (usize, usize, usize, usize)) -> [f64; 2] {
+    let (u0, v0, ww, hh) = window;
+    let (mut ax, mut ay) = (Vec::new(), Vec::new());
+    for pv in (v0..v0 + hh - 19).step_by(20) {
+        for pu in (u0..u0 + ww - 19).step_by(20) {
+            let z: Vec<f64> = (0..400)
+                .map(|i| depth[(pv + i / 20) * w + pu + i % 20] as f64)
+                .collect();
+            if z.contains(&0.0) {
+                continue;
+            }
+            let c = |i: usize| (i as f64) - 9.5;
+            let mean = z.iter().sum::<f64>() / 400.0;
+            let ss: f64 = (0..20).map(|i| c(i) * c(i)).sum::<f64>() * 20.0;
+            let a = (0..400).map(|i| c(i % 20) * z[i]).sum::<f64>() / ss;
+            let b = (0..400).map(|i| c(i / 20) * z[i]).sum::<f64>() / ss;
+            let r: Vec<f64> = (0..400)
+                .map(|i| z[i] - mean - a * c(i % 20) - b * c(i / 20))
+                .collect();
+            let var: f64 = r.iter().map(|x| x * x).sum();
+            if var <= 0.0 {
+                continue;
+            }
+            let lag = |step: usize, ok: &dyn Fn(usize) -> bool| {
+                (0..400 - step)
+                    .filter(|&i| ok(i))
+                    .map(|i| r[i] * r[i + step])
+                    .sum::<f64>()
+                    / var
+            };
+            ax.push(lag(1, &|i| i % 20 < 19) * 400.0 / 380.0);
+            ay.push(lag(20, &|_| true) * 400.0 / 380.0);
+        }
+    }
+    assert!(ax.len() > 10, "only {} patches", ax.len());
+    [median(ax), median(ay)]
+}
+
 fn load(path: &std::path::Path) -> (Vec<u16>, usize, usize) {
     let img = image::open(path).unwrap().into_luma16();
     let (w, h) = img.dimensions();
     (img.into_raw(), w as usize, h as usize)
 }
 
-/// The sensor model applied to a flat board like the real one: 1.06 m away, turned 10
-/// degrees about the vertical axis, measured with the same patch fits.
-fn synthetic_wall_residual(z0: f64) -> (f64, f64) {
+/// The sensor model applied to a flat board like the real one: 1.06 m away and sloping as
+/// it does (depth grows 0.48 mm per pixel down the image and 0.07 mm per pixel to the
+/// right at the window's centre), measured with the same patch fits. The slope matters for
+/// the autocorrelation: quantisation steps crossed along a row decorrelate it. Returns the
+/// median patch residual, the mean depth and the residual's lag-1 autocorrelation (rows,
+/// columns).
+fn synthetic_wall_residual(z0: f64, noise: &NoiseParams) -> (f64, f64, [f64; 2]) {
     let k = Intrinsics::WASHINGTON;
     let (w, h) = (640usize, 480usize);
-    let (s, c) = 10f64.to_radians().sin_cos();
-    let n = [s, 0.0, -c]; // plane n.p + d = 0 through (0, 0, z0)
-    let d = c * z0;
+    // Plane a x + b y - z + z0 = 0: depth z0 / (1 - a rx - b ry) along the ray (rx, ry, 1).
+    let (a, b) = (0.07e-3 * k.fx / z0, 0.48e-3 * k.fy / z0);
+    let (uc, vc) = (295.0, 120.0);
     let mut z = vec![0.0; w * h];
     for v in 0..h {
         for u in 0..w {
-            let r = [(u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0];
-            z[v * w + u] = d / -(n[0] * r[0] + n[1] * r[1] + n[2] * r[2]);
+            let (rx, ry) = ((u as f64 - uc) / k.fx, (v as f64 - vc) / k.fy);
+            z[v * w + u] = z0 / (1.0 - a * rx - b * ry);
         }
     }
-    apply_sensor(&mut z, w, h, &NoiseParams::default(), 1);
+    apply_sensor(&mut z, w, h, noise, 1);
     let depth: Vec<u16> = z.iter().map(|&x| (x * 1000.0).round() as u16).collect();
     let res = patch_stats(&depth, w, &k, (160, 60, 270, 120));
     assert!(res.len() > 10, "only {} synthetic patches", res.len());
+    let corr = residual_autocorr(&depth, w, (160, 60, 270, 120));
     let zm = res.iter().map(|r| r.1).sum::<f64>() / res.len() as f64;
-    (median(res.into_iter().map(|r| r.0).collect()), zm)
+    (median(res.into_iter().map(|r| r.0).collect()), zm, corr)
 }
 
 #[test]
 fn real_vs_synthetic() {
     // Synthetic side (always runs).
-    let (syn_rms, syn_z) = synthetic_wall_residual(1.06);
+    let (syn_rms, syn_z, syn_corr) = synthetic_wall_residual(1.06, &NoiseParams::default());
+    let (cor_rms, cor_z, cor_corr) = synthetic_wall_residual(1.06, &NoiseParams::correlated());
+    println!(
+        "synthetic, NoiseParams::correlated(): wall patch residual {:.2} mm at z {:.3} m ({:.2}e-3 z^2), lag-1 autocorrelation rows {:.2} columns {:.2}",
+        cor_rms * 1e3,
+        cor_z,
+        cor_rms / (cor_z * cor_z) * 1e3,
+        cor_corr[0],
+        cor_corr[1]
+    );
     let cfg = SceneConfig::default();
     let mut syn_edge = Vec::new();
     let mut syn_invalid = Vec::new();
@@ -75,10 +131,12 @@ fn real_vs_synthetic() {
     }
     let syn_edge = median(syn_edge);
     println!(
-        "synthetic: wall patch residual {:.2} mm at z {:.3} m ({:.2}e-3 z^2); invalid near edges {:.3}; invalid overall {:.3}",
+        "synthetic: wall patch residual {:.2} mm at z {:.3} m ({:.2}e-3 z^2), lag-1 autocorrelation rows {:.2} columns {:.2}; invalid near edges {:.3}; invalid overall {:.3}",
         syn_rms * 1e3,
         syn_z,
         syn_rms / (syn_z * syn_z) * 1e3,
+        syn_corr[0],
+        syn_corr[1],
         syn_edge,
         median(syn_invalid)
     );
@@ -92,6 +150,7 @@ fn real_vs_synthetic() {
     let k = Intrinsics::WASHINGTON;
     let mut real = Vec::new();
     let mut real_edge = Vec::new();
+    let mut real_corr = Vec::new();
     for (cat, n) in [("apple", 2), ("bowl", 3)] {
         for j in 1..=n {
             let p = full.join(format!("{cat}/{cat}_1/{cat}_1_1_{j}_depth.png"));
@@ -101,6 +160,7 @@ fn real_vs_synthetic() {
             let (d, w, h) = load(&p);
             // the flat board behind the turntable
             real.extend(patch_stats(&d, w, &k, (160, 60, 270, 120)));
+            real_corr.push(residual_autocorr(&d, w, (160, 60, 270, 120)));
             real_edge.push(edge_invalid_fraction(&d, w, h, 2, 50).0);
         }
     }
@@ -108,13 +168,36 @@ fn real_vs_synthetic() {
     let real_rms = median(real.iter().map(|r| r.0).collect());
     let real_z = real.iter().map(|r| r.1).sum::<f64>() / real.len() as f64;
     let real_edge = median(real_edge);
+    let real_corr = [
+        median(real_corr.iter().map(|c| c[0]).collect()),
+        median(real_corr.iter().map(|c| c[1]).collect()),
+    ];
     println!(
-        "real (washington-object-full): wall patch residual {:.2} mm at z {:.3} m ({:.2}e-3 z^2); invalid near edges {:.3}",
+        "real (washington-object-full): wall patch residual {:.2} mm at z {:.3} m ({:.2}e-3 z^2), lag-1 autocorrelation rows {:.2} columns {:.2}; invalid near edges {:.3}",
         real_rms * 1e3,
         real_z,
         real_rms / (real_z * real_z) * 1e3,
+        real_corr[0],
+        real_corr[1],
         real_edge
     );
+    // The correlated model is as correlated as the real noise (within 0.15 either way) at
+    // the same residual (within 15 %); the default is white.
+    let cor_ratio = (cor_rms / (cor_z * cor_z)) / (real_rms / (real_z * real_z));
+    assert!(
+        (0.85..1.15).contains(&cor_ratio),
+        "correlated/real residual ratio {cor_ratio}"
+    );
+    assert!(syn_corr.iter().all(|c| c.abs() < 0.1), "{syn_corr:?}");
+    for (axis, (s, r)) in ["rows", "columns"]
+        .iter()
+        .zip(cor_corr.iter().zip(real_corr))
+    {
+        assert!(
+            (s - r).abs() < 0.15,
+            "lag-1 autocorrelation along {axis}: synthetic {s:.2}, real {r:.2}"
+        );
+    }
     let mut desk_edge = None;
     if let Some(desk) = depthflow_contract::data_or_skip("washington-scenes/desk/desk_1") {
         let mut e = Vec::new();
