@@ -149,6 +149,14 @@ pub fn grazing_loss(
     }
 }
 
+/// Near-Gaussian with unit variance: the Irwin-Hall sum of the four 16-bit quarters of one
+/// 64-bit draw, centred and scaled.
+fn irwin_hall(rng: &mut ChaCha8Rng) -> f64 {
+    let x = rng.next_u64();
+    let sum = (x & 0xffff) + (x >> 16 & 0xffff) + (x >> 32 & 0xffff) + (x >> 48);
+    ((sum as f64 + 2.0) * (1.0 / 65536.0) - 2.0) * 3f64.sqrt()
+}
+
 /// Uniform in (0, 1) with 32 bits, never 0.
 fn unit(rng: &mut ChaCha8Rng) -> f64 {
     (rng.next_u32() as f64 + 0.5) * (1.0 / 4_294_967_296.0)
@@ -231,9 +239,7 @@ pub fn apply(z: &mut [f64], width: usize, height: usize, p: &NoiseParams, rng: &
     let mut g = vec![0.0f64; n];
     let mut drop = vec![false; n];
     for i in 0..n {
-        let x = rng.next_u64();
-        let sum = (x & 0xffff) + (x >> 16 & 0xffff) + (x >> 32 & 0xffff) + (x >> 48);
-        g[i] = ((sum as f64 + 2.0) * (1.0 / 65536.0) - 2.0) * 3f64.sqrt();
+        g[i] = irwin_hall(rng);
         drop[i] = unit(rng) < p.dropout;
     }
     let g = if p.noise_decay > 0.0 {
@@ -301,13 +307,7 @@ mod tests {
         use rand::SeedableRng;
         let (w, h) = (300usize, 300usize);
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let g: Vec<f64> = (0..w * h)
-            .map(|_| {
-                let x = rng.next_u64();
-                let s = (x & 0xffff) + (x >> 16 & 0xffff) + (x >> 32 & 0xffff) + (x >> 48);
-                ((s as f64 + 2.0) / 65536.0 - 2.0) * 3f64.sqrt()
-            })
-            .collect();
+        let g: Vec<f64> = (0..w * h).map(|_| irwin_hall(&mut rng)).collect();
         assert_eq!(correlate(&g, w, h, 0.0), g);
         let a = 0.72f64;
         let c = correlate(&g, w, h, a);
