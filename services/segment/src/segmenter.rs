@@ -1046,9 +1046,8 @@ impl Segmenter {
         let px = 1.0 / (frame.fx * frame.fy);
         self.comp.clear();
         self.comp.resize(npix, 0);
-        // Area and box ([u0, v0, u1, v1], inclusive) of each patch (index: patch id).
+        // Area of each patch (index: patch id).
         let mut area: Vec<f64> = vec![0.0];
-        let mut boxes: Vec<[usize; 4]> = vec![[0; 4]];
         for seed in 0..npix {
             let l = labels[seed];
             if l == 0 || l == CANDIDATE || self.comp[seed] != 0 {
@@ -1056,7 +1055,6 @@ impl Segmenter {
             }
             let (zbuf, tol) = (&self.zbuf, &self.tol);
             let mut a = 0.0f64;
-            let mut b = [usize::MAX, usize::MAX, 0, 0];
             fill_runs(
                 pixel_at(seed, w),
                 (w, h),
@@ -1068,45 +1066,51 @@ impl Segmenter {
                 |u, v| {
                     let z = f64::from(zbuf[v * w + u]);
                     a += z * z * px;
-                    b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
                 },
             );
             area.push(a);
-            boxes.push(b);
         }
         // A small patch goes to the candidates unless it is coplanar (the mean of |height| /
-        // band half-width over its pixels, visited within its box).
-        let mut release = vec![false; area.len()];
-        for (c, (&a, b)) in area.iter().zip(&boxes).enumerate().skip(1) {
-            if a >= cfg.min_plane_patch_m2 {
-                continue;
-            }
-            let (mut sum, mut n, mut above, mut secondary) = (0.0f64, 0u32, 0.0f64, false);
-            for v in b[1]..=b[3] {
-                for u in b[0]..=b[2] {
-                    let i = v * w + u;
-                    let Some(p) = (labels[i] as usize).checked_sub(1).and_then(|k| pf.get(k))
-                    else {
-                        continue;
-                    };
-                    if self.comp[i] as usize != c {
-                        continue;
-                    }
-                    let z = self.zbuf[i];
-                    let hg = p[0] * ax[u] * z + p[1] * ay[v] * z + p[2] * z + p[3];
-                    let t = threshold_at(f64::from(z), cfg.threshold_m, cfg.noise_sigmas);
-                    sum += f64::from(hg.abs()) / t;
-                    n += 1;
-                    if labels[i] > 1 {
-                        let d = pf[0];
-                        secondary = true;
-                        above += f64::from(d[0] * ax[u] * z + d[1] * ay[v] * z + d[2] * z + d[3]);
-                    }
+        // band half-width over its pixels). One row-major pass sums every small patch at
+        // once: visiting each patch's box instead costs patches x box area, which noise
+        // fragments with long boxes made 16 % of the stage on a TUM frame; the per-patch
+        // summation order (row-major) is the same, so the result is bit for bit unchanged.
+        let small: Vec<bool> = area.iter().map(|&a| a < cfg.min_plane_patch_m2).collect();
+        let mut sum = vec![0.0f64; area.len()];
+        let mut count = vec![0u32; area.len()];
+        let mut above = vec![0.0f64; area.len()];
+        let mut secondary = vec![false; area.len()];
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                let c = self.comp[i] as usize;
+                if c == 0 || !small[c] {
+                    continue;
+                }
+                let Some(p) = (labels[i] as usize).checked_sub(1).and_then(|k| pf.get(k)) else {
+                    continue;
+                };
+                let z = self.zbuf[i];
+                let hg = p[0] * ax[u] * z + p[1] * ay[v] * z + p[2] * z + p[3];
+                let t = threshold_at(f64::from(z), cfg.threshold_m, cfg.noise_sigmas);
+                sum[c] += f64::from(hg.abs()) / t;
+                count[c] += 1;
+                if labels[i] > 1 {
+                    let d = pf[0];
+                    secondary[c] = true;
+                    above[c] += f64::from(d[0] * ax[u] * z + d[1] * ay[v] * z + d[2] * z + d[3]);
                 }
             }
-            let n = f64::from(n.max(1));
-            let lifted = secondary && (RAISED_PATCH_M..=MAX_OBJECT_M as f64).contains(&(above / n));
-            release[c] = lifted || sum >= COPLANAR_PATCH_REL * n;
+        }
+        let mut release = vec![false; area.len()];
+        for c in 1..area.len() {
+            if !small[c] {
+                continue;
+            }
+            let n = f64::from(count[c].max(1));
+            let lifted =
+                secondary[c] && (RAISED_PATCH_M..=MAX_OBJECT_M as f64).contains(&(above[c] / n));
+            release[c] = lifted || sum[c] >= COPLANAR_PATCH_REL * n;
         }
         for (l, &c) in labels.iter_mut().zip(&self.comp) {
             if c != 0 && release[c as usize] {
