@@ -86,5 +86,61 @@ fn desk_1_other_half_is_found_and_named() {
         assert!(r["scene_objects"]["known"].as_u64().unwrap() >= 40, "{r:#}");
         assert!(found >= 0.9, "found {found}");
         assert!(named >= 0.9, "named {named}");
+        scenes_v2_frame_is_named(&model, &tmp.path().join(format!("v2_{i}")));
+    }
+}
+
+/// The one RGB-D Scenes v2 frame here (00620: a bowl, a soda can and a cereal box on a
+/// round table, another room and other instances than desk_1's), through `depthflow
+/// process`: each object's detection (box IoU >= 0.5 with a box drawn by hand on the colour
+/// image) carries its class.
+fn scenes_v2_frame_is_named(model: &Path, out: &Path) {
+    let Some(v2) = depthflow_contract::data_or_skip("washington-scenes-v2") else {
+        return;
+    };
+    run_ok(depthflow(&[
+        "process",
+        "--source",
+        &format!("washington-scenes:{}", v2.display()),
+        "--until",
+        "classify",
+        "--model",
+        model.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    let d = read_json(&out.join("00620_detections.json"));
+    let dets = d["detections"].as_array().unwrap();
+    let iou = |a: [f64; 4], b: [f64; 4]| {
+        let iw = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
+        let ih = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
+        let area = |r: [f64; 4]| (r[2] - r[0]) * (r[3] - r[1]);
+        iw * ih / (area(a) + area(b) - iw * ih)
+    };
+    for (name, t) in [
+        ("bowl", [145.0, 195.0, 238.0, 278.0]),
+        ("soda_can", [250.0, 285.0, 304.0, 387.0]),
+        ("cereal_box", [378.0, 84.0, 486.0, 317.0]),
+    ] {
+        let best = dets
+            .iter()
+            .map(|x| {
+                let b: Vec<f64> = x["bbox"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .filter_map(|v| v.as_f64())
+                    .collect();
+                (
+                    iou([b[0], b[1], b[2], b[3]], t),
+                    x["class"].as_str().unwrap_or(""),
+                )
+            })
+            .max_by(|a, b| a.0.total_cmp(&b.0));
+        println!("scenes v2 00620 {name}: best detection {best:?}");
+        assert!(
+            matches!(best, Some((i, c)) if i >= 0.5 && c == name),
+            "{name}: {best:?}"
+        );
     }
 }

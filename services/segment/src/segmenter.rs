@@ -30,6 +30,8 @@ pub struct SegmentStats {
     pub narrow_planes: usize,
     /// Components below `min_cluster_pixels`.
     pub small_clusters: usize,
+    /// Components that are a plane's own surface outside its band ([`plane_skin`]).
+    pub plane_skins: usize,
     /// Segments that did not fit in the table (`MAX_SEGMENTS`; the largest are kept).
     pub dropped_segments: usize,
 }
@@ -495,7 +497,12 @@ impl Segmenter {
                 self.stats.small_clusters += 1;
                 continue;
             }
-            kept.push((ci, support_of(o, &pf, &cfg)));
+            let support = support_of(o, &pf, &cfg);
+            if support == 0 && plane_skin(o, &pf) {
+                self.stats.plane_skins += 1;
+                continue;
+            }
+            kept.push((ci, support));
         }
         if cfg.single_object {
             // The cluster whose box centre is nearest the image centre (turntable data is
@@ -773,6 +780,26 @@ fn support_of(o: &crate::segmenter::Acc, planes: &[[f32; 4]], cfg: &SegmentConfi
         }
     }
     best.map_or(0, |(_, k)| k as u32 + 1)
+}
+
+/// Deepest (m) a component may reach below a plane and still be taken for that plane's
+/// own surface ([`plane_skin`]).
+const SKIN_DEPTH_M: f32 = 0.03;
+
+/// Whether a component is the surface of a plane that the plane's band missed, not an
+/// object: its centroid is on or below the plane and none of it lies more than
+/// [`SKIN_DEPTH_M`] below. Such patches are floor far from where the plane was fitted (a
+/// small tilt of the fit leaves it 1-2 cm out of the band) and a table's rounded edge; an
+/// object stands on a plane, so its centroid is above it (a phone lying flat by 5 mm).
+/// RGB-D Scenes v2 frame 00620: a floor patch under the table's edge came out as a
+/// `cereal_box`, the table's edge as a `cell_phone`.
+fn plane_skin(o: &Acc, planes: &[[f32; 4]]) -> bool {
+    let n = f64::from(o.count.max(1));
+    let c = [0, 1, 2].map(|k| (o.sum[k] / n) as f32);
+    planes.iter().zip(&o.min_h).any(|(p, &lo)| {
+        let hc = p[0] * c[0] + p[1] * c[1] + p[2] * c[2] + p[3];
+        hc <= 0.0 && lo >= -SKIN_DEPTH_M
+    })
 }
 
 /// Pixel radius of the 3-D proximity test between components ([`merge_near`]).
@@ -1252,8 +1279,9 @@ const MAX_OBJECT_M: f32 = 0.6;
 /// plane, at least half of the smaller footprint next to or under the larger
 /// ([`nested_footprints`]), or the smaller a fragment of the larger (under half its pixels,
 /// its lowest point [`FRAGMENT_LIFT_M`] above the larger's, its top not above it, touching
-/// it in the image; union within [`MIXED_MAX_M`]). Greedy to a fixed point, lower ids absorbing
-/// higher ones (deterministic).
+/// it in the image; union within [`MIXED_MAX_M`]), or the two are a bowl's inside and near
+/// wall, tops level, touching in the image ([`rim_split`]; union within [`MIXED_MAX_M`]).
+/// Greedy to a fixed point, lower ids absorbing higher ones (deterministic).
 ///
 /// Why the stricter test when both are supported: two objects side by side on one table
 /// overlap in height and have touching boxes, so the box test would join them, but their
@@ -1376,11 +1404,18 @@ fn merge_overlapping(
                         && hi[small][2] <= hi[large][2] + pads[small].max(pads[large])
                         && parts_touch(comp, w, h, objs, &members[small], &members[large])
                 };
+                let rim = || {
+                    diag <= MIXED_MAX_M
+                        && (hi[a][2] - hi[b][2]).abs() <= RIM_LEVEL_M
+                        && rim_split(&objs[a], &cells[a], &objs[b], &cells[b], axes)
+                        && parts_touch(comp, w, h, objs, &members[a], &members[b])
+                };
                 let near = ov >= 0.5 * ra.min(rb)
                     && diag <= if mixed { MIXED_MAX_M } else { MAX_OBJECT_M }
                     && (!(supported[a] && supported[b])
                         || nested_footprints(&cells[a], &cells[b])
-                        || fragment());
+                        || fragment()
+                        || rim());
                 if near {
                     // `a < b`: the lower id absorbs the higher.
                     parent[b + 1] = a as u32 + 1;
@@ -1476,6 +1511,72 @@ fn parts_touch(comp: &[u32], w: usize, h: usize, objs: &[Acc], xs: &[usize], ys:
     }
     false
 }
+
+/// How much (m) the tops of a bowl's inside and its near outer wall may differ for
+/// [`merge_overlapping`] to take them as one rim ([`rim_split`]): a bowl's rim is level.
+const RIM_LEVEL_M: f32 = 0.02;
+
+/// Whether two supported parts look like a bowl cut along its near rim: seen from close by
+/// and from low, the near outer wall and the inside (seen over that rim) both reach down to
+/// the table, and their footprints are the near and the far half of one ring, so neither
+/// lies next to the other ([`nested_footprints`] fails: RGB-D Scenes v2 frame 00620, whose
+/// bowl came out as two objects). In the plane's grid, along the camera's line of sight
+/// (from the camera's foot to the pair's centroid) and across it: the farther part spans
+/// across no more than the nearer one (one cell of slack) and at least
+/// [`RIM_MIN_WIDTH`] of it, and the pair, front to back, fits in the nearer part's width
+/// (a bowl is round). An object behind another, or beside it, fails one of these.
+fn rim_split(oa: &Acc, ca: &[[i32; 2]], ob: &Acc, cb: &[[i32; 2]], axes: [[f32; 3]; 2]) -> bool {
+    if ca.is_empty() || cb.is_empty() {
+        return false;
+    }
+    let n = f64::from((oa.count + ob.count).max(1));
+    let c = [0, 1, 2].map(|k| (oa.sum[k] + ob.sum[k]) / n);
+    let [e1, e2] = axes.map(|e| e.map(f64::from));
+    let r = [
+        e1[0] * c[0] + e1[1] * c[1] + e1[2] * c[2],
+        e2[0] * c[0] + e2[1] * c[1] + e2[2] * c[2],
+    ];
+    let len = r[0].hypot(r[1]);
+    if len < 1e-6 {
+        return false;
+    }
+    let r = [r[0] / len, r[1] / len];
+    let cell = f64::from(FOOTPRINT_CELL_M);
+    // [min, max] along the sight line and across it, and the mean along it, of cell centres.
+    let span = |cells: &[[i32; 2]]| {
+        let (mut s, mut l, mut mean) = ([f64::MAX, f64::MIN], [f64::MAX, f64::MIN], 0.0);
+        for q in cells {
+            let p = [
+                (f64::from(q[0]) + 0.5) * cell,
+                (f64::from(q[1]) + 0.5) * cell,
+            ];
+            let along = p[0] * r[0] + p[1] * r[1];
+            let across = p[1] * r[0] - p[0] * r[1];
+            s = [s[0].min(along), s[1].max(along)];
+            l = [l[0].min(across), l[1].max(across)];
+            mean += along;
+        }
+        (s, l, mean / cells.len() as f64)
+    };
+    let (sa, la, ma) = span(ca);
+    let (sb, lb, mb) = span(cb);
+    let ((_, ln), (_, lf)) = if ma <= mb {
+        ((sa, la), (sb, lb))
+    } else {
+        ((sb, lb), (sa, la))
+    };
+    let width_n = ln[1] - ln[0] + cell;
+    let width_f = lf[1] - lf[0] + cell;
+    let depth = sa[1].max(sb[1]) - sa[0].min(sb[0]) + cell;
+    lf[0] >= ln[0] - cell
+        && lf[1] <= ln[1] + cell
+        && width_f >= RIM_MIN_WIDTH * width_n
+        && depth <= width_n + cell
+}
+
+/// Least width of a bowl's inside across the line of sight, as a fraction of its near outer
+/// wall's ([`rim_split`]): the inside spans the rim.
+const RIM_MIN_WIDTH: f64 = 0.6;
 
 /// Footprint grid cell of [`merge_overlapping`] (m).
 const FOOTPRINT_CELL_M: f32 = 0.02;

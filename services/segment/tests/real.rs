@@ -131,3 +131,43 @@ fn washington_single_object_iou() {
         assert!(mean >= 0.85, "mean IoU {mean:.3}");
     }
 }
+
+/// RGB-D Scenes v2 frame 00620 (not used for training or tuning anything else): a bowl, a
+/// soda can and a cereal box on a round table, seen from close by. Boxes drawn by hand on
+/// the colour image (`[x0, y0, x1, y1)`, which the depth is registered to). Each object must
+/// be one segment: before the rim test of `merge_overlapping` the bowl came out as its inside
+/// and its near outer wall (box IoU 0.574 and 0.672).
+#[test]
+fn scenes_v2_objects_are_one_segment_each() {
+    let Some(dir) = depthflow_contract::data_or_skip("washington-scenes-v2") else {
+        return;
+    };
+    let (w, h, d) = read_u16(&dir.join("00620-depth.png"));
+    let f = header(w, h, washington(), 0.0001);
+    let mut seg = Segmenter::new(SegmentConfig::default());
+    let mut labels = vec![0u16; d.len()];
+    let segs = seg.segment(&f, &d, &mut labels).unwrap();
+    let truth = [
+        ("bowl", [145, 195, 238, 278]),
+        ("soda_can", [250, 285, 304, 387]),
+        ("cereal_box", [378, 84, 486, 317]),
+    ];
+    let area = |b: [u32; 4]| f64::from((b[2] - b[0]) * (b[3] - b[1]));
+    for (name, t) in truth {
+        let ious: Vec<f64> = segs
+            .iter()
+            .filter(|s| s.kind == depthflow_contract::SEGMENT_OBJECT)
+            .map(|s| {
+                let b = [s.bbox.x0, s.bbox.y0, s.bbox.x1, s.bbox.y1];
+                let iw = b[2].min(t[2]).saturating_sub(b[0].max(t[0]));
+                let ih = b[3].min(t[3]).saturating_sub(b[1].max(t[1]));
+                let inter = f64::from(iw * ih);
+                inter / (area(b) + area(t) - inter)
+            })
+            .filter(|&iou| iou > 0.1)
+            .collect();
+        println!("scenes v2 00620 {name}: box IoU of the overlapping object segments {ious:.3?}");
+        assert_eq!(ious.len(), 1, "{name}: {ious:?}");
+        assert!(ious[0] >= 0.8, "{name}: {ious:?}");
+    }
+}
