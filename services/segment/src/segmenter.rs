@@ -1099,9 +1099,9 @@ impl Segmenter {
         }
         // A small patch goes to the candidates unless it is coplanar (the mean of |height| /
         // band half-width over its pixels). One row-major pass sums every small patch at
-        // once: visiting each patch's box instead costs patches x box area, which noise
-        // fragments with long boxes made 16 % of the stage on a TUM frame; the per-patch
-        // summation order (row-major) is the same, so the result is bit for bit unchanged.
+        // once: visiting each patch's box instead costs patches x box area at worst (many
+        // noise fragments with long boxes). The per-patch summation order (row-major) is the
+        // same, so the result is bit for bit unchanged.
         let small: Vec<bool> = area.iter().map(|&a| a < cfg.min_plane_patch_m2).collect();
         let mut sum = vec![0.0f64; area.len()];
         let mut count = vec![0u32; area.len()];
