@@ -190,16 +190,51 @@ pub enum Classifier {
     Rf(Rf),
     /// MLP.
     Mlp(Mlp),
+    /// An object classifier behind an object-or-background gate ([`Gated`]).
+    Gated(Box<Gated>),
 }
 
-/// Wrapper adding the reject threshold to a kind-specific model.
+/// An object classifier and a two-class gate (0 object, 1 background) on the same inputs.
+///
+/// Every segment gets a class, and clutter (cables, papers, a laptop's screen, table legs)
+/// would be named whatever object it is least unlike. The gate is learnt from the training
+/// scenes' segments that overlap no labelled object, apart from the object classifier: as a
+/// class of its own, background moved the decisions between the objects (desk_1 halves named
+/// 0.958 / 1.000 -> 0.854 / 0.923), while the gate leaves them as they are.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Gated {
+    /// The object classifier.
+    pub main: Classifier,
+    /// Object (0) or background (1).
+    pub gate: Classifier,
+    /// A segment is background only when the gate's background score beats its object
+    /// score by at least this. Near 1 keeps every found object: at 0 the gate took 9-10
+    /// found objects of 41-51 on the desk_1 halves, at 0.99 none.
+    pub margin: f32,
+}
+
+impl Gated {
+    /// The object classifier's prediction, class -1 when the gate calls it background.
+    pub fn predict(&self, x: &[f32]) -> Result<Prediction, ClassifyError> {
+        let mut p = self.main.predict(x)?;
+        let q = self.gate.predict(x)?;
+        if q.best == 1 && q.margin >= self.margin {
+            p.class = -1;
+        }
+        Ok(p)
+    }
+}
+
+/// Wrapper adding the reject threshold to a kind-specific model; `Gated` delegates to its
+/// object classifier (`$g => $ge`).
 macro_rules! each {
-    ($self:expr, $m:ident => $e:expr) => {
+    ($self:expr, $m:ident => $e:expr, $g:ident => $ge:expr) => {
         match $self {
             Classifier::Ksp($m) => $e,
             Classifier::Svm($m) => $e,
             Classifier::Rf($m) => $e,
             Classifier::Mlp($m) => $e,
+            Classifier::Gated($g) => $ge,
         }
     };
 }
@@ -271,27 +306,28 @@ impl Classifier {
             Classifier::Svm(_) => ClassifierKind::Svm,
             Classifier::Rf(_) => ClassifierKind::Rf,
             Classifier::Mlp(_) => ClassifierKind::Mlp,
+            Classifier::Gated(g) => g.main.kind(),
         }
     }
 
     /// Input dimension.
     pub fn dim(&self) -> usize {
-        each!(self, m => m.dim)
+        each!(self, m => m.dim, g => g.main.dim())
     }
 
     /// Number of classes.
     pub fn n_classes(&self) -> usize {
-        each!(self, m => m.n_classes)
+        each!(self, m => m.n_classes, g => g.main.n_classes())
     }
 
     /// Current reject threshold.
     pub fn reject_threshold(&self) -> f32 {
-        each!(self, m => m.reject_threshold)
+        each!(self, m => m.reject_threshold, g => g.main.reject_threshold())
     }
 
     /// Changes the reject threshold (e.g. after tuning it on validation data).
     pub fn set_reject_threshold(&mut self, t: f32) {
-        each!(self, m => m.reject_threshold = t)
+        each!(self, m => m.reject_threshold = t, g => g.main.set_reject_threshold(t))
     }
 
     /// Class scores for one sample of length `dim` (no rejection).
@@ -306,11 +342,14 @@ impl Classifier {
         if x.iter().any(|v| !v.is_finite()) {
             return Err(ClassifyError::InvalidInput("non-finite feature".into()));
         }
-        Ok(each!(self, m => m.scores(x)))
+        each!(self, m => Ok(m.scores(x)), g => g.main.scores(x))
     }
 
     /// Predicts one sample of length `dim`.
     pub fn predict(&self, x: &[f32]) -> Result<Prediction, ClassifyError> {
+        if let Classifier::Gated(g) = self {
+            return g.predict(x);
+        }
         Ok(Prediction::from_scores(
             self.scores(x)?,
             self.reject_threshold(),
@@ -343,7 +382,23 @@ impl Classifier {
                 "non-finite reject threshold".into(),
             ));
         }
-        each!(self, m => m.validate())
+        each!(self, m => m.validate(), g => {
+            g.main.validate()?;
+            g.gate.validate()?;
+            if matches!(g.main, Classifier::Gated(_)) || matches!(g.gate, Classifier::Gated(_)) {
+                return Err(ClassifyError::InvalidModel("nested gated classifier".into()));
+            }
+            if g.gate.n_classes() != 2 || g.gate.dim() != g.main.dim() || !g.margin.is_finite() {
+                return Err(ClassifyError::InvalidModel(format!(
+                    "background gate has {} classes and dim {} (expected 2 and {}), margin {}",
+                    g.gate.n_classes(),
+                    g.gate.dim(),
+                    g.main.dim(),
+                    g.margin
+                )));
+            }
+            Ok(())
+        })
     }
 }
 

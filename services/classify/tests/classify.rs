@@ -584,3 +584,87 @@ fn classify_into_calls_novel_segments_unknown() {
     assert_eq!(decide(2, 1.000_001), -1);
     assert_eq!(decide(-1, 0.0), -1);
 }
+
+/// The background gate: objects keep the object classifier's class, background (a fourth
+/// blob the object classifier never saw) becomes -1 where the gate is sure, the margin
+/// decides how sure, a malformed gate is rejected, and a gated model survives its file.
+#[test]
+fn background_gate_rejects_background_and_keeps_objects() {
+    let (x, y) = blobs(400, 4, 4, 6.0, 7);
+    let (xo, yo): (Vec<f32>, Vec<usize>) = x.chunks(4).zip(&y).filter(|(_, c)| **c < 3).fold(
+        (vec![], vec![]),
+        |(mut a, mut b), (r, &c)| {
+            a.extend_from_slice(r);
+            b.push(c);
+            (a, b)
+        },
+    );
+    let cfg = ksp_cfg(KspConfig::default());
+    let main = train(&xo, 4, &yo, 3, &cfg);
+    let gate_y: Vec<usize> = y.iter().map(|&c| usize::from(c == 3)).collect();
+    let gate = train(&x, 4, &gate_y, 2, &cfg);
+    let gated = |margin: f32| {
+        Classifier::Gated(Box::new(Gated {
+            main: main.clone(),
+            gate: gate.clone(),
+            margin,
+        }))
+    };
+    let g = gated(0.0);
+    g.validate().unwrap();
+    assert_eq!(
+        (g.dim(), g.n_classes(), g.kind()),
+        (4, 3, ClassifierKind::Ksp)
+    );
+    let (xt, yt) = blobs(400, 4, 4, 6.0, 8);
+    let (p, pm) = (predict_all(&g, &xt), predict_all(&main, &xt));
+    let (mut kept, mut objects, mut rejected, mut background) = (0, 0, 0, 0);
+    for ((&c, &a), &b) in yt.iter().zip(&p).zip(&pm) {
+        if c == 3 {
+            background += 1;
+            rejected += usize::from(a == -1);
+        } else {
+            objects += 1;
+            kept += usize::from(a == b);
+        }
+    }
+    println!(
+        "gate: {kept} of {objects} objects keep their class, {rejected} of {background} background rejected"
+    );
+    assert_eq!(kept, objects);
+    assert_eq!(rejected, background);
+    // A margin above any score difference turns the gate off.
+    assert_eq!(predict_all(&gated(10.0), &xt), pm);
+    // A gate of the wrong shape is an invalid model.
+    let bad = Classifier::Gated(Box::new(Gated {
+        main: main.clone(),
+        gate: main.clone(),
+        margin: 0.5,
+    }));
+    assert!(
+        bad.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("background gate")
+    );
+    // Through the model file.
+    let (mut m, _) = make_model(ClassifierKind::Ksp);
+    let e: Vec<f32> = xt.chunks(4).flat_map(|r| [r[0], r[1], r[2]]).collect();
+    let g3 = train(
+        &e,
+        3,
+        &yt.iter().map(|&c| usize::from(c == 3)).collect::<Vec<_>>(),
+        2,
+        &cfg,
+    );
+    m.classifier = Classifier::Gated(Box::new(Gated {
+        main: m.classifier.clone(),
+        gate: g3,
+        margin: 0.5,
+    }));
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("gated.dfmodel");
+    m.save(&path).unwrap();
+    let l = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::load(&path).unwrap();
+    assert_eq!(l.classifier, m.classifier);
+}

@@ -97,7 +97,7 @@ pub fn features(
     classes: Option<Vec<String>>,
 ) -> anyhow::Result<()> {
     let manifest = launch::default_manifest()?;
-    let samples = learn::collect(datasets, classes.as_deref(), mask, &manifest)?;
+    let samples = learn::collect(datasets, classes.as_deref(), mask, &manifest, None)?;
     if samples.is_empty() {
         bail!("no labelled objects found in {datasets:?}");
     }
@@ -144,7 +144,7 @@ fn filter_classes(samples: Vec<Sample>, classes: &Option<Vec<String>>) -> Vec<Sa
     match classes {
         Some(cs) => samples
             .into_iter()
-            .filter(|s| cs.contains(&s.class))
+            .filter(|s| cs.contains(&s.class) || s.class == learn::BACKGROUND)
             .collect(),
         None => samples,
     }
@@ -159,10 +159,18 @@ pub fn train_model(
 ) -> anyhow::Result<DepthflowModel> {
     let manifest = launch::default_manifest()?;
     let t0 = Instant::now();
-    let samples = filter_classes(
-        learn::collect(datasets, classes.as_deref(), mask, &manifest)?,
+    let (background, samples): (Vec<Sample>, Vec<Sample>) = filter_classes(
+        learn::collect(
+            datasets,
+            classes.as_deref(),
+            mask,
+            &manifest,
+            Some(&cfg.background),
+        )?,
         &classes,
-    );
+    )
+    .into_iter()
+    .partition(|s| s.class == learn::BACKGROUND);
     let names = learn::class_names(&samples);
     if names.len() < 2 {
         bail!("need objects of at least two classes, found {names:?}");
@@ -172,7 +180,7 @@ pub fn train_model(
         .map(|c| samples.iter().filter(|s| &s.class == c).count() as u64)
         .collect();
     eprintln!(
-        "{} objects of {} classes in {:.1} s: {}",
+        "{} objects of {} classes in {:.1} s: {}; {} background segments",
         samples.len(),
         names.len(),
         t0.elapsed().as_secs_f64(),
@@ -181,7 +189,8 @@ pub fn train_model(
             .zip(&counts)
             .map(|(n, c)| format!("{n} {c}"))
             .collect::<Vec<_>>()
-            .join(", ")
+            .join(", "),
+        background.len()
     );
     let refs: Vec<&Sample> = samples.iter().collect();
     let info = TrainingInfo {
@@ -198,7 +207,8 @@ pub fn train_model(
         notes: vec![],
     };
     let mut t = Timings::default();
-    let model = learn::fit(cfg, &refs, &names, info, &mut t)?;
+    let bg: Vec<&Sample> = background.iter().collect();
+    let model = learn::fit(cfg, &refs, &bg, &names, info, &mut t)?;
     eprintln!(
         "codebooks {:.1} s, descriptors {:.1} s, isomap {:.1} s, classifier {:.1} s; novelty radius {:.3} (quantile {} of the distances from each training descriptor to the nearest one of another recording)",
         t.codebook_s,
@@ -266,7 +276,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         }
         // Classification of the labelled objects (masks or matched segments).
         let samples = filter_classes(
-            learn::collect(&a.datasets, a.classes.as_deref(), a.mask, &manifest)?,
+            learn::collect(&a.datasets, a.classes.as_deref(), a.mask, &manifest, None)?,
             &a.classes,
         );
         let known: Vec<&Sample> = samples
@@ -302,7 +312,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
         }
     } else {
         let samples = filter_classes(
-            learn::collect(&a.datasets, a.classes.as_deref(), a.mask, &manifest)?,
+            learn::collect(&a.datasets, a.classes.as_deref(), a.mask, &manifest, None)?,
             &a.classes,
         );
         let names = learn::class_names(&samples);
@@ -625,8 +635,9 @@ const DEFAULT_MODEL_SOURCE: &str = "synthetic:1000?frames=400";
 /// Bumped when the default model's training changes with the same code versions, so a
 /// cached model from the old recipe is retrained (also when the segment stage cuts the
 /// training scenes differently). 2: segment-stage outlines (`MaskMode::Auto`). 3: raised
-/// plane patches go to the objects. 4: descriptor `global_weight` 8 -> 4.
-const DEFAULT_MODEL_RECIPE: u32 = 4;
+/// plane patches go to the objects. 4: descriptor `global_weight` 8 -> 4. 5: background
+/// gate.
+const DEFAULT_MODEL_RECIPE: u32 = 5;
 
 /// The default model: cached under `$XDG_CACHE_HOME/depthflow` (or `~/.cache/depthflow`),
 /// trained once on synthetic scenes when missing.

@@ -4,7 +4,9 @@
 use crate::pipeline::DepthflowModel;
 use crate::pipeline::{Offline, frame_header, objects};
 use anyhow::{Context, anyhow, bail};
-use depthflow_classify::{Classifier, ClassifierConfig, Model, TrainingInfo, confusion_matrix};
+use depthflow_classify::{
+    Classifier, ClassifierConfig, Gated, Model, TrainingInfo, confusion_matrix,
+};
 use depthflow_contract::{PixelBox, StageId};
 use depthflow_descriptor::{
     DescriptorConfig, DescriptorModel, Extractor, Mask, ObjectView, PatchFeatures, learn,
@@ -67,6 +69,41 @@ pub struct TrainConfig {
     /// Most samples used to learn the codebooks.
     pub codebook_samples: Option<usize>,
     pub seed: u64,
+    pub background: BackgroundConfig,
+}
+
+/// Class name of the training scenes' segments that overlap no labelled object.
+pub const BACKGROUND: &str = "background";
+
+/// The object-or-background gate ([`depthflow_classify::Gated`]), learnt from the segments
+/// of the synthetic training scenes that overlap no labelled object (table legs and edges,
+/// floor wedges), and with `real_scenes` of the real ones too. Object crops give none.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BackgroundConfig {
+    pub enabled: bool,
+    /// Also learn background from real scenes (`washington-scenes:`). Off by default: their
+    /// unlabelled segments include things that look like the known classes, which the gate
+    /// then takes away in new scenes. Trained on desk_1's first half (whose clutter has a
+    /// tissue box, and which shows no cereal box), the gate called the cereal box of Scenes
+    /// v2 frame 00620 background; with synthetic background only it did not.
+    pub real_scenes: bool,
+    /// [`depthflow_classify::Gated::margin`].
+    pub margin: f32,
+    /// A segment is background when its box IoU with every labelled object's box is below
+    /// this (a piece of an object, cut off by the segment stage, is not background).
+    pub max_overlap: f64,
+}
+
+impl Default for BackgroundConfig {
+    fn default() -> Self {
+        BackgroundConfig {
+            enabled: true,
+            real_scenes: false,
+            margin: 0.99,
+            max_overlap: 0.1,
+        }
+    }
 }
 
 pub fn progress(len: u64, what: &str) -> ProgressBar {
@@ -94,16 +131,23 @@ fn iou_mask(a: &[bool], b: &[bool]) -> f64 {
 }
 
 /// Collects object samples from every dataset. Frames that fail are reported and skipped.
+/// The labelled objects of `specs` as samples; with `background` also every object segment
+/// of a whole scene ([`BackgroundConfig`] says which) that overlaps no labelled object, as
+/// class [`BACKGROUND`].
 pub fn collect(
     specs: &[String],
     classes: Option<&[String]>,
     mask: MaskMode,
     manifest: &Manifest,
+    background: Option<&BackgroundConfig>,
 ) -> anyhow::Result<Vec<Sample>> {
     let untrained = Extractor::new(DescriptorModel::untrained(DescriptorConfig::default()))?;
     let mut offline = Offline::new(manifest, None)?;
     let mut samples = Vec::new();
     for spec in specs {
+        let background = background
+            .filter(|b| b.enabled && (b.real_scenes || spec.starts_with("synthetic:")))
+            .map(|b| b.max_overlap);
         let mut source = depthflow_ingest::open(spec, &Default::default())
             .with_context(|| format!("open {spec}"))?;
         let pb = progress(source.len_hint().unwrap_or(0) as u64, "reading");
@@ -180,6 +224,19 @@ pub fn collect(
                                 o.class_name.clone(),
                                 i as u32 + 1,
                             ));
+                        }
+                    }
+                    // Frames without labels (Scenes v1 has a few) say nothing of what is
+                    // background.
+                    if let Some(max_iou) = background.filter(|_| !truth.objects.is_empty()) {
+                        for (i, s) in objects(sh) {
+                            if truth.objects.iter().all(|o| s.bbox.iou(&o.bbox) < max_iou) {
+                                let m: Vec<u8> = labels
+                                    .iter()
+                                    .map(|&l| (l as usize == i + 1) as u8)
+                                    .collect();
+                                jobs.push((m, s.bbox, BACKGROUND.to_string(), i as u32 + 1));
+                            }
                         }
                     }
                 }
@@ -270,10 +327,12 @@ fn novelty_groups(train: &[&Sample]) -> Vec<u32> {
         .collect()
 }
 
-/// Fits descriptor codebooks, Isomap and the classifier on `train`.
+/// Fits descriptor codebooks, Isomap and the classifier on `train`, and the background
+/// gate on `train` against `background` (none when empty or disabled).
 pub fn fit(
     cfg: &TrainConfig,
     train: &[&Sample],
+    background: &[&Sample],
     class_names: &[String],
     info: TrainingInfo,
     t: &mut Timings,
@@ -310,6 +369,34 @@ pub fn fit(
         },
     )?;
     pb.finish_and_clear();
+    let classifier = if cfg.background.enabled && !background.is_empty() {
+        // Embedded as the live reduce stage embeds (out of sample), objects and background
+        // alike.
+        let mut e = isomap.transform_batch(&x)?;
+        e.extend(isomap.transform_batch(&pool_all(&ex, background)?)?);
+        let mut y = vec![0usize; train.len()];
+        y.resize(train.len() + background.len(), 1);
+        let pb = progress(0, "background");
+        let gate = Classifier::train(
+            &e,
+            isomap.out_dim(),
+            &y,
+            2,
+            &cfg.classifier,
+            &mut |done, total| {
+                pb.set_length(total as u64);
+                pb.set_position(done as u64);
+            },
+        )?;
+        pb.finish_and_clear();
+        Classifier::Gated(Box::new(Gated {
+            main: classifier,
+            gate,
+            margin: cfg.background.margin,
+        }))
+    } else {
+        classifier
+    };
     t.classifier_s += t0.elapsed().as_secs_f64();
     let layout = dm
         .layout()
@@ -539,7 +626,7 @@ pub fn cross_validate(
             tracing::warn!("{name}: fewer than two classes in training or no test sample; skipped");
             continue;
         }
-        let model = fit(cfg, &tr, class_names, TrainingInfo::default(), &mut t)?;
+        let model = fit(cfg, &tr, &[], class_names, TrainingInfo::default(), &mut t)?;
         let p = predict(&model, &te, &mut t)?;
         let acc = p
             .iter()
