@@ -356,19 +356,16 @@ pub fn fit(
         .map(|s| class_names.iter().position(|c| *c == s.class).unwrap_or(0))
         .collect();
     let t0 = Instant::now();
-    let pb = progress(0, "classifier");
-    let classifier = Classifier::train(
-        &emb,
-        isomap.out_dim(),
-        &y,
-        class_names.len(),
-        &cfg.classifier,
-        &mut |done, total| {
-            pb.set_length(total as u64);
-            pb.set_position(done as u64);
-        },
-    )?;
-    pb.finish_and_clear();
+    let train_shown = |x: &[f32], y: &[usize], n: usize, what: &str| {
+        let pb = progress(0, what);
+        let c = Classifier::train(x, isomap.out_dim(), y, n, &cfg.classifier, &mut |d, t| {
+            pb.set_length(t as u64);
+            pb.set_position(d as u64);
+        });
+        pb.finish_and_clear();
+        c
+    };
+    let classifier = train_shown(&emb, &y, class_names.len(), "classifier")?;
     let classifier = if cfg.background.enabled && !background.is_empty() {
         // Embedded as the live reduce stage embeds (out of sample), objects and background
         // alike.
@@ -376,19 +373,7 @@ pub fn fit(
         e.extend(isomap.transform_batch(&pool_all(&ex, background)?)?);
         let mut y = vec![0usize; train.len()];
         y.resize(train.len() + background.len(), 1);
-        let pb = progress(0, "background");
-        let gate = Classifier::train(
-            &e,
-            isomap.out_dim(),
-            &y,
-            2,
-            &cfg.classifier,
-            &mut |done, total| {
-                pb.set_length(total as u64);
-                pb.set_position(done as u64);
-            },
-        )?;
-        pb.finish_and_clear();
+        let gate = train_shown(&e, &y, 2, "background")?;
         Classifier::Gated(Box::new(Gated {
             main: classifier,
             gate,
