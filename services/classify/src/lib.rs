@@ -204,13 +204,41 @@ pub enum Classifier {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Gated {
     /// The object classifier.
+    #[serde(deserialize_with = "not_gated")]
     pub main: Classifier,
     /// Object (0) or background (1).
+    #[serde(deserialize_with = "not_gated")]
     pub gate: Classifier,
     /// A segment is background only when the gate's background score beats its object
     /// score by at least this. Near 1 keeps every found object: at 0 the gate took 9-10
     /// found objects of 41-51 on the desk_1 halves, at 0.99 none.
     pub margin: f32,
+}
+
+thread_local! {
+    static GATED_DEPTH: std::cell::Cell<u32> = const { std::cell::Cell::new(0) };
+}
+
+/// Decodes a part of a [`Gated`], refusing a gated classifier inside it while decoding: the
+/// type is recursive, and a crafted model file nesting it a million deep would overflow the
+/// stack before [`Classifier::validate`] could reject it.
+fn not_gated<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Classifier, D::Error> {
+    struct Leave;
+    impl Drop for Leave {
+        fn drop(&mut self) {
+            GATED_DEPTH.with(|c| c.set(c.get().saturating_sub(1)));
+        }
+    }
+    let depth = GATED_DEPTH.with(|c| {
+        let v = c.get();
+        c.set(v + 1);
+        v
+    });
+    let _leave = Leave;
+    if depth > 0 {
+        return Err(serde::de::Error::custom("nested gated classifier"));
+    }
+    Classifier::deserialize(d)
 }
 
 impl Gated {

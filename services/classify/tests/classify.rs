@@ -667,4 +667,16 @@ fn background_gate_rejects_background_and_keeps_objects() {
     m.save(&path).unwrap();
     let l = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::load(&path).unwrap();
     assert_eq!(l.classifier, m.classifier);
+    // A gated classifier inside a gated one is refused while decoding (the type nests).
+    m.classifier = Classifier::Gated(Box::new(Gated {
+        main: m.classifier.clone(),
+        gate: m.classifier.clone(),
+        margin: 0.5,
+    }));
+    let err =
+        Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(&m.to_bytes().unwrap())
+            .unwrap_err()
+            .to_string();
+    println!("nested gate: {err}");
+    assert!(err.contains("nested gated classifier"), "{err}");
 }
