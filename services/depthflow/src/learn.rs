@@ -121,6 +121,14 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
+/// The view mask (1 inside) of object segment `i` (0-based) of a label image.
+fn segment_mask(labels: &[u16], i: usize) -> Vec<u8> {
+    labels
+        .iter()
+        .map(|&l| (l as usize == i + 1) as u8)
+        .collect()
+}
+
 fn iou_mask(a: &[bool], b: &[bool]) -> f64 {
     let (mut i, mut u) = (0u64, 0u64);
     for (&x, &y) in a.iter().zip(b) {
@@ -130,10 +138,9 @@ fn iou_mask(a: &[bool], b: &[bool]) -> f64 {
     if u == 0 { 0.0 } else { i as f64 / u as f64 }
 }
 
-/// Collects object samples from every dataset. Frames that fail are reported and skipped.
 /// The labelled objects of `specs` as samples; with `background` also every object segment
 /// of a whole scene ([`BackgroundConfig`] says which) that overlaps no labelled object, as
-/// class [`BACKGROUND`].
+/// class [`BACKGROUND`]. Frames that fail are reported and skipped.
 pub fn collect(
     specs: &[String],
     classes: Option<&[String]>,
@@ -214,12 +221,8 @@ pub fn collect(
                         if let Some((score, i)) = best
                             && score >= 0.5
                         {
-                            let m: Vec<u8> = labels
-                                .iter()
-                                .map(|&l| (l as usize == i + 1) as u8)
-                                .collect();
                             jobs.push((
-                                m,
+                                segment_mask(labels, i),
                                 sh.segments()[i].bbox,
                                 o.class_name.clone(),
                                 i as u32 + 1,
@@ -231,10 +234,7 @@ pub fn collect(
                     if let Some(max_iou) = background.filter(|_| !truth.objects.is_empty()) {
                         for (i, s) in objects(sh) {
                             if truth.objects.iter().all(|o| s.bbox.iou(&o.bbox) < max_iou) {
-                                let m: Vec<u8> = labels
-                                    .iter()
-                                    .map(|&l| (l as usize == i + 1) as u8)
-                                    .collect();
+                                let m = segment_mask(labels, i);
                                 jobs.push((m, s.bbox, BACKGROUND.to_string(), i as u32 + 1));
                             }
                         }
