@@ -483,16 +483,20 @@ fn scene_eval(
     for spec in datasets.iter().filter(|d| is_scene_spec(d)) {
         let mut src = depthflow_ingest::open(spec, &Default::default())?;
         let mut seq = 0;
+        // Frames without boxes say nothing about found or named; counted so that a dataset
+        // whose boxes were not found is an error, not a score of 0 over nothing.
+        let (mut unlabelled, mut labelled) = (0u64, 0u64);
         while let Some(frame) = src.next_frame() {
             let Ok(frame) = frame.map_err(|e| eprintln!("skipped: {e}")) else {
                 continue;
             };
             let h = frame_header(&frame, seq);
             seq += 1;
-            let Some(truth) = &frame.truth else { continue };
-            if truth.objects.is_empty() {
+            let Some(truth) = frame.truth.as_ref().filter(|t| !t.objects.is_empty()) else {
+                unlabelled += 1;
                 continue;
-            }
+            };
+            labelled += 1;
             let out = match offline.run(&h, &frame.depth, StageId::Classify) {
                 Ok(o) => o,
                 Err(e) => {
@@ -568,6 +572,15 @@ fn scene_eval(
                     "unmatched detection"
                 );
             }
+        }
+        if labelled == 0 {
+            anyhow::bail!(
+                "{spec}: none of its {unlabelled} frames has a labelled object (for Scenes v1, \
+                 <scene>.mat must lie beside the frames or in a folder above them)"
+            );
+        }
+        if unlabelled > 0 {
+            println!("{spec}: {unlabelled} frames without labelled objects skipped");
         }
     }
     let frac = |a: u64, b: u64| if b > 0 { a as f64 / b as f64 } else { 0.0 };

@@ -158,6 +158,7 @@ pub fn collect(
         let mut source = depthflow_ingest::open(spec, &Default::default())
             .with_context(|| format!("open {spec}"))?;
         let pb = progress(source.len_hint().unwrap_or(0) as u64, "reading");
+        let before = samples.len();
         let mut seq = 0u64;
         let mut skipped = 0usize;
         while let Some(frame) = source.next_frame() {
@@ -279,6 +280,14 @@ pub fn collect(
         pb.finish_and_clear();
         if skipped > 0 {
             eprintln!("{spec}: {skipped} frame(s) skipped (see warnings)");
+        }
+        if samples.len() == before {
+            // Most often a Scenes v1 folder whose .mat was not found: say so rather than
+            // train quietly without it.
+            eprintln!(
+                "{spec}: no labelled object gave a training sample (for Scenes v1, <scene>.mat \
+                 must lie beside the frames or in a folder above them)"
+            );
         }
     }
     Ok(samples)

@@ -1,7 +1,7 @@
 //! `washington-scenes:DIR`: UW RGB-D Scenes.
 //!
 //! v1: `<scene>_<n>_depth.png` (millimetres) with `<scene>.mat` in the same folder or one
-//! above it; the file's `bboxes` is a 1xN cell, entry `n` (1-based) a struct array of
+//! above it (also when that is above `DIR`, so `DIR` may be the sequence folder); the file's `bboxes` is a 1xN cell, entry `n` (1-based) a struct array of
 //! `category, instance, top, bottom, left, right` (1-based, inclusive pixel bounds).
 //! v2: `NNNNN-depth.png` in 0.1 mm units, no boxes.
 
@@ -154,14 +154,18 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
     let files = walk_files(root)?;
     let mut scenes: BTreeMap<PathBuf, SceneBoxes> = BTreeMap::new();
     let mut entries = Vec::new();
+    let mut missing = std::collections::BTreeSet::new();
     for path in &files {
         let name = file_name(path);
         let dir = path.parent().unwrap_or(root);
         if let Some((scene, n)) = v1_name(&name) {
-            // the scene's .mat beside the frames or in a folder above, up to the root
+            // The scene's .mat beside the frames or in a folder above, up to one above the
+            // root: the dataset keeps `desk/desk_1.mat` beside `desk/desk_1/`, and a user
+            // may well point at the sequence folder itself.
+            let top = root.parent().unwrap_or(root);
             let mat = dir
                 .ancestors()
-                .take_while(|a| a.starts_with(root))
+                .take_while(|a| a.starts_with(top))
                 .map(|a| a.join(format!("{scene}.mat")))
                 .find(|p| p.is_file());
             let boxes = mat.map(|m| {
@@ -170,8 +174,11 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
                     .or_insert_with(|| Arc::new(read_scene_boxes(&m)))
                     .clone()
             });
-            if boxes.is_none() {
-                tracing::warn!(path = %path.display(), "no {scene}.mat found: frame has no boxes");
+            if boxes.is_none() && missing.insert(scene.to_string()) {
+                tracing::warn!(
+                    path = %path.display(),
+                    "no {scene}.mat beside or above the frame: the scene's frames have no boxes"
+                );
             }
             entries.push(Entry {
                 path: path.clone(),
@@ -373,6 +380,18 @@ mod tests {
         .unwrap();
         let e = s.next_frame().unwrap().unwrap_err().to_string();
         assert!(e.contains("s_1.mat"), "{e}");
+
+        // the sequence folder itself as DIR: its .mat is one above it, as in the dataset
+        std::fs::write(d.join("s_1.mat"), boxes_file()).unwrap();
+        let mut s = open_spec(
+            &format!("washington-scenes:{}", d.join("s_1").display()),
+            &SourceOptions::default(),
+        )
+        .unwrap();
+        assert_eq!(s.len_hint(), Some(3));
+        let f = s.next_frame().unwrap().unwrap();
+        assert_eq!(f.header.stem(), "s_1_1");
+        assert_eq!(f.truth.unwrap().objects.len(), 2);
     }
 
     #[test]
