@@ -479,6 +479,9 @@ fn scene_eval(
     let (mut found_unknown, mut unmatched_unknown) = (0u64, 0u64);
     // Per labelled class: objects, found, named.
     let mut per_class: std::collections::BTreeMap<String, [u64; 3]> = Default::default();
+    // Per labelled class: what its found objects were called ("unknown" for class -1).
+    let mut named_as: std::collections::BTreeMap<String, std::collections::BTreeMap<String, u64>> =
+        Default::default();
     let t0 = Instant::now();
     for spec in datasets.iter().filter(|d| is_scene_spec(d)) {
         let mut src = depthflow_ingest::open(spec, &Default::default())?;
@@ -530,6 +533,18 @@ fn scene_eval(
                 );
                 let row = per_class.entry(o.class_name.clone()).or_insert([0u64; 3]);
                 row[0] += 1;
+                if let Some(i) = hit {
+                    let called = if dets[i].class_id < 0 {
+                        "unknown".to_string()
+                    } else {
+                        dets[i].class_name()
+                    };
+                    *named_as
+                        .entry(o.class_name.clone())
+                        .or_default()
+                        .entry(called)
+                        .or_default() += 1;
+                }
                 if is_known {
                     known += 1;
                     if let Some(i) = hit {
@@ -594,7 +609,19 @@ fn scene_eval(
         frac(unmatched, frames)
     );
     for (c, [n, f, k]) in &per_class {
-        println!("  {c:<12} {n:>4} labelled, found {f:>4}, named {k:>4}");
+        let wrong: Vec<String> = named_as
+            .get(c)
+            .into_iter()
+            .flatten()
+            .filter(|(a, _)| *a != c)
+            .map(|(a, v)| format!("{a} {v}"))
+            .collect();
+        let wrong = if wrong.is_empty() {
+            String::new()
+        } else {
+            format!("; found but called: {}", wrong.join(", "))
+        };
+        println!("  {c:<12} {n:>4} labelled, found {f:>4}, named {k:>4}{wrong}");
     }
     let mut m = serde_json::Map::new();
     m.insert(
@@ -606,6 +633,7 @@ fn scene_eval(
                 .collect::<serde_json::Map<_, _>>()
         ),
     );
+    m.insert("scene_named_as".into(), json!(named_as));
     m.insert("found".into(), json!(frac(found, known)));
     m.insert("named".into(), json!(frac(named, found)));
     m.insert(
