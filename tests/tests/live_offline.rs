@@ -178,3 +178,68 @@ fn python_client_reads_detections_through_official_iceoryx2() {
         "up did not stop cleanly"
     );
 }
+
+/// Synthetic scenes written in the RGB-D Scenes v1 layout (`<scene>.mat` beside the
+/// `<scene>/` folder, as the real dataset has it) and read back through the sequence folder
+/// score exactly as the synthetic source does; without the `.mat` the scene eval is an
+/// error that names the dataset, not a score over nothing.
+#[test]
+fn scenes_layout_eval_equals_synthetic_eval() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("scenes");
+    run_ok(depthflow(&[
+        "dataset",
+        "synth",
+        "--seed",
+        "3",
+        "--frames",
+        "8",
+        "--layout",
+        "washington-scenes",
+        "--out",
+        data.to_str().unwrap(),
+    ]));
+    let m = model().to_str().unwrap();
+    let eval = |spec: &str, dir: &str| {
+        let report = tmp.path().join(dir);
+        depthflow(&[
+            "eval",
+            "--model",
+            m,
+            "--dataset",
+            spec,
+            "--report",
+            report.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap()
+    };
+    let seq = data.join("synthetic_3_1");
+    let a = eval(&format!("washington-scenes:{}", seq.display()), "a");
+    assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    let b = eval("synthetic:3?frames=8", "b");
+    assert!(b.status.success(), "{}", String::from_utf8_lossy(&b.stderr));
+    let (ra, rb) = (
+        read_json(&tmp.path().join("a/report.json")),
+        read_json(&tmp.path().join("b/report.json")),
+    );
+    let objects = |r: &serde_json::Value| {
+        let mut o = r["scene_objects"].clone();
+        o.as_object_mut().unwrap().remove("seconds");
+        o
+    };
+    println!("scene objects: {}", objects(&ra));
+    assert_eq!(objects(&ra), objects(&rb));
+    assert_eq!(ra["scene_named_as"], rb["scene_named_as"]);
+    assert!(ra["scene_objects"]["known"].as_u64().unwrap() > 10);
+    assert!(ra["found"].as_f64().unwrap() >= 0.8, "{}", ra["found"]);
+
+    std::fs::remove_file(data.join("synthetic_3_1.mat")).unwrap();
+    let c = eval(&format!("washington-scenes:{}", seq.display()), "c");
+    let err = String::from_utf8_lossy(&c.stderr);
+    assert!(!c.status.success());
+    assert!(
+        err.contains("synthetic_3_1") && err.contains("none of its 8 frames has a labelled object"),
+        "{err}"
+    );
+}
