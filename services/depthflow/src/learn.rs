@@ -288,6 +288,13 @@ pub fn collect(
                 "{spec}: no labelled object gave a training sample (for Scenes v1, <scene>.mat \
                  must lie beside the frames or in a folder above them)"
             );
+        } else {
+            let added = &samples[before..];
+            let bg = added.iter().filter(|s| s.class == BACKGROUND).count();
+            println!(
+                "{spec}: {} objects, {bg} background segments",
+                added.len() - bg
+            );
         }
     }
     Ok(samples)
