@@ -589,9 +589,9 @@ fn scene_eval(
             }
         }
         if labelled == 0 {
-            anyhow::bail!(
-                "{spec}: none of its {unlabelled} frames has a labelled object (for Scenes v1, \
-                 <scene>.mat must lie beside the frames or in a folder above them)"
+            bail!(
+                "{spec}: none of its {unlabelled} frames has a labelled object ({})",
+                learn::SCENE_BOXES_HINT
             );
         }
         if unlabelled > 0 {

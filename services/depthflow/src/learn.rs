@@ -72,6 +72,10 @@ pub struct TrainConfig {
     pub background: BackgroundConfig,
 }
 
+/// What to check when a scene dataset gives no labelled object.
+pub const SCENE_BOXES_HINT: &str =
+    "for Scenes v1, <scene>.mat must lie beside the frames or in a folder above them";
+
 /// Class name of the training scenes' segments that overlap no labelled object.
 pub const BACKGROUND: &str = "background";
 
@@ -284,10 +288,7 @@ pub fn collect(
         if samples.len() == before {
             // Most often a Scenes v1 folder whose .mat was not found: say so rather than
             // train quietly without it.
-            eprintln!(
-                "{spec}: no labelled object gave a training sample (for Scenes v1, <scene>.mat \
-                 must lie beside the frames or in a folder above them)"
-            );
+            eprintln!("{spec}: no labelled object gave a training sample ({SCENE_BOXES_HINT})");
         } else {
             let added = &samples[before..];
             let bg = added.iter().filter(|s| s.class == BACKGROUND).count();

@@ -1,8 +1,9 @@
 //! `washington-scenes:DIR`: UW RGB-D Scenes.
 //!
 //! v1: `<scene>_<n>_depth.png` (millimetres) with `<scene>.mat` in the same folder or one
-//! above it (also when that is above `DIR`, so `DIR` may be the sequence folder); the file's `bboxes` is a 1xN cell, entry `n` (1-based) a struct array of
-//! `category, instance, top, bottom, left, right` (1-based, inclusive pixel bounds).
+//! above it (also when that is above `DIR`, so `DIR` may be the sequence folder); the file's
+//! `bboxes` is a 1xN cell, entry `n` (1-based) a struct array of `category, instance, top,
+//! bottom, left, right` (1-based, inclusive pixel bounds).
 //! v2: `NNNNN-depth.png` in 0.1 mm units, no boxes.
 
 use crate::mat::{self, MatValue};
