@@ -93,9 +93,11 @@ fn evaluate(cfg: SegmentConfig, scenes: u64) -> (f64, f64, f64, usize, usize) {
 }
 
 /// The targets over 100 scenes: table/floor normal error at most 1 deg, mean
-/// object IoU at least 0.9. Measured: IoU 0.907 (0.872 before thin objects were closed and coplanar patches
-/// kept, see `SegmentConfig::thin_close_px`); with the segmenter's RNG seeded 0, 1, 2, 3
-/// instead: 0.906, 0.906, 0.906, 0.905. Per class (default seed): apple 0.99, banana 0.99,
+/// object IoU at least 0.9. Measured: IoU 0.906 with the renderer's version 3 (necked soda
+/// cans, arched cap visors); 0.907 with version 2 (0.872 before thin objects were closed and
+/// coplanar patches kept, see `SegmentConfig::thin_close_px`), and with the segmenter's RNG
+/// seeded 0, 1, 2, 3 instead: 0.906, 0.906, 0.906, 0.905. Per class (version 2, default
+/// seed): apple 0.99, banana 0.99,
 /// cereal box 0.98, soda and food cans 0.96, bowl 0.95, coffee mug 0.88, cap 0.85, comb
 /// 0.75, scissors 0.74. Combs are lost whole beyond about 1.4 m, where their 8 mm lie
 /// inside the band and the disparity step is 6-7 mm. Mugs lose pixels the fill gives them:

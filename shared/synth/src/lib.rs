@@ -27,13 +27,13 @@
 //! | apple | ellipsoid | 8.0 x 8.0 x 7.5 | 8 % |
 //! | banana | three capsules on an arc (sagitta 0.17 x length) | 18 x 4 x 4 | 8 % |
 //! | bowl | spherical shell through rim and base, 6 mm wall, open top, flat foot | 16.5 dia x 6.5 | 12 % |
-//! | cap | half-ellipsoid crown + thin half-ellipsoid brim 7 cm forward | 19 dia x 9.5 (+ brim) | 5 % |
+//! | cap | half-ellipsoid crown + visor 7 cm forward: a 4 mm half-ellipsoid shell arched across, rising to 0.3 x the crown height at the crown | 19 dia x 9.5 (+ visor) | 5 % |
 //! | cereal_box | upright box | 19 x 7 x 27 | 5 % |
 //! | coffee_mug | hollow cylinder, 4 mm wall, + handle of three capsules | 8 dia x 9.5 | 5 % |
 //! | comb | flat box | 18 x 4 x 0.8 | 6 % |
 //! | food_can | cylinder | 7.5 dia x 11 | 5 % |
 //! | scissors | two thin blades + two ring handles + arms | 20 x 8 x 1 | 6 % |
-//! | soda_can | cylinder | 6.6 dia x 12.2 | 3 % |
+//! | soda_can | cylinder, necked over its top 14 mm in two steps to 82 % of its diameter | 6.6 dia x 12.2 | 3 % |
 //!
 //! Bowls vary most: the two real bowls of `washington-object` are 15 and 18 cm across (mask
 //! width), and with the earlier 16 cm +-5 % a model trained on synthetic bowls called 99.7 %
@@ -107,8 +107,8 @@ use thiserror::Error;
 /// Version of the rendered output: bumped whenever the same `(seed, index)` renders
 /// differently (the pinned checksum in `tests/render.rs` changes with it), so caches of
 /// things trained on synthetic scenes (the default model) are rebuilt. 2: grazing-incidence
-/// loss, wider bowl sizes.
-pub const GENERATOR_VERSION: u32 = 2;
+/// loss, wider bowl sizes. 3: necked soda cans, arched cap visors.
+pub const GENERATOR_VERSION: u32 = 3;
 
 /// The ten object categories, in class-id order.
 pub const CLASSES: [&str; 10] = [

@@ -10,13 +10,13 @@ pub const NOMINAL: [([f64; 3], f64); 10] = [
     ([0.080, 0.080, 0.075], 0.08), // apple: slightly flattened ellipsoid
     ([0.180, 0.040, 0.040], 0.08), // banana: arc of three capsules (chord x, thickness)
     ([0.165, 0.165, 0.065], 0.12), // bowl: spherical shell cap, open top
-    ([0.190, 0.190, 0.095], 0.05), // cap: half-ellipsoid crown (x, y dia, height) + brim
+    ([0.190, 0.190, 0.095], 0.05), // cap: half-ellipsoid crown (x, y dia, height) + visor
     ([0.190, 0.070, 0.270], 0.05), // cereal_box: upright box
     ([0.080, 0.080, 0.095], 0.05), // coffee_mug: hollow cylinder (dia, height) + handle
     ([0.180, 0.040, 0.008], 0.06), // comb: thin flat box
     ([0.075, 0.075, 0.110], 0.05), // food_can: cylinder (dia, height)
     ([0.200, 0.080, 0.010], 0.06), // scissors: two blades + two ring handles
-    ([0.066, 0.066, 0.122], 0.03), // soda_can: cylinder (dia, height)
+    ([0.066, 0.066, 0.122], 0.03), // soda_can: necked cylinder (dia, height)
 ];
 
 /// Range of `cos(theta_max)` per class, in [`crate::CLASSES`] order: the Kinect v1 loses an
@@ -95,15 +95,23 @@ pub fn build(class: usize, s: [f64; 3]) -> Vec<Part> {
             ]
         }
         3 => {
+            // The visor of a cap lying crown up is not flat on the table: it arches across its
+            // width and rises towards the crown (desk_1's caps hold theirs about 4 cm above
+            // the table). The earlier flat 8 mm brim sank into the table's band and left a bare
+            // dome, much like a bowl turned over; real caps were called `bowl`.
             let r = [x / 2.0, y / 2.0, z];
             let brim = 0.07 * s[0];
+            let c = [x / 2.0 - 0.01, 0.0, 0.0];
+            let rv = [brim + 0.01, y * 0.42, 0.3 * z];
+            let shell = 0.004;
             vec![
                 Part::new(Shape::Ellipsoid { c: [0.0; 3], r }).zclip(0.0, z),
-                Part::new(Shape::Ellipsoid {
-                    c: [x / 2.0 - 0.01, 0.0, 0.0],
-                    r: [brim + 0.01, y * 0.42, 0.008],
-                })
-                .zclip(0.0, 0.008),
+                Part::new(Shape::Ellipsoid { c, r: rv })
+                    .minus(Shape::Ellipsoid {
+                        c: [c[0], 0.0, -shell],
+                        r: rv,
+                    })
+                    .zclip(0.0, rv[2]),
             ]
         }
         4 | 6 => vec![Part::new(Shape::cuboid(
@@ -134,11 +142,36 @@ pub fn build(class: usize, s: [f64; 3]) -> Vec<Part> {
                 cap([hx, 0.0, zb], [r - 0.004, 0.0, zb]),
             ]
         }
-        7 | 9 => vec![Part::new(Shape::Cylinder {
+        7 => vec![Part::new(Shape::Cylinder {
             c: [0.0; 3],
             r: x / 2.0,
             h: z,
         })],
+        9 => {
+            // A drink can is necked: its top 14 mm (of 122) narrow to a lid of about 82 % of
+            // the body's diameter, here in two steps. Plain cylinders made soda cans and food
+            // cans differ only by 10 % in size, and real soda cans went to `food_can`.
+            let r = x / 2.0;
+            let step = 0.007 * z / 0.122;
+            let body = z - 2.0 * step;
+            vec![
+                Part::new(Shape::Cylinder {
+                    c: [0.0; 3],
+                    r,
+                    h: body,
+                }),
+                Part::new(Shape::Cylinder {
+                    c: [0.0, 0.0, body],
+                    r: 0.91 * r,
+                    h: step,
+                }),
+                Part::new(Shape::Cylinder {
+                    c: [0.0, 0.0, body + step],
+                    r: 0.82 * r,
+                    h: step,
+                }),
+            ]
+        }
         _ => {
             // Scissors: blades from the pivot to the tip, ring handles behind the pivot.
             let t = z;
@@ -182,5 +215,47 @@ pub fn build(class: usize, s: [f64; 3]) -> Vec<Part> {
             }
             parts
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Height of the surface a vertical ray from above meets at `(x, y)`, 0 for the table.
+    fn top(parts: &[Part], x: f64, y: f64) -> f64 {
+        let o = [x, y, 1.0];
+        parts
+            .iter()
+            .filter_map(|p| p.hit(o, [0.0, 0.0, -1.0], 1e-9))
+            .map(|t| 1.0 - t)
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn soda_can_is_necked_and_food_can_is_not() {
+        let s = build(9, [1.0; 3]);
+        let r = 0.033;
+        assert!((top(&s, 0.5 * r, 0.0) - 0.122).abs() < 1e-9);
+        // On the shoulder's upper step, then its lower step, then the body's top edge.
+        assert!((top(&s, 0.88 * r, 0.0) - 0.115).abs() < 1e-9);
+        assert!((top(&s, 0.95 * r, 0.0) - 0.108).abs() < 1e-9);
+        let f = build(7, [1.0; 3]);
+        assert!((top(&f, 0.95 * 0.0375, 0.0) - 0.110).abs() < 1e-9);
+    }
+
+    #[test]
+    fn cap_visor_arches_above_the_table() {
+        let c = build(3, [1.0; 3]);
+        // Just in front of the crown (radius 0.095 along x) the visor stands 2.0-2.85 cm
+        // high, half-way along it lower, and it arches across: lower off its middle.
+        let near = top(&c, 0.10, 0.0);
+        let mid = top(&c, 0.12, 0.0);
+        let side = top(&c, 0.12, 0.05);
+        assert!((0.020..=0.0285).contains(&near), "{near}");
+        assert!(mid > 0.008 && mid < near, "{mid} {near}");
+        assert!(side > 0.0 && side < mid, "{side} {mid}");
+        // Beyond its tip: the table.
+        assert_eq!(top(&c, 0.17, 0.0), 0.0);
     }
 }

@@ -140,7 +140,7 @@ fn fitted_planes_recover_true_coefficients() {
     }
 }
 
-const PINNED_CHECKSUM: u64 = 0x2731_1e63_19b0_bd36;
+const PINNED_CHECKSUM: u64 = 0xccc3_cc48_eb3e_cf10;
 
 #[test]
 fn rendering_is_deterministic_and_seeds_differ() {
