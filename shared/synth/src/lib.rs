@@ -27,7 +27,7 @@
 //! | apple | ellipsoid | 8.0 x 8.0 x 7.5 | 8 % |
 //! | banana | three capsules on an arc (sagitta 0.17 x length) | 18 x 4 x 4 | 8 % |
 //! | bowl | spherical shell through rim and base, 6 mm wall, open top, flat foot | 16.5 dia x 6.5 | 12 % |
-//! | cap | half-ellipsoid crown + visor 7 cm forward: a 4 mm half-ellipsoid shell arched across, rising to 0.3 x the crown height at the crown | 19 dia x 9.5 (+ visor) | 5 % |
+//! | cap | half-ellipsoid crown + visor 7 cm forward: a half-ellipsoid arched across, rising to 0.3 x the crown height at the crown | 19 dia x 9.5 (+ visor) | 5 % |
 //! | cereal_box | upright box | 19 x 7 x 27 | 5 % |
 //! | coffee_mug | hollow cylinder, 4 mm wall, + handle of three capsules | 8 dia x 9.5 | 5 % |
 //! | comb | flat box | 18 x 4 x 0.8 | 6 % |

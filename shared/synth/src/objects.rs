@@ -103,15 +103,9 @@ pub fn build(class: usize, s: [f64; 3]) -> Vec<Part> {
             let brim = 0.07 * s[0];
             let c = [x / 2.0 - 0.01, 0.0, 0.0];
             let rv = [brim + 0.01, y * 0.42, 0.3 * z];
-            let shell = 0.004;
             vec![
                 Part::new(Shape::Ellipsoid { c: [0.0; 3], r }).zclip(0.0, z),
-                Part::new(Shape::Ellipsoid { c, r: rv })
-                    .minus(Shape::Ellipsoid {
-                        c: [c[0], 0.0, -shell],
-                        r: rv,
-                    })
-                    .zclip(0.0, rv[2]),
+                Part::new(Shape::Ellipsoid { c, r: rv }).zclip(0.0, rv[2]),
             ]
         }
         4 | 6 => vec![Part::new(Shape::cuboid(
