@@ -352,27 +352,7 @@ impl Segmenter {
                 *k = 0;
                 *e = f32::INFINITY;
             }
-            for (pk, c) in pf.iter().enumerate() {
-                let l = pk as u32 + 1;
-                for ((((&a, &zf), b), k), hg) in ax
-                    .iter()
-                    .zip(zrow.iter())
-                    .zip(best.iter_mut())
-                    .zip(nearest.iter_mut())
-                    .zip(height.iter_mut())
-                {
-                    let p = [a * zf, ay * zf, zf];
-                    let se = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3];
-                    let e = se.abs();
-                    let closer = e < *b;
-                    *b = if closer { e } else { *b };
-                    *k = if closer { l } else { *k };
-                    *hg = if closer { se } else { *hg };
-                }
-            }
-            for (k, (&e, &b)) in nearest.iter_mut().zip(best.iter().zip(band.iter())) {
-                *k = if e < b { *k } else { 0 };
-            }
+            nearest_plane(&pf, &ax, ay, zrow, &band, &mut best, &mut nearest, &mut height);
             if thin_on {
                 let rrow = &mut self.raised[v * w..(v + 1) * w];
                 for ((((r, &hg), &t), &k), &zf) in rrow
@@ -624,6 +604,77 @@ const THIN_MAX_M: f32 = 0.025;
 
 /// A plane within 30 degrees of parallel to the first plane counts as a support surface.
 const SUPPORT_MIN_COS: f64 = 0.866;
+
+/// Per pixel of a row (`ax`, `zrow`; the row's `ay`), the plane of `pf` nearest to its point,
+/// the first on ties, unless none is nearer than `best` on entry: its 1-based label (else
+/// `nearest` unchanged), distance (`best`) and signed height (`height`); then `nearest` is
+/// 0 where that distance is not within `band`. Eight pixels at a time in registers, planes
+/// innermost, stored once: the plane-outer loops it replaces kept the three in memory, and
+/// the compiler made their selects masked stores, slow on AMD cores (a third of the pixel
+/// pass). Same arithmetic per pixel and plane.
+#[inline(always)]
+fn nearest_plane(
+    pf: &[[f32; 4]],
+    ax: &[f32],
+    ay: f32,
+    zrow: &[f32],
+    band: &[f32],
+    best: &mut [f32],
+    nearest: &mut [u32],
+    height: &mut [f32],
+) {
+    #[inline(always)]
+    fn one(pf: &[[f32; 4]], a: f32, ay: f32, zf: f32, b: &mut f32, k: &mut u32, hg: &mut f32) {
+        let p = [a * zf, ay * zf, zf];
+        for (pk, c) in pf.iter().enumerate() {
+            let se = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3];
+            let e = se.abs();
+            let closer = e < *b;
+            *b = if closer { e } else { *b };
+            *k = if closer { pk as u32 + 1 } else { *k };
+            *hg = if closer { se } else { *hg };
+        }
+    }
+    let n = ax
+        .len()
+        .min(zrow.len())
+        .min(band.len())
+        .min(best.len())
+        .min(nearest.len())
+        .min(height.len());
+    let whole = n - n % 8;
+    for (((((a8, z8), t8), b8), k8), h8) in ax[..whole]
+        .as_chunks::<8>()
+        .0
+        .iter()
+        .zip(zrow[..whole].as_chunks::<8>().0)
+        .zip(band[..whole].as_chunks::<8>().0)
+        .zip(best[..whole].as_chunks_mut::<8>().0)
+        .zip(nearest[..whole].as_chunks_mut::<8>().0)
+        .zip(height[..whole].as_chunks_mut::<8>().0)
+    {
+        let (mut b, mut k, mut hg) = (*b8, *k8, *h8);
+        for (pk, c) in pf.iter().enumerate() {
+            for l in 0..8 {
+                let p = [a8[l] * z8[l], ay * z8[l], z8[l]];
+                let se = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3];
+                let e = se.abs();
+                let closer = e < b[l];
+                b[l] = if closer { e } else { b[l] };
+                k[l] = if closer { pk as u32 + 1 } else { k[l] };
+                hg[l] = if closer { se } else { hg[l] };
+            }
+        }
+        for l in 0..8 {
+            k[l] = if b[l] < t8[l] { k[l] } else { 0 };
+        }
+        (*b8, *k8, *h8) = (b, k, hg);
+    }
+    for i in whole..n {
+        one(pf, ax[i], ay, zrow[i], &mut best[i], &mut nearest[i], &mut height[i]);
+        nearest[i] = if best[i] < band[i] { nearest[i] } else { 0 };
+    }
+}
 
 /// Widest run of invalid pixels [`fill_holes`] closes.
 const MAX_HOLE: usize = 8;
