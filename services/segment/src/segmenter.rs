@@ -1103,7 +1103,8 @@ fn merge_near(
             objs[c - 1].holes = 0;
         }
     }
-    for c in comp.iter_mut() {
+    // Most pixels are 0 (`root[0] = 0`): a branch is cheaper than a gather and a store each.
+    for c in comp.iter_mut().filter(|c| **c != 0) {
         *c = root[*c as usize];
     }
 }
@@ -1124,7 +1125,7 @@ impl Segmenter {
         let px = 1.0 / (frame.fx * frame.fy);
         self.comp.clear();
         self.comp.resize(npix, 0);
-        // Area of each patch (index: patch id).
+        // Area of each patch (index: patch id), capped at `min_plane_patch_m2` (below).
         let mut area: Vec<f64> = vec![0.0];
         for seed in 0..npix {
             let l = labels[seed];
@@ -1132,6 +1133,10 @@ impl Segmenter {
                 continue;
             }
             let (zbuf, tol) = (&self.zbuf, &self.tol);
+            // Only `area < min_plane_patch_m2` is used, and the terms are >= 0, so the sum
+            // stops growing once it reaches that: the big planes then carry no serial
+            // dependency through `a` per pixel.
+            let cap = cfg.min_plane_patch_m2;
             let mut a = 0.0f64;
             fill_runs(
                 pixel_at(seed, w),
@@ -1142,8 +1147,10 @@ impl Segmenter {
                 |j| labels[j] == l,
                 |i, j| (zbuf[j] - zbuf[i]).abs() <= tol[i],
                 |u, v| {
-                    let z = f64::from(zbuf[v * w + u]);
-                    a += z * z * px;
+                    if a < cap {
+                        let z = f64::from(zbuf[v * w + u]);
+                        a += z * z * px;
+                    }
                 },
             );
             area.push(a);
@@ -1506,7 +1513,8 @@ fn merge_overlapping(
             objs[c - 1].holes = 0;
         }
     }
-    for c in comp.iter_mut() {
+    // Most pixels are 0 (`root[0] = 0`): a branch is cheaper than a gather and a store each.
+    for c in comp.iter_mut().filter(|c| **c != 0) {
         *c = root[*c as usize];
     }
 }
