@@ -692,16 +692,18 @@ fn score_ceiling(lc: &[f32], ceiling: &mut Vec<f64>) {
     let blocks = lc.len().div_ceil(SCORE_BLOCK);
     ceiling.clear();
     ceiling.resize(blocks + 1, 0.0);
+    // A bound only steers the early exit, never a score, so its sums may run in any order:
+    // eight f64 lanes (a serial f64 sum made this a tenth of the fit's time).
     for b in (0..blocks).rev() {
         let end = ((b + 1) * SCORE_BLOCK).min(lc.len());
-        let s: f64 = lc[b * SCORE_BLOCK..end]
-            .iter()
-            .map(|&c| {
+        let mut acc = [0f64; 8];
+        for ch in lc[b * SCORE_BLOCK..end].chunks(8) {
+            for (a, &c) in acc.iter_mut().zip(ch) {
                 let u = softplus(c) as f64;
-                u + 1e-5 * u.abs().max(1.0)
-            })
-            .sum();
-        ceiling[b] = ceiling[b + 1] + s;
+                *a += u + 1e-5 * u.abs().max(1.0);
+            }
+        }
+        ceiling[b] = ceiling[b + 1] + acc.iter().sum::<f64>();
     }
 }
 
