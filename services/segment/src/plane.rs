@@ -388,7 +388,7 @@ fn fit_plane_body<R: Rng + ?Sized>(
     let mut validity = vec![0.5f32; m];
     let log_odds = |p: f32, w: f32| ((p / (1.0 - p)) as f64 * rho0 as f64 * w as f64).ln() as f32;
     let mut lc: Vec<f32> = sub.w.iter().map(|&w| log_odds(0.5, w)).collect();
-    let mut ceiling = Vec::new();
+    let mut ceiling = Ceiling::default();
     let mut acc = vec![0u32; m];
     let mut n_best = 0u32;
     let mut cum: Vec<f64> = Vec::new();
@@ -589,13 +589,18 @@ fn mlesac_score(r2: &[f32], w: &[f32], rho0: f32, em_iterations: usize) -> f64 {
 /// (`ceiling[b]`, from [`score_ceiling`]) cannot exceed `to_beat`, the hypothesis cannot
 /// become the best: the result is `-inf`, and the search goes on exactly as if it had
 /// been scored.
+///
+/// Pre-test (exact): before any term, one pass of residuals alone sums the ceilings of the
+/// near points ([`near_ceiling`]); far points add exactly 0, so when that sum cannot exceed
+/// `to_beat` neither can the score. Most hypotheses of a small plane's fit end there, at a
+/// fraction of a scoring pass's cost (the `exp` and the polynomial are most of it).
 #[inline(always)]
 fn mmlesac_score(
     h: [f64; 4],
     inv_t: f64,
     sub: &Subset,
     lc: &[f32],
-    ceiling: &[f64],
+    ceiling: &Ceiling,
     to_beat: f64,
 ) -> f64 {
     use depthflow_runtime::fastmath::softplus;
@@ -603,6 +608,10 @@ fn mmlesac_score(
     let b = (h[1] * inv_t) as f32;
     let c = (h[2] * inv_t) as f32;
     let d = (h[3] * inv_t) as f32;
+    if to_beat.is_finite() && near_ceiling([a, b, c, d], sub, &ceiling.point) <= to_beat {
+        return f64::NEG_INFINITY;
+    }
+    let ceiling = &ceiling.rest;
     let n = sub.len().min(lc.len());
     let (x, y, z, w, lc) = (&sub.x[..n], &sub.y[..n], &sub.z[..n], &sub.w[..n], &lc[..n]);
     let full = n - n % 8;
@@ -683,28 +692,82 @@ type Points<'a> = (&'a [f32], &'a [f32], &'a [f32], &'a [f32], &'a [f32]);
 /// Blocks between the early-exit tests of [`mmlesac_score`].
 const CEILING_STRIDE: usize = 4;
 
-/// `ceiling[b]`: an upper bound of the MMLESAC terms of the points from block `b` on (the
-/// term at zero residual, `softplus(c_i)`, plus a 1e-5 relative and absolute allowance for
-/// the rounding of the polynomial and of the sums, so the early exit never changes a
-/// result).
-fn score_ceiling(lc: &[f32], ceiling: &mut Vec<f64>) {
+/// Upper bounds of the MMLESAC terms ([`mmlesac_score`]): per point, the term at zero
+/// residual, `softplus(c_i)`, plus a 1e-5 relative and absolute allowance for the rounding
+/// of the polynomial and of the sums, so the early exits never change a result.
+#[derive(Default)]
+struct Ceiling {
+    /// Per point.
+    point: Vec<f32>,
+    /// `rest[b]`: the sum over the points from block `b` on.
+    rest: Vec<f64>,
+}
+
+fn score_ceiling(lc: &[f32], ceiling: &mut Ceiling) {
     use depthflow_runtime::fastmath::softplus;
     let blocks = lc.len().div_ceil(SCORE_BLOCK);
-    ceiling.clear();
-    ceiling.resize(blocks + 1, 0.0);
+    // Rounded up to f32 (one ulp, 6e-8 relative, inside the allowance).
+    ceiling.point.clear();
+    ceiling.point.extend(lc.iter().map(|&c| {
+        let u = softplus(c) as f64;
+        (u + 1e-5 * u.abs().max(1.0)) as f32
+    }));
+    ceiling.rest.clear();
+    ceiling.rest.resize(blocks + 1, 0.0);
     // A bound only steers the early exit, never a score, so its sums may run in any order:
     // eight f64 lanes (a serial f64 sum made this a tenth of the fit's time).
     for b in (0..blocks).rev() {
         let end = ((b + 1) * SCORE_BLOCK).min(lc.len());
         let mut acc = [0f64; 8];
-        for ch in lc[b * SCORE_BLOCK..end].chunks(8) {
-            for (a, &c) in acc.iter_mut().zip(ch) {
-                let u = softplus(c) as f64;
-                *a += u + 1e-5 * u.abs().max(1.0);
+        for ch in ceiling.point[b * SCORE_BLOCK..end].chunks(8) {
+            for (a, &u) in acc.iter_mut().zip(ch) {
+                *a += u as f64;
             }
         }
-        ceiling[b] = ceiling[b + 1] + acc.iter().sum::<f64>();
+        ceiling.rest[b] = ceiling.rest[b + 1] + acc.iter().sum::<f64>();
     }
+}
+
+/// Sum of the ceilings `up` of the points near (`r^2 <` [`NEAR_R2`]) the plane `h` (already
+/// divided by `T`), rounded up: the residuals as [`mmlesac_score`] computes them, so the
+/// same points are near; eight f32 lanes of at most `n / 8` terms each are off by less than
+/// `n / 8` ulps (3e-5 relative for 4,096 points), and the result is raised by 1e-4.
+#[inline(always)]
+fn near_ceiling(h: [f32; 4], sub: &Subset, up: &[f32]) -> f64 {
+    let n = sub.len().min(up.len());
+    let (x, y, z, w, up) = (&sub.x[..n], &sub.y[..n], &sub.z[..n], &sub.w[..n], &up[..n]);
+    let whole = n / SCORE_BLOCK * SCORE_BLOCK;
+    let mut acc = [0f32; 8];
+    let mut t = [0f32; SCORE_BLOCK];
+    for ((((xb, yb), zb), wb), ub) in x[..whole]
+        .as_chunks::<SCORE_BLOCK>()
+        .0
+        .iter()
+        .zip(y[..whole].as_chunks::<SCORE_BLOCK>().0)
+        .zip(z[..whole].as_chunks::<SCORE_BLOCK>().0)
+        .zip(w[..whole].as_chunks::<SCORE_BLOCK>().0)
+        .zip(up[..whole].as_chunks::<SCORE_BLOCK>().0)
+    {
+        for k in 0..SCORE_BLOCK {
+            let r = (h[0] * xb[k] + h[1] * yb[k] + h[2] * zb[k] + h[3]) * wb[k];
+            // A bit mask, not a select, which the compiler turned into a branch.
+            let near = ((r * r < NEAR_R2) as u32).wrapping_neg();
+            t[k] = f32::from_bits(ub[k].to_bits() & near);
+        }
+        for ch in t.as_chunks::<8>().0 {
+            for l in 0..8 {
+                acc[l] += ch[l];
+            }
+        }
+    }
+    let mut s: f64 = acc.iter().map(|&a| a as f64).sum();
+    for i in whole..n {
+        let r = (h[0] * x[i] + h[1] * y[i] + h[2] * z[i] + h[3]) * w[i];
+        if r * r < NEAR_R2 {
+            s += up[i] as f64;
+        }
+    }
+    s * (1.0 + 1e-4)
 }
 
 /// Points per block of the far-block skip in [`mmlesac_score`].
