@@ -697,8 +697,10 @@ const CEILING_STRIDE: usize = 4;
 /// of the polynomial and of the sums, so the early exits never change a result.
 #[derive(Default)]
 struct Ceiling {
-    /// Per point.
-    point: Vec<f32>,
+    /// Per point: the bound for `r^2 < 1`, for `1 <= r^2 < 4` (the term at `r^2 = 1`) and for
+    /// `4 <= r^2 <` [`NEAR_R2`] (at `r^2 = 4`). The term falls with `r^2`, so the outer part
+    /// of the near band, which most points of a wrong hypothesis fall in, counts for little.
+    point: [Vec<f32>; 3],
     /// `rest[b]`: the sum over the points from block `b` on.
     rest: Vec<f64>,
 }
@@ -706,12 +708,16 @@ struct Ceiling {
 fn score_ceiling(lc: &[f32], ceiling: &mut Ceiling) {
     use depthflow_runtime::fastmath::softplus;
     let blocks = lc.len().div_ceil(SCORE_BLOCK);
-    // Rounded up to f32 (one ulp, 6e-8 relative, inside the allowance).
-    ceiling.point.clear();
-    ceiling.point.extend(lc.iter().map(|&c| {
-        let u = softplus(c) as f64;
-        (u + 1e-5 * u.abs().max(1.0)) as f32
-    }));
+    // Rounded to f32 (one ulp, 6e-8 relative, inside the allowance). `c - 2 r^2` is
+    // computed as the score computes it, and rounding is monotonic, so the offsets are exact
+    // bounds of the arguments.
+    for (pt, off) in ceiling.point.iter_mut().zip([0.0f32, 2.0, 8.0]) {
+        pt.clear();
+        pt.extend(lc.iter().map(|&c| {
+            let u = softplus(c - off) as f64;
+            (u + 1e-5 * u.abs().max(1.0)) as f32
+        }));
+    }
     ceiling.rest.clear();
     ceiling.rest.resize(blocks + 1, 0.0);
     // A bound only steers the early exit, never a score, so its sums may run in any order:
@@ -719,7 +725,7 @@ fn score_ceiling(lc: &[f32], ceiling: &mut Ceiling) {
     for b in (0..blocks).rev() {
         let end = ((b + 1) * SCORE_BLOCK).min(lc.len());
         let mut acc = [0f64; 8];
-        for ch in ceiling.point[b * SCORE_BLOCK..end].chunks(8) {
+        for ch in ceiling.point[0][b * SCORE_BLOCK..end].chunks(8) {
             for (a, &u) in acc.iter_mut().zip(ch) {
                 *a += u as f64;
             }
@@ -728,31 +734,43 @@ fn score_ceiling(lc: &[f32], ceiling: &mut Ceiling) {
     }
 }
 
-/// Sum of the ceilings `up` of the points near (`r^2 <` [`NEAR_R2`]) the plane `h` (already
-/// divided by `T`), rounded up: the residuals as [`mmlesac_score`] computes them, so the
-/// same points are near; eight f32 lanes of at most `n / 8` terms each are off by less than
-/// `n / 8` ulps (3e-5 relative for 4,096 points), and the result is raised by 1e-4.
+/// Sum of the ceilings `up` ([`Ceiling::point`]) of the points near (`r^2 <` [`NEAR_R2`])
+/// the plane `h` (already divided by `T`), rounded up: the residuals as [`mmlesac_score`]
+/// computes them, so the same points are near; eight f32 lanes of at most `n / 8` terms each
+/// are off by less than `n / 8` ulps (3e-5 relative for 4,096 points), and the result is
+/// raised by 1e-4.
 #[inline(always)]
-fn near_ceiling(h: [f32; 4], sub: &Subset, up: &[f32]) -> f64 {
-    let n = sub.len().min(up.len());
-    let (x, y, z, w, up) = (&sub.x[..n], &sub.y[..n], &sub.z[..n], &sub.w[..n], &up[..n]);
+fn near_ceiling(h: [f32; 4], sub: &Subset, up: &[Vec<f32>; 3]) -> f64 {
+    let n = sub.len().min(up.iter().map(Vec::len).min().unwrap_or(0));
+    let (x, y, z, w) = (&sub.x[..n], &sub.y[..n], &sub.z[..n], &sub.w[..n]);
+    let (u0, u1, u2) = (&up[0][..n], &up[1][..n], &up[2][..n]);
     let whole = n / SCORE_BLOCK * SCORE_BLOCK;
     let mut acc = [0f32; 8];
     let mut t = [0f32; SCORE_BLOCK];
-    for ((((xb, yb), zb), wb), ub) in x[..whole]
+    // The bound of one point, by bit masks: selects became branches.
+    #[inline(always)]
+    fn bound(r: f32, u: [f32; 3]) -> f32 {
+        let r2 = r * r;
+        let m = |c: bool| (c as u32).wrapping_neg();
+        let (a, b, c) = (m(r2 < 1.0), m(r2 < 4.0), m(r2 < NEAR_R2));
+        f32::from_bits(
+            (u[0].to_bits() & a) | (u[1].to_bits() & b & !a) | (u[2].to_bits() & c & !b),
+        )
+    }
+    for ((((((xb, yb), zb), wb), ub0), ub1), ub2) in x[..whole]
         .as_chunks::<SCORE_BLOCK>()
         .0
         .iter()
         .zip(y[..whole].as_chunks::<SCORE_BLOCK>().0)
         .zip(z[..whole].as_chunks::<SCORE_BLOCK>().0)
         .zip(w[..whole].as_chunks::<SCORE_BLOCK>().0)
-        .zip(up[..whole].as_chunks::<SCORE_BLOCK>().0)
+        .zip(u0[..whole].as_chunks::<SCORE_BLOCK>().0)
+        .zip(u1[..whole].as_chunks::<SCORE_BLOCK>().0)
+        .zip(u2[..whole].as_chunks::<SCORE_BLOCK>().0)
     {
         for k in 0..SCORE_BLOCK {
             let r = (h[0] * xb[k] + h[1] * yb[k] + h[2] * zb[k] + h[3]) * wb[k];
-            // A bit mask, not a select, which the compiler turned into a branch.
-            let near = ((r * r < NEAR_R2) as u32).wrapping_neg();
-            t[k] = f32::from_bits(ub[k].to_bits() & near);
+            t[k] = bound(r, [ub0[k], ub1[k], ub2[k]]);
         }
         for ch in t.as_chunks::<8>().0 {
             for l in 0..8 {
@@ -763,9 +781,7 @@ fn near_ceiling(h: [f32; 4], sub: &Subset, up: &[f32]) -> f64 {
     let mut s: f64 = acc.iter().map(|&a| a as f64).sum();
     for i in whole..n {
         let r = (h[0] * x[i] + h[1] * y[i] + h[2] * z[i] + h[3]) * w[i];
-        if r * r < NEAR_R2 {
-            s += up[i] as f64;
-        }
+        s += bound(r, [u0[i], u1[i], u2[i]]) as f64;
     }
     s * (1.0 + 1e-4)
 }
