@@ -472,8 +472,12 @@ fn fit_plane_body<R: Rng + ?Sized>(
                 if j as f64 >= 0.15 * bound.min(max_iter as f64) {
                     for i in 0..m {
                         let p = (acc[i] as f32 / n_best as f32).clamp(0.02, 0.98);
-                        validity[i] = p;
-                        lc[i] = log_odds(p, sub.w[i]);
+                        // Most points sit at a clamp from one update to the next; their
+                        // offset (a libm `ln`) is unchanged.
+                        if p.to_bits() != validity[i].to_bits() {
+                            validity[i] = p;
+                            lc[i] = log_odds(p, sub.w[i]);
+                        }
                     }
                     rebuild_cum(&validity, &mut cum);
                     score_ceiling(&lc, &mut ceiling);
