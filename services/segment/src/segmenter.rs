@@ -79,6 +79,40 @@ impl Acc {
             self.hi[k] = self.hi[k].max(p[k]);
         }
     }
+    /// [`Acc::add`] for the pixels `u0..=u1` of row `v` (depths `zrow`), in that order, with
+    /// the sums in registers across the run (per pixel, each add waited on the last one's
+    /// store). With `HOLES`, a pixel without depth only counts as a hole, as in the table.
+    #[inline(always)]
+    fn add_run<const HOLES: bool>(
+        &mut self,
+        v: usize,
+        (u0, u1): (usize, usize),
+        zrow: &[f32],
+        ax: &[f32],
+        ay: f32,
+    ) {
+        self.bbox.x0 = self.bbox.x0.min(u0 as u32);
+        self.bbox.y0 = self.bbox.y0.min(v as u32);
+        self.bbox.x1 = self.bbox.x1.max(u1 as u32 + 1);
+        self.bbox.y1 = self.bbox.y1.max(v as u32 + 1);
+        let (mut sum, mut lo, mut hi) = (self.sum, self.lo, self.hi);
+        let (mut count, mut holes) = (self.count, self.holes);
+        for (&z, &a) in zrow[u0..=u1].iter().zip(&ax[u0..=u1]) {
+            if HOLES && !(z > 0.0) {
+                holes += 1;
+                continue;
+            }
+            let p = [a * z, ay * z, z];
+            count += 1;
+            for k in 0..3 {
+                sum[k] += p[k] as f64;
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        (self.sum, self.lo, self.hi) = (sum, lo, hi);
+        (self.count, self.holes) = (count, holes);
+    }
     /// Absorbs `o` (both over the same planes).
     fn merge(&mut self, o: &Acc) {
         self.count += o.count;
@@ -433,13 +467,16 @@ impl Segmenter {
                 &mut self.stack,
                 |j| labels[j] == CANDIDATE,
                 |i, j| (zbuf[j] - zbuf[i]).abs() <= tol[i],
-                |u, v| {
-                    let z = zbuf[v * w + u];
-                    let p = [ax[u] * z, ay[v] * z, z];
-                    acc.add(u as u32, v as u32, p);
+                |v, run| {
+                    let zrow = &zbuf[v * w..(v + 1) * w];
+                    acc.add_run::<false>(v, run, zrow, &ax, ay[v]);
                     for (k, c) in pf.iter().enumerate() {
-                        let hgt = c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3];
-                        acc.min_h[k] = acc.min_h[k].min(hgt);
+                        let mut m = acc.min_h[k];
+                        for (&z, &a) in zrow[run.0..=run.1].iter().zip(&ax[run.0..=run.1]) {
+                            let p = [a * z, ay[v] * z, z];
+                            m = m.min(c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3]);
+                        }
+                        acc.min_h[k] = m;
                     }
                 },
             );
@@ -535,25 +572,20 @@ impl Segmenter {
 
         // 7. The table, from the final labels.
         let mut acc: Vec<Acc> = (0..np + kept.len()).map(|_| Acc::new(0)).collect();
-        for v in 0..h {
-            for u in 0..w {
-                let i = v * w + u;
-                let l = labels[i] as usize;
-                let z = self.zbuf[i];
-                let Some(a) = l.checked_sub(1).and_then(|k| acc.get_mut(k)) else {
-                    continue;
-                };
-                let (uu, vv) = (u as u32, v as u32);
-                if z > 0.0 {
-                    a.add(uu, vv, [ax[u] * z, ay[v] * z, z]);
-                } else {
-                    // A filled hole has no point; it counts as a pixel of the segment.
-                    a.bbox.x0 = a.bbox.x0.min(uu);
-                    a.bbox.y0 = a.bbox.y0.min(vv);
-                    a.bbox.x1 = a.bbox.x1.max(uu + 1);
-                    a.bbox.y1 = a.bbox.y1.max(vv + 1);
-                    a.holes += 1;
+        // Run by run of one label (a filled hole has no point; it counts as a pixel).
+        for (v, (lrow, zrow)) in labels
+            .chunks_exact(w)
+            .zip(self.zbuf.chunks_exact(w))
+            .enumerate()
+        {
+            let mut u0 = 0;
+            while u0 < w {
+                let l = lrow[u0];
+                let u1 = lrow[u0..].iter().position(|&x| x != l).map_or(w, |n| u0 + n);
+                if let Some(a) = (l as usize).checked_sub(1).and_then(|k| acc.get_mut(k)) {
+                    a.add_run::<true>(v, (u0, u1 - 1), zrow, &ax, ay[v]);
                 }
+                u0 = u1;
             }
         }
         let mut records: Vec<SegmentRecord> = Vec::with_capacity(acc.len());
@@ -913,8 +945,8 @@ fn continuity_tol(z: f32, continuity_m: f64) -> f32 {
 
 /// Scanline flood fill: gives `id` (in `comp`) to every pixel with `comp == 0` that
 /// `member` accepts and that is 4-connected to `seed` (`[u, v]`, a member) by steps from a
-/// filled pixel `i` to a neighbour `j` that `joined(i, j)` accepts, and calls `visit(u, v)`
-/// once for each. It extends horizontal runs in a tight loop and seeds the rows above and
+/// filled pixel `i` to a neighbour `j` that `joined(i, j)` accepts, and calls
+/// `visit(v, (l, r))` once for each run `l..=r` of them it fills in row `v`. It extends horizontal runs in a tight loop and seeds the rows above and
 /// below once per run of reachable pixels: a pixel-by-pixel fill mispredicts a branch or
 /// two per pixel on which neighbours are still free, which cost twice the time.
 #[inline(always)]
@@ -927,7 +959,7 @@ fn fill_runs(
     stack: &mut Vec<[u32; 2]>,
     member: impl Fn(usize) -> bool,
     joined: impl Fn(usize, usize) -> bool,
-    mut visit: impl FnMut(usize, usize),
+    mut visit: impl FnMut(usize, (usize, usize)),
 ) {
     stack.clear();
     stack.push(seed);
@@ -955,9 +987,7 @@ fn fill_runs(
             comp[j] = id;
             r += 1;
         }
-        for u in l..=r {
-            visit(u, v);
-        }
+        visit(v, (l, r));
         for nv in [v.wrapping_sub(1), v + 1] {
             if nv >= h {
                 continue;
@@ -1135,7 +1165,7 @@ impl Segmenter {
             let (zbuf, tol) = (&self.zbuf, &self.tol);
             // Only `area < min_plane_patch_m2` is used, and the terms are >= 0, so the sum
             // stops growing once it reaches that: the big planes then carry no serial
-            // dependency through `a` per pixel.
+            // dependency through `a`.
             let cap = cfg.min_plane_patch_m2;
             let mut a = 0.0f64;
             fill_runs(
@@ -1146,10 +1176,13 @@ impl Segmenter {
                 &mut self.stack,
                 |j| labels[j] == l,
                 |i, j| (zbuf[j] - zbuf[i]).abs() <= tol[i],
-                |u, v| {
+                |v, (u0, u1)| {
+                    // Per run: past `cap` within a run, `a` still only grows.
                     if a < cap {
-                        let z = f64::from(zbuf[v * w + u]);
-                        a += z * z * px;
+                        for &z in &zbuf[v * w + u0..=v * w + u1] {
+                            let z = f64::from(z);
+                            a += z * z * px;
+                        }
                     }
                 },
             );
