@@ -578,14 +578,10 @@ impl Segmenter {
             .zip(self.zbuf.chunks_exact(w))
             .enumerate()
         {
-            let mut u0 = 0;
-            while u0 < w {
-                let l = lrow[u0];
-                let u1 = lrow[u0..].iter().position(|&x| x != l).map_or(w, |n| u0 + n);
+            for (l, run) in row_runs(lrow) {
                 if let Some(a) = (l as usize).checked_sub(1).and_then(|k| acc.get_mut(k)) {
-                    a.add_run::<true>(v, (u0, u1 - 1), zrow, &ax, ay[v]);
+                    a.add_run::<true>(v, (run.start, run.end - 1), zrow, &ax, ay[v]);
                 }
-                u0 = u1;
             }
         }
         let mut records: Vec<SegmentRecord> = Vec::with_capacity(acc.len());
@@ -706,6 +702,19 @@ fn nearest_plane(
         one(pf, ax[i], ay, zrow[i], &mut best[i], &mut nearest[i], &mut height[i]);
         nearest[i] = if best[i] < band[i] { nearest[i] } else { 0 };
     }
+}
+
+/// The runs of equal values of `row`, left to right, as `(value, start..end)`: passes that
+/// act per segment test each run once rather than each pixel.
+fn row_runs<T: PartialEq + Copy>(row: &[T]) -> impl Iterator<Item = (T, std::ops::Range<usize>)> {
+    let mut u0 = 0;
+    std::iter::from_fn(move || {
+        let &x = row.get(u0)?;
+        let u1 = row[u0..].iter().position(|&y| y != x).map_or(row.len(), |n| u0 + n);
+        let r = u0..u1;
+        u0 = u1;
+        Some((x, r))
+    })
 }
 
 /// Widest run of invalid pixels [`fill_holes`] closes.
@@ -1199,24 +1208,28 @@ impl Segmenter {
         let mut above = vec![0.0f64; area.len()];
         let mut secondary = vec![false; area.len()];
         for v in 0..h {
-            for u in 0..w {
-                let i = v * w + u;
-                let c = self.comp[i] as usize;
+            for (c, run) in row_runs(&self.comp[v * w..(v + 1) * w]) {
+                let c = c as usize;
                 if c == 0 || !small[c] {
                     continue;
                 }
-                let Some(p) = (labels[i] as usize).checked_sub(1).and_then(|k| pf.get(k)) else {
-                    continue;
-                };
-                let z = self.zbuf[i];
-                let hg = p[0] * ax[u] * z + p[1] * ay[v] * z + p[2] * z + p[3];
-                let t = threshold_at(f64::from(z), cfg.threshold_m, cfg.noise_sigmas);
-                sum[c] += f64::from(hg.abs()) / t;
-                count[c] += 1;
-                if labels[i] > 1 {
-                    let d = pf[0];
-                    secondary[c] = true;
-                    above[c] += f64::from(d[0] * ax[u] * z + d[1] * ay[v] * z + d[2] * z + d[3]);
+                for u in run {
+                    let i = v * w + u;
+                    let Some(p) = (labels[i] as usize).checked_sub(1).and_then(|k| pf.get(k))
+                    else {
+                        continue;
+                    };
+                    let z = self.zbuf[i];
+                    let hg = p[0] * ax[u] * z + p[1] * ay[v] * z + p[2] * z + p[3];
+                    let t = threshold_at(f64::from(z), cfg.threshold_m, cfg.noise_sigmas);
+                    sum[c] += f64::from(hg.abs()) / t;
+                    count[c] += 1;
+                    if labels[i] > 1 {
+                        let d = pf[0];
+                        secondary[c] = true;
+                        above[c] +=
+                            f64::from(d[0] * ax[u] * z + d[1] * ay[v] * z + d[2] * z + d[3]);
+                    }
                 }
             }
         }
@@ -1230,9 +1243,13 @@ impl Segmenter {
                 secondary[c] && (RAISED_PATCH_M..=MAX_OBJECT_M as f64).contains(&(above[c] / n));
             release[c] = lifted || sum[c] >= COPLANAR_PATCH_REL * n;
         }
-        for (l, &c) in labels.iter_mut().zip(&self.comp) {
-            if c != 0 && release[c as usize] {
-                *l = CANDIDATE;
+        if release.iter().any(|&r| r) {
+            for (lrow, crow) in labels.chunks_exact_mut(w).zip(self.comp.chunks_exact(w)) {
+                for (c, run) in row_runs(crow) {
+                    if release[c as usize] {
+                        lrow[run].fill(CANDIDATE);
+                    }
+                }
             }
         }
     }
