@@ -709,17 +709,18 @@ struct Ceiling {
     rest: Vec<f64>,
 }
 
+#[inline(always)]
 fn score_ceiling(lc: &[f32], ceiling: &mut Ceiling) {
     use depthflow_runtime::fastmath::softplus;
     let blocks = lc.len().div_ceil(SCORE_BLOCK);
-    // Rounded to f32 (one ulp, 6e-8 relative, inside the allowance). `c - 2 r^2` is
-    // computed as the score computes it, and rounding is monotonic, so the offsets are exact
-    // bounds of the arguments.
+    // `c - 2 r^2` is computed as the score computes it, and rounding is monotonic, so the
+    // offsets are exact bounds of the arguments.
+    // In f32 (so it runs eight lanes wide): the allowance's own rounding is 6e-8 of it.
     for (pt, off) in ceiling.point.iter_mut().zip([0.0f32, 2.0, 8.0]) {
         pt.clear();
         pt.extend(lc.iter().map(|&c| {
-            let u = softplus(c - off) as f64;
-            (u + 1e-5 * u.abs().max(1.0)) as f32
+            let u = softplus(c - off);
+            u + 1e-5 * u.abs().max(1.0)
         }));
     }
     ceiling.rest.clear();
