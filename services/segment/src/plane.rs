@@ -758,9 +758,7 @@ fn near_ceiling(h: [f32; 4], sub: &Subset, up: &[Vec<f32>; 3]) -> f64 {
         let r2 = r * r;
         let m = |c: bool| (c as u32).wrapping_neg();
         let (a, b, c) = (m(r2 < 1.0), m(r2 < 4.0), m(r2 < NEAR_R2));
-        f32::from_bits(
-            (u[0].to_bits() & a) | (u[1].to_bits() & b & !a) | (u[2].to_bits() & c & !b),
-        )
+        f32::from_bits((u[0].to_bits() & a) | (u[1].to_bits() & b & !a) | (u[2].to_bits() & c & !b))
     }
     for ((((((xb, yb), zb), wb), ub0), ub1), ub2) in x[..whole]
         .as_chunks::<SCORE_BLOCK>()
@@ -828,6 +826,76 @@ mod tests {
         let h = fit_least_squares(&c, &idx).unwrap();
         assert!(normal_angle_deg(h, [n[0], n[1], n[2], d]) < 0.01);
         assert!(h[3] > 0.0);
+    }
+
+    /// The early exits (the residual pre-test and the running ceiling) only ever skip
+    /// hypotheses that cannot beat the score to beat: every other score is bit for bit the
+    /// one computed without a score to beat.
+    #[test]
+    fn early_exits_never_change_a_score() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        // A table (z = 1.2 + noise), a box's side and uniform clutter, 3,000 points.
+        let mut pts = Vec::new();
+        for i in 0..3000 {
+            let (x, y): (f32, f32) = (rng.random_range(-0.6..0.6), rng.random_range(-0.4..0.4));
+            pts.push(match i % 3 {
+                0 => [x, y, 1.2 + rng.random_range(-0.004..0.004)],
+                1 => [
+                    0.1 + rng.random_range(-0.003..0.003),
+                    y,
+                    1.0 + x.abs() * 0.2,
+                ],
+                _ => [x, y, rng.random_range(0.8..1.6)],
+            });
+        }
+        let c = Cloud::from_points(&pts);
+        let sub = Subset::draw(&c, 2048, &mut rng);
+        let m = sub.len();
+        let rho0 = 480.0f64;
+        // Validities as after a few updates: clamps and values between.
+        let lc: Vec<f32> = (0..m)
+            .map(|i| {
+                let p = [0.02f64, 0.98, 0.5, 0.75][i % 4];
+                (p / (1.0 - p) * rho0).ln() as f32
+            })
+            .collect();
+        let mut ceiling = Ceiling::default();
+        score_ceiling(&lc, &mut ceiling);
+        let inv_t = 1.0 / 0.005;
+        // The table's own score: what a search that has found it must beat.
+        let table = mmlesac_score(
+            [0.0, 0.0, -1.0, 1.2],
+            inv_t,
+            &sub,
+            &lc,
+            &ceiling,
+            f64::NEG_INFINITY,
+        );
+        let (mut skipped, mut kept) = (0, 0);
+        for _ in 0..400 {
+            let s = index::sample(&mut rng, m, 3).into_vec();
+            let Some(h) = plane_from([sub.point(s[0]), sub.point(s[1]), sub.point(s[2])]) else {
+                continue;
+            };
+            let full = mmlesac_score(h, inv_t, &sub, &lc, &ceiling, f64::NEG_INFINITY);
+            let hf = [h[0], h[1], h[2], h[3]].map(|v| (v * inv_t) as f32);
+            assert!(near_ceiling(hf, &sub, &ceiling.point) >= full);
+            for to_beat in [full * 0.999, full * (1.0 - 1e-9), full, full * 1.5, table] {
+                let got = mmlesac_score(h, inv_t, &sub, &lc, &ceiling, to_beat);
+                if got == f64::NEG_INFINITY {
+                    assert!(full <= to_beat, "skipped {full} against {to_beat}");
+                    skipped += 1;
+                } else {
+                    assert_eq!(got.to_bits(), full.to_bits());
+                    kept += 1;
+                }
+            }
+        }
+        // Both paths ran.
+        assert!(
+            skipped > 100 && kept > 100,
+            "skipped {skipped}, kept {kept}"
+        );
     }
 
     #[test]

@@ -98,7 +98,8 @@ impl Acc {
         let (mut sum, mut lo, mut hi) = (self.sum, self.lo, self.hi);
         let (mut count, mut holes) = (self.count, self.holes);
         for (&z, &a) in zrow[u0..=u1].iter().zip(&ax[u0..=u1]) {
-            if HOLES && !(z > 0.0) {
+            let valid = z > 0.0;
+            if HOLES && !valid {
                 holes += 1;
                 continue;
             }
@@ -386,7 +387,16 @@ impl Segmenter {
                 *k = 0;
                 *e = f32::INFINITY;
             }
-            nearest_plane(&pf, &ax, ay, zrow, &band, &mut best, &mut nearest, &mut height);
+            nearest_plane(
+                &pf,
+                &ax,
+                ay,
+                zrow,
+                &band,
+                &mut best,
+                &mut nearest,
+                &mut height,
+            );
             if thin_on {
                 let rrow = &mut self.raised[v * w..(v + 1) * w];
                 for ((((r, &hg), &t), &k), &zf) in rrow
@@ -641,6 +651,7 @@ const SUPPORT_MIN_COS: f64 = 0.866;
 /// the compiler made their selects masked stores, slow on AMD cores (a third of the pixel
 /// pass). Same arithmetic per pixel and plane.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)] // a row's inputs and outputs; one caller
 fn nearest_plane(
     pf: &[[f32; 4]],
     ax: &[f32],
@@ -699,7 +710,15 @@ fn nearest_plane(
         (*b8, *k8, *h8) = (b, k, hg);
     }
     for i in whole..n {
-        one(pf, ax[i], ay, zrow[i], &mut best[i], &mut nearest[i], &mut height[i]);
+        one(
+            pf,
+            ax[i],
+            ay,
+            zrow[i],
+            &mut best[i],
+            &mut nearest[i],
+            &mut height[i],
+        );
         nearest[i] = if best[i] < band[i] { nearest[i] } else { 0 };
     }
 }
@@ -710,7 +729,10 @@ fn row_runs<T: PartialEq + Copy>(row: &[T]) -> impl Iterator<Item = (T, std::ops
     let mut u0 = 0;
     std::iter::from_fn(move || {
         let &x = row.get(u0)?;
-        let u1 = row[u0..].iter().position(|&y| y != x).map_or(row.len(), |n| u0 + n);
+        let u1 = row[u0..]
+            .iter()
+            .position(|&y| y != x)
+            .map_or(row.len(), |n| u0 + n);
         let r = u0..u1;
         u0 = u1;
         Some((x, r))
