@@ -99,6 +99,81 @@ impl<'a> TopK<'a> {
     }
 }
 
+/// The `k` smallest pairs (as [`TopK`] orders them) of many, for large `k`: pairs are
+/// appended unsorted, and whenever the buffer (at least `2k`) fills, a selection keeps the
+/// `k` smallest and tightens [`SelectK::bound`] (a buffer of `4k` did best for the
+/// embedding's search). [`SelectK::finish`] sorts them. The same
+/// pairs in the same order as [`TopK`], without its insertion shifts (up to `k` per pair,
+/// most of the out-of-sample embedding's neighbour search at `k` = 64).
+pub(crate) struct SelectK<'a> {
+    buf: &'a mut [(f32, u32)],
+    k: usize,
+    len: usize,
+    bound: f32,
+}
+
+impl<'a> SelectK<'a> {
+    /// `buf.len()` must be at least `2k` (it is clamped to that use otherwise).
+    pub(crate) fn new(buf: &'a mut [(f32, u32)], k: usize) -> Self {
+        let k = k.min(buf.len() / 2);
+        Self {
+            buf,
+            k,
+            len: 0,
+            bound: f32::INFINITY,
+        }
+    }
+
+    fn order(a: &(f32, u32), b: &(f32, u32)) -> std::cmp::Ordering {
+        use std::cmp::Ordering;
+        if TopK::less(*a, *b) {
+            Ordering::Less
+        } else if TopK::less(*b, *a) {
+            Ordering::Greater
+        } else {
+            Ordering::Equal
+        }
+    }
+
+    /// No pair farther than this can be among the `k` smallest.
+    #[inline]
+    pub(crate) fn bound(&self) -> f32 {
+        self.bound
+    }
+
+    fn compact(&mut self) {
+        if self.k == 0 {
+            self.len = 0;
+            return;
+        }
+        if self.len > self.k {
+            self.buf[..self.len].select_nth_unstable_by(self.k - 1, Self::order);
+            self.len = self.k;
+        }
+        if self.len == self.k {
+            self.bound = self.buf[self.k - 1].0;
+        }
+    }
+
+    #[inline(always)]
+    pub(crate) fn push(&mut self, d: f32, i: u32) {
+        if self.len == self.buf.len() {
+            self.compact();
+        }
+        if let Some(slot) = self.buf.get_mut(self.len) {
+            *slot = (d, i);
+            self.len += 1;
+        }
+    }
+
+    /// The `k` smallest, sorted.
+    pub(crate) fn finish(&mut self) -> &[(f32, u32)] {
+        self.compact();
+        self.buf[..self.len].sort_unstable_by(Self::order);
+        &self.buf[..self.len]
+    }
+}
+
 /// Centred copy of the training data with squared row norms, for the gemm distance blocks.
 pub(crate) struct Centred {
     pub data: Vec<f32>,
@@ -213,4 +288,44 @@ pub(crate) fn nearest_foreign(c: &Centred, comp: &[usize]) -> Vec<Option<(f32, u
             (sq_dist(a, &c.data[j_us * dim..(j_us + 1) * dim]).sqrt(), j)
         })
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The buffered selection keeps the same pairs in the same order as the sorted list,
+    /// ties (equal distances, broken by index) included, whatever the buffer's size.
+    #[test]
+    fn select_k_equals_top_k() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for (n, k, spare) in [
+            (4000, 64, 4),
+            (500, 64, 2),
+            (50, 64, 4),
+            (1000, 1, 2),
+            (300, 7, 3),
+        ] {
+            // Few distinct distances, so many ties.
+            let items: Vec<(f32, u32)> = (0..n)
+                .map(|i| (rng.random_range(0..40) as f32 * 0.25, i as u32))
+                .collect();
+            let mut tb = vec![(0f32, 0u32); k];
+            let mut top = TopK::new(&mut tb);
+            let mut sb = vec![(0f32, 0u32); spare * k];
+            let mut sel = SelectK::new(&mut sb, k);
+            for &(d, i) in &items {
+                if d <= top.bound() {
+                    top.push(d, i);
+                }
+                if d <= sel.bound() {
+                    sel.push(d, i);
+                }
+            }
+            assert_eq!(sel.finish(), top.as_slice(), "n {n}, k {k}");
+            assert_eq!(top.as_slice().len(), k.min(n));
+        }
+    }
 }

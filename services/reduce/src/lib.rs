@@ -62,7 +62,7 @@ use faer::{Accum, Mat, MatRef, Par};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use knn::{Centred, TopK, dot, sq_dist};
+use knn::{Centred, SelectK, TopK, dot, sq_dist};
 
 /// Largest neighbour count (bounds the stack buffers of [`LandmarkIsomap::transform_into`]).
 pub const MAX_K: usize = 256;
@@ -452,27 +452,36 @@ impl LandmarkIsomap {
         let mut emb = vec![0f32; n * c];
         emb.par_chunks_mut(c).enumerate().for_each(|(i, out)| {
             let g = &model.train_geo[i * m..(i + 1) * m];
-            model.triangulate(|j| g[j], out);
+            model.triangulate(|j0, buf| buf.copy_from_slice(&g[j0..j0 + buf.len()]), out);
         });
         Ok((model, emb))
     }
 
     /// `out = ½ L# (δ_mean − δ)` with `δ_j = geo(j)²`.
     #[inline]
-    fn triangulate(&self, geo: impl Fn(usize) -> f32, out: &mut [f32]) {
+    ///
+    /// `geo(j0, buf)` fills `buf` with the geodesic distances of landmarks `j0..`, a chunk
+    /// at a time, so that a caller can compute them in vector lanes.
+    fn triangulate(&self, mut geo: impl FnMut(usize, &mut [f32]), out: &mut [f32]) {
+        const CHUNK: usize = 64;
         let c = self.components;
         let mut acc = [0f64; MAX_COMPONENTS];
         let acc = &mut acc[..c];
-        for (j, (w, dm)) in self
+        let mut buf = [0f32; CHUNK];
+        for (k, (ws, dms)) in self
             .pinv_t
-            .chunks_exact(c)
-            .zip(&self.delta_mean)
+            .chunks(c * CHUNK)
+            .zip(self.delta_mean.chunks(CHUNK))
             .enumerate()
         {
-            let g = f64::from(geo(j));
-            let diff = dm - g * g;
-            for (a, wi) in acc.iter_mut().zip(w) {
-                *a += wi * diff;
+            let buf = &mut buf[..dms.len()];
+            geo(k * CHUNK, buf);
+            for ((w, dm), &g) in ws.chunks_exact(c).zip(dms).zip(buf.iter()) {
+                let g = f64::from(g);
+                let diff = dm - g * g;
+                for (a, wi) in acc.iter_mut().zip(w) {
+                    *a += wi * diff;
+                }
             }
         }
         for (o, a) in out.iter_mut().zip(acc.iter()) {
@@ -583,12 +592,42 @@ impl LandmarkIsomap {
             {
                 *zq = dot(b, x) - bm;
             }
-            let mut cand_buf = [(0f32, 0u32); MAX_CANDIDATES];
-            let mut cand = TopK::new(&mut cand_buf[..self.candidates]);
+            let mut cand_buf = [(0f32, 0u32); 4 * MAX_CANDIDATES];
+            let mut cand = SelectK::new(&mut cand_buf[..4 * self.candidates], self.candidates);
             let lanes = self
                 .proj_lanes
                 .get_or_init(|| to_lanes(&self.train_proj, p));
-            for (b, blk) in lanes.chunks_exact(p * LANES).enumerate() {
+            // Four blocks of eight training vectors at a time: four independent chains of
+            // adds (one chain per block waited on each add's latency). Each distance is
+            // summed in the same order as one block at a time.
+            const GROUP: usize = 4;
+            let stride = p * LANES;
+            let whole = lanes.len() / (GROUP * stride) * GROUP * stride;
+            #[inline(always)]
+            fn push(cand: &mut SelectK<'_>, n: usize, b: usize, acc: &[f32; LANES]) {
+                for (l, &d) in acc.iter().enumerate() {
+                    let i = b * LANES + l;
+                    if i < n && d <= cand.bound() {
+                        cand.push(d, i as u32);
+                    }
+                }
+            }
+            for (g, grp) in lanes[..whole].chunks_exact(GROUP * stride).enumerate() {
+                let mut acc = [[0f32; LANES]; GROUP];
+                for (q, &zq) in z.iter().enumerate() {
+                    for (a, blk) in acc.iter_mut().zip(grp.chunks_exact(stride)) {
+                        let t = &blk[q * LANES..(q + 1) * LANES];
+                        for (a, tv) in a.iter_mut().zip(t) {
+                            let d = zq - tv;
+                            *a += d * d;
+                        }
+                    }
+                }
+                for (k, a) in acc.iter().enumerate() {
+                    push(&mut cand, self.n_train, g * GROUP + k, a);
+                }
+            }
+            for (b, blk) in lanes[whole..].chunks_exact(stride).enumerate() {
                 let mut acc = [0f32; LANES];
                 for (zq, t) in z.iter().zip(blk.chunks_exact(LANES)) {
                     for (a, tv) in acc.iter_mut().zip(t) {
@@ -596,12 +635,7 @@ impl LandmarkIsomap {
                         *a += d * d;
                     }
                 }
-                for (l, &d) in acc.iter().enumerate() {
-                    let i = b * LANES + l;
-                    if i < self.n_train && d <= cand.bound() {
-                        cand.push(d, i as u32);
-                    }
-                }
+                push(&mut cand, self.n_train, whole / stride + b, &acc);
             }
             // Candidates come in increasing subspace distance, and `gain · ‖x − t‖²` bounds
             // the subspace distance from above, so once a candidate's subspace distance
@@ -610,7 +644,7 @@ impl LandmarkIsomap {
             let gain = *self
                 .proj_gain
                 .get_or_init(|| spectral_bound(&self.basis, dim));
-            for &(cd, i) in cand.as_slice() {
+            for &(cd, i) in cand.finish() {
                 if cd > nb.bound() * gain * (1.0 + 1e-4) {
                     break;
                 }
@@ -631,12 +665,18 @@ impl LandmarkIsomap {
             *l = (d2.sqrt(), i as usize * m);
         }
         let geo = &self.train_geo;
+        // The shortest way to each landmark through one of the neighbours; by compare and
+        // select (no NaN here), which runs in vector lanes where `f32::min` does not.
         self.triangulate(
-            |j| {
-                links
-                    .iter()
-                    .map(|&(d, off)| d + geo[off + j])
-                    .fold(f32::INFINITY, f32::min)
+            |j0, buf| {
+                buf.fill(f32::INFINITY);
+                for &(d, off) in links.iter() {
+                    let g = &geo[off + j0..off + j0 + buf.len()];
+                    for (b, &gv) in buf.iter_mut().zip(g) {
+                        let v = d + gv;
+                        *b = if v < *b { v } else { *b };
+                    }
+                }
             },
             out,
         );
