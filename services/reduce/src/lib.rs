@@ -253,6 +253,10 @@ fn to_lanes(proj: &[f32], p: usize) -> Vec<f32> {
 }
 
 fn check_finite(data: &[f32], dim: usize) -> Result<(), ReduceError> {
+    // A branch-free pass first (it runs in vector lanes); the position only on failure.
+    if data.iter().fold(true, |ok, v| ok & v.is_finite()) {
+        return Ok(());
+    }
     match data.iter().position(|v| !v.is_finite()) {
         Some(p) => Err(ReduceError::NonFinite {
             row: p / dim,
