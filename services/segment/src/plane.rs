@@ -714,8 +714,8 @@ fn score_ceiling(lc: &[f32], ceiling: &mut Ceiling) {
     use depthflow_runtime::fastmath::softplus;
     let blocks = lc.len().div_ceil(SCORE_BLOCK);
     // `c - 2 r^2` is computed as the score computes it, and rounding is monotonic, so the
-    // offsets are exact bounds of the arguments.
-    // In f32 (so it runs eight lanes wide): the allowance's own rounding is 6e-8 of it.
+    // offsets are exact bounds of the arguments. In f32 (so it runs eight lanes wide): the
+    // allowance's own rounding is 6e-8 of it.
     for (pt, off) in ceiling.point.iter_mut().zip([0.0f32, 2.0, 8.0]) {
         pt.clear();
         pt.extend(lc.iter().map(|&c| {
@@ -741,9 +741,10 @@ fn score_ceiling(lc: &[f32], ceiling: &mut Ceiling) {
 
 /// Sum of the ceilings `up` ([`Ceiling::point`]) of the points near (`r^2 <` [`NEAR_R2`])
 /// the plane `h` (already divided by `T`), rounded up: the residuals as [`mmlesac_score`]
-/// computes them, so the same points are near; eight f32 lanes of at most `n / 8` terms each
-/// are off by less than `n / 8` ulps (3e-5 relative for 4,096 points), and the result is
-/// raised by 1e-4.
+/// computes them, so the same points are near; eight f32 lanes of at most `n / 8` positive
+/// terms each are off by less than `n / 8` half-ulps of their sum (3e-5 relative for the
+/// default 2,048 points), and the result is raised by 1e-4 or, for larger subsets, by
+/// `n / 8 + 1` ulps.
 #[inline(always)]
 fn near_ceiling(h: [f32; 4], sub: &Subset, up: &[Vec<f32>; 3]) -> f64 {
     let n = sub.len().min(up.iter().map(Vec::len).min().unwrap_or(0));
@@ -786,7 +787,7 @@ fn near_ceiling(h: [f32; 4], sub: &Subset, up: &[Vec<f32>; 3]) -> f64 {
         let r = (h[0] * x[i] + h[1] * y[i] + h[2] * z[i] + h[3]) * w[i];
         s += bound(r, [u0[i], u1[i], u2[i]]) as f64;
     }
-    s * (1.0 + 1e-4)
+    s * (1.0 + 1e-4f64.max((n / 8 + 1) as f64 * f64::from(f32::EPSILON)))
 }
 
 /// Points per block of the far-block skip in [`mmlesac_score`].
