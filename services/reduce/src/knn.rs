@@ -100,11 +100,11 @@ impl<'a> TopK<'a> {
 }
 
 /// The `k` smallest pairs (as [`TopK`] orders them) of many, for large `k`: pairs are
-/// appended unsorted, and whenever the buffer (at least `2k`) fills, a selection keeps the
-/// `k` smallest and tightens [`SelectK::bound`] (a buffer of `4k` did best for the
-/// embedding's search). [`SelectK::finish`] sorts them. The same
-/// pairs in the same order as [`TopK`], without its insertion shifts (up to `k` per pair,
-/// most of the out-of-sample embedding's neighbour search at `k` = 64).
+/// appended unsorted, and whenever the buffer (at least `2k`; `4k` did best for the
+/// embedding's search) fills, a selection keeps the `k` smallest and tightens
+/// [`SelectK::bound`]; [`SelectK::finish`] sorts them. The same pairs in the same order as
+/// [`TopK`], without its insertion shifts (up to `k` per pair, most of the out-of-sample
+/// embedding's neighbour search at `k` = 64).
 pub(crate) struct SelectK<'a> {
     buf: &'a mut [(f32, u32)],
     k: usize,
