@@ -475,8 +475,12 @@ impl Segmenter {
                 id,
                 &mut self.comp,
                 &mut self.stack,
-                |j| labels[j] == CANDIDATE,
-                |i, j| (zbuf[j] - zbuf[i]).abs() <= tol[i],
+                &Field {
+                    labels,
+                    want: CANDIDATE,
+                    z: zbuf,
+                    tol,
+                },
                 |v, run| {
                     let zrow = &zbuf[v * w..(v + 1) * w];
                     acc.add_run::<false>(v, run, zrow, &ax, ay[v]);
@@ -974,24 +978,44 @@ fn continuity_tol(z: f32, continuity_m: f64) -> f32 {
     (continuity_m * zz * zz) as f32
 }
 
-/// Scanline flood fill: gives `id` (in `comp`) to every pixel with `comp == 0` that
-/// `member` accepts and that is 4-connected to `seed` (`[u, v]`, a member) by steps from a
-/// filled pixel `i` to a neighbour `j` that `joined(i, j)` accepts, and calls
-/// `visit(v, (l, r))` once for each run `l..=r` of them it fills in row `v`. It extends horizontal runs in a tight loop and seeds the rows above and
-/// below once per run of reachable pixels: a pixel-by-pixel fill mispredicts a branch or
-/// two per pixel on which neighbours are still free, which cost twice the time.
+/// What [`fill_runs`] floods: the pixels labelled `want`, stepping from a filled pixel `i`
+/// to a 4-neighbour `j` when `|z[j] - z[i]| <= tol[i]` (the depth-continuity test).
+struct Field<'a> {
+    labels: &'a [u16],
+    want: u16,
+    z: &'a [f32],
+    tol: &'a [f32],
+}
+
+/// Pixels per block of [`fill_runs`]'s neighbour-row tests.
+const FILL_BLOCK: usize = 64;
+
+/// Scanline flood fill: gives `id` (in `comp`) to every pixel with `comp == 0` that the
+/// field accepts and that is 4-connected to `seed` (`[u, v]`, a member) by its steps, and
+/// calls `visit(v, (l, r))` once for each run `l..=r` of them it fills in row `v`. It extends
+/// horizontal runs in a tight loop and seeds the rows above and below once per run of
+/// reachable pixels: a pixel-by-pixel fill mispredicts a branch or two per pixel on which
+/// neighbours are still free, which cost twice the time. The neighbour rows are tested a
+/// block at a time in vector lanes (a test per pixel with a branch each was most of the
+/// fill's time); the seeds and their order are those of the pixel-by-pixel scan.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)] // the fill's state and its three tests; one caller each
 fn fill_runs(
     seed: [u32; 2],
     (w, h): (usize, usize),
     id: u32,
     comp: &mut [u32],
     stack: &mut Vec<[u32; 2]>,
-    member: impl Fn(usize) -> bool,
-    joined: impl Fn(usize, usize) -> bool,
+    f: &Field<'_>,
     mut visit: impl FnMut(usize, (usize, usize)),
 ) {
+    let n = w * h;
+    // Exactly the image: the row loops below then carry no bounds checks.
+    let (labels, z, tol, comp) = (&f.labels[..n], &f.z[..n], &f.tol[..n], &mut comp[..n]);
+    let want = f.want;
+    let member = |j: usize| labels[j] == want;
+    let joined = |i: usize, j: usize| (z[j] - z[i]).abs() <= tol[i];
+    let mut ok = [0u8; FILL_BLOCK];
+    let mut start = [0u8; FILL_BLOCK];
     stack.clear();
     stack.push(seed);
     while let Some([su, sv]) = stack.pop() {
@@ -1024,16 +1048,39 @@ fn fill_runs(
                 continue;
             }
             let nrow = nv * w;
-            // One seed per run: a reachable pixel whose left neighbour is reachable and
-            // joined to it is filled from there.
+            // A reachable pixel starts a seed unless its left neighbour is reachable and
+            // joined to it (it is then filled from there).
             let mut prev = false;
-            for u in l..=r {
-                let j = nrow + u;
-                let ok = comp[j] == 0 && member(j) && joined(row + u, j);
-                if ok && !(prev && joined(j - 1, j)) {
-                    stack.push([u as u32, nv as u32]);
+            let mut u0 = l;
+            while u0 <= r {
+                let len = (r + 1 - u0).min(FILL_BLOCK);
+                let (c, lb) = (&comp[nrow + u0..][..len], &labels[nrow + u0..][..len]);
+                let (zn, zc, tc) = (
+                    &z[nrow + u0..][..len],
+                    &z[row + u0..][..len],
+                    &tol[row + u0..][..len],
+                );
+                for k in 0..len {
+                    let reach = (zn[k] - zc[k]).abs() <= tc[k];
+                    ok[k] = u8::from(c[k] == 0) & u8::from(lb[k] == want) & u8::from(reach);
                 }
-                prev = ok;
+                start[0] = u8::from(ok[0] != 0 && !(prev && joined(nrow + u0 - 1, nrow + u0)));
+                if len > 1 {
+                    // `zl`, `tl`: the left neighbours of `zn[1..]`.
+                    let (zl, tl) = (&z[nrow + u0..][..len - 1], &tol[nrow + u0..][..len - 1]);
+                    let (zr, okl) = (&zn[1..], &ok[..len - 1]);
+                    for k in 0..len - 1 {
+                        let hj = u8::from((zr[k] - zl[k]).abs() <= tl[k]);
+                        start[k + 1] = ok[k + 1] & !(okl[k] & hj);
+                    }
+                }
+                for (k, &st) in start[..len].iter().enumerate() {
+                    if st != 0 {
+                        stack.push([(u0 + k) as u32, nv as u32]);
+                    }
+                }
+                prev = ok[len - 1] != 0;
+                u0 += len;
             }
         }
     }
@@ -1205,8 +1252,12 @@ impl Segmenter {
                 area.len() as u32,
                 &mut self.comp,
                 &mut self.stack,
-                |j| labels[j] == l,
-                |i, j| (zbuf[j] - zbuf[i]).abs() <= tol[i],
+                &Field {
+                    labels,
+                    want: l,
+                    z: zbuf,
+                    tol,
+                },
                 |v, (u0, u1)| {
                     // Per run: past `cap` within a run, `a` still only grows.
                     if a < cap {
