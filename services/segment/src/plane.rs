@@ -274,13 +274,17 @@ struct Subset {
 impl Subset {
     fn draw<R: Rng + ?Sized>(cloud: &Cloud, m: usize, rng: &mut R) -> Subset {
         let n = cloud.len();
-        let mut idx: Vec<usize> = if m >= n {
+        // Memory order (the gather below then streams through the cloud), by marking the
+        // drawn indices rather than sorting them.
+        let idx: Vec<usize> = if m >= n {
             (0..n).collect()
         } else {
-            index::sample(rng, n, m).into_vec()
+            let mut drawn = vec![false; n];
+            for i in index::sample(rng, n, m) {
+                drawn[i] = true;
+            }
+            (0..n).filter(|&i| drawn[i]).collect()
         };
-        // Memory order: the gather below then streams through the cloud.
-        idx.sort_unstable();
         Subset {
             x: idx.iter().map(|&i| cloud.x[i]).collect(),
             y: idx.iter().map(|&i| cloud.y[i]).collect(),

@@ -802,41 +802,41 @@ fn plane_area(cloud: &Cloud, fit: &PlaneFit, pix_area: f64) -> f64 {
 fn plane_span(cloud: &Cloud, fit: &PlaneFit, width: usize, s: usize) -> f64 {
     let s = s.max(1);
     let gw = width.div_ceil(s);
-    let cell = |i: u32| {
-        let p = cloud.pixel[i as usize] as usize;
-        ((p / width) / s) * gw + (p % width) / s
-    };
-    // Inlier index per grid cell (`u32::MAX`: none).
-    let gh = fit
+    // Each inlier's grid cell, computed once (three integer divisions each).
+    let cells: Vec<usize> = fit
         .inliers
         .iter()
-        .map(|&i| cell(i) / gw + 1)
-        .max()
-        .unwrap_or(0);
+        .map(|&i| {
+            let p = cloud.pixel[i as usize] as usize;
+            ((p / width) / s) * gw + (p % width) / s
+        })
+        .collect();
+    // Inlier index per grid cell (`u32::MAX`: none).
+    let gh = cells.iter().map(|&c| c / gw + 1).max().unwrap_or(0);
     let mut grid = vec![u32::MAX; gw * gh];
-    for &i in &fit.inliers {
-        grid[cell(i)] = i;
+    for (&i, &c) in fit.inliers.iter().zip(&cells) {
+        grid[c] = i;
     }
     let mut take = |c: usize| match grid.get_mut(c) {
         Some(g) if *g != u32::MAX => Some(std::mem::replace(g, u32::MAX)),
         _ => None,
     };
     let mut best: Vec<u32> = Vec::new();
-    let mut stack = Vec::new();
+    // Cells with the inlier taken from them (the cell of inlier `grid[c]` is `c`).
+    let mut stack: Vec<(usize, u32)> = Vec::new();
     let mut piece = Vec::new();
-    for &i in &fit.inliers {
-        let Some(first) = take(cell(i)) else {
+    for &c0 in &cells {
+        let Some(first) = take(c0) else {
             continue;
         };
         piece.clear();
-        stack.push(first);
-        while let Some(j) = stack.pop() {
+        stack.push((c0, first));
+        while let Some((c, j)) = stack.pop() {
             piece.push(j);
-            let c = cell(j);
             let (cx, cy) = (c % gw, c / gw);
             let mut visit = |n: usize| {
                 if let Some(k) = take(n) {
-                    stack.push(k);
+                    stack.push((n, k));
                 }
             };
             if cx > 0 {
@@ -1219,6 +1219,8 @@ fn merge_near(
 
 impl Segmenter {
     /// See [`SegmentConfig::min_plane_patch_m2`]. Uses `comp` and `stack` as scratch.
+    // Inlined into the AVX2 body: its flood fill's block tests then run eight lanes wide.
+    #[inline(always)]
     fn release_small_plane_patches(
         &mut self,
         labels: &mut [u16],
