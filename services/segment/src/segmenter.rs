@@ -1501,12 +1501,31 @@ fn merge_overlapping(
     // Footprint of the supported parts: occupied cells of the plane's in-plane grid
     // (sorted, distinct).
     let mut cells: Vec<Vec<[i32; 2]>> = vec![Vec::new(); n];
+    // Per part: 0 too small to take part, 1 taking part, 2 also supported (footprint).
+    let role: Vec<u8> = objs
+        .iter()
+        .zip(&supported)
+        .map(|(o, &s)| match (o.count >= OVERLAP_MIN_PIXELS, s) {
+            (false, _) => 0,
+            (true, false) => 1,
+            (true, true) => 2,
+        })
+        .collect();
+    // Per column, the (part, cell) last recorded there: a cell spans several rows, and a
+    // repeat from the row above is already in the part's list (only repeats are skipped,
+    // so the sorted, distinct lists are the same).
+    let mut above: Vec<(u32, [i32; 2])> = vec![(0, [0, 0]); w];
     for v in 0..h {
         let ay = ((v as f64 - frame.cy) / frame.fy) as f32;
         for u in 0..w {
             let i = v * w + u;
             let c = comp[i] as usize;
-            if c == 0 || objs[c - 1].count < OVERLAP_MIN_PIXELS {
+            let r = c
+                .checked_sub(1)
+                .and_then(|k| role.get(k))
+                .copied()
+                .unwrap_or(0);
+            if r == 0 {
                 continue;
             }
             let z = zbuf[i];
@@ -1520,12 +1539,14 @@ fn merge_overlapping(
                 lo[c - 1][k] = lo[c - 1][k].min(q[k]);
                 hi[c - 1][k] = hi[c - 1][k].max(q[k]);
             }
-            if supported[c - 1] {
+            if r == 2 {
                 let cell = [footprint_cell(q[0]), footprint_cell(q[1])];
+                let key = (c as u32, cell);
                 // Neighbouring pixels mostly share a cell: skip the repeats before sorting.
-                if cells[c - 1].last() != Some(&cell) {
+                if above[u] != key && cells[c - 1].last() != Some(&cell) {
                     cells[c - 1].push(cell);
                 }
+                above[u] = key;
             }
         }
     }
@@ -1764,11 +1785,18 @@ const RIM_MIN_WIDTH: f64 = 0.6;
 
 /// Footprint grid cell of [`merge_overlapping`] (m).
 const FOOTPRINT_CELL_M: f32 = 0.02;
+/// `1 / FOOTPRINT_CELL_M` in f64 (see [`footprint_cell`]).
+const CELL_RECIPROCAL: f64 = 1.0 / FOOTPRINT_CELL_M as f64;
 
 /// Cell index of in-plane coordinate `x` (m): `floor(x / FOOTPRINT_CELL_M)` by truncating
-/// a shifted value (`floor` is a libm call on baseline x86-64; |x| < 100 m here).
+/// a shifted value (`floor` is a libm call on baseline x86-64; |x| < 100 m here). By a
+/// product with the f64 reciprocal, not a division (two per footprint pixel were a tenth of
+/// [`merge_overlapping`]): the cell's f32 value times that reciprocal is slightly above 1,
+/// so an exact multiple of the cell still rounds to its integer, and any other f32 `x` lies
+/// at least 2^-24 of a cell from a boundary, far beyond the product's rounding (test
+/// `reciprocal_cells_equal_division`).
 fn footprint_cell(x: f32) -> i32 {
-    (x as f64 / FOOTPRINT_CELL_M as f64 + 10_000.0) as i32 - 10_000
+    (x as f64 * CELL_RECIPROCAL + 10_000.0) as i32 - 10_000
 }
 
 /// Whether at least half of the smaller footprint's cells touch (8-neighbourhood) or lie
@@ -1884,5 +1912,45 @@ fn fill_enclosed(
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The division [`footprint_cell`] replaced.
+    fn cell_by_division(x: f32) -> i32 {
+        (x as f64 / FOOTPRINT_CELL_M as f64 + 10_000.0) as i32 - 10_000
+    }
+
+    #[test]
+    fn reciprocal_cells_equal_division() {
+        let mut checked = 0u32;
+        // Every cell boundary within +-100 m and the 16 f32 values around each, where a
+        // rounding difference would show; then a spread of ordinary values.
+        for k in -5_000i64..=5_000 {
+            let x0 = (k as f64 * FOOTPRINT_CELL_M as f64) as f32;
+            for d in -8i32..=8 {
+                let x = f32::from_bits((x0.to_bits() as i32).wrapping_add(d) as u32);
+                if !x.is_finite() || x.abs() >= 100.0 {
+                    continue;
+                }
+                assert_eq!(footprint_cell(x), cell_by_division(x), "x = {x:e}");
+                assert_eq!(
+                    footprint_cell(x),
+                    (x as f64 / FOOTPRINT_CELL_M as f64).floor() as i32
+                );
+                checked += 1;
+            }
+        }
+        for i in 0..1_000_000u32 {
+            let x = -100.0 + 200.0 * (i as f32 / 1_000_000.0);
+            assert_eq!(footprint_cell(x), cell_by_division(x), "x = {x:e}");
+            checked += 1;
+        }
+        assert_eq!(footprint_cell(0.0), 0);
+        assert_eq!(footprint_cell(-1e-7), -1);
+        assert!(checked > 1_100_000);
     }
 }
