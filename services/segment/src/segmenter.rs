@@ -1235,8 +1235,11 @@ impl Segmenter {
         let px = 1.0 / (frame.fx * frame.fy);
         self.comp.clear();
         self.comp.resize(npix, 0);
-        // Area of each patch (index: patch id), capped at `min_plane_patch_m2` (below).
+        // Area of each patch (index: patch id), capped at `min_plane_patch_m2` (below), and
+        // its runs `[v, l, r]`: patch `c`'s are `runs[first[c]..first[c + 1]]`.
         let mut area: Vec<f64> = vec![0.0];
+        let mut runs: Vec<[u32; 3]> = Vec::new();
+        let mut first: Vec<usize> = vec![0, 0];
         for seed in 0..npix {
             let l = labels[seed];
             if l == 0 || l == CANDIDATE || self.comp[seed] != 0 {
@@ -1261,6 +1264,7 @@ impl Segmenter {
                     tol,
                 },
                 |v, (u0, u1)| {
+                    runs.push([v as u32, u0 as u32, u1 as u32]);
                     // Per run: past `cap` within a run, `a` still only grows.
                     if a < cap {
                         for &z in &zbuf[v * w + u0..=v * w + u1] {
@@ -1271,24 +1275,26 @@ impl Segmenter {
                 },
             );
             area.push(a);
+            first.push(runs.len());
         }
         // A small patch goes to the candidates unless it is coplanar (the mean of |height| /
-        // band half-width over its pixels). One row-major pass sums every small patch at
-        // once: visiting each patch's box instead costs patches x box area at worst (many
-        // noise fragments with long boxes). The per-patch summation order (row-major) is the
-        // same, so the result is bit for bit unchanged.
-        let small: Vec<bool> = area.iter().map(|&a| a < cfg.min_plane_patch_m2).collect();
-        let mut sum = vec![0.0f64; area.len()];
-        let mut count = vec![0u32; area.len()];
-        let mut above = vec![0.0f64; area.len()];
-        let mut secondary = vec![false; area.len()];
-        for v in 0..h {
-            for (c, run) in row_runs(&self.comp[v * w..(v + 1) * w]) {
-                let c = c as usize;
-                if c == 0 || !small[c] {
-                    continue;
-                }
-                for u in run {
+        // band half-width over its pixels) or lifted. Each small patch's runs are sorted
+        // into row-major order, the order of a row-major pass over the image, so the sums
+        // are bit for bit those of such a pass (which cost a scan of every pixel, and
+        // visiting each patch's box would cost patches x box area at worst).
+        let mut release: Vec<usize> = Vec::new();
+        for c in 1..area.len() {
+            if area[c] >= cfg.min_plane_patch_m2 {
+                continue;
+            }
+            let Some(pr) = runs.get_mut(first[c]..first[c + 1]) else {
+                continue;
+            };
+            pr.sort_unstable();
+            let (mut sum, mut count, mut above, mut secondary) = (0.0f64, 0u32, 0.0f64, false);
+            for &[v, u0, u1] in pr.iter() {
+                let (v, u0, u1) = (v as usize, u0 as usize, u1 as usize);
+                for u in u0..=u1 {
                     let i = v * w + u;
                     let Some(p) = (labels[i] as usize).checked_sub(1).and_then(|k| pf.get(k))
                     else {
@@ -1297,34 +1303,25 @@ impl Segmenter {
                     let z = self.zbuf[i];
                     let hg = p[0] * ax[u] * z + p[1] * ay[v] * z + p[2] * z + p[3];
                     let t = threshold_at(f64::from(z), cfg.threshold_m, cfg.noise_sigmas);
-                    sum[c] += f64::from(hg.abs()) / t;
-                    count[c] += 1;
+                    sum += f64::from(hg.abs()) / t;
+                    count += 1;
                     if labels[i] > 1 {
                         let d = pf[0];
-                        secondary[c] = true;
-                        above[c] +=
-                            f64::from(d[0] * ax[u] * z + d[1] * ay[v] * z + d[2] * z + d[3]);
+                        secondary = true;
+                        above += f64::from(d[0] * ax[u] * z + d[1] * ay[v] * z + d[2] * z + d[3]);
                     }
                 }
             }
-        }
-        let mut release = vec![false; area.len()];
-        for c in 1..area.len() {
-            if !small[c] {
-                continue;
+            let n = f64::from(count.max(1));
+            let lifted = secondary && (RAISED_PATCH_M..=MAX_OBJECT_M as f64).contains(&(above / n));
+            if lifted || sum >= COPLANAR_PATCH_REL * n {
+                release.push(c);
             }
-            let n = f64::from(count[c].max(1));
-            let lifted =
-                secondary[c] && (RAISED_PATCH_M..=MAX_OBJECT_M as f64).contains(&(above[c] / n));
-            release[c] = lifted || sum[c] >= COPLANAR_PATCH_REL * n;
         }
-        if release.iter().any(|&r| r) {
-            for (lrow, crow) in labels.chunks_exact_mut(w).zip(self.comp.chunks_exact(w)) {
-                for (c, run) in row_runs(crow) {
-                    if release[c as usize] {
-                        lrow[run].fill(CANDIDATE);
-                    }
-                }
+        for c in release {
+            for &[v, u0, u1] in &runs[first[c]..first[c + 1]] {
+                let row = v as usize * w;
+                labels[row + u0 as usize..=row + u1 as usize].fill(CANDIDATE);
             }
         }
     }
