@@ -105,10 +105,13 @@ impl Acc {
             }
             let p = [a * z, ay * z, z];
             count += 1;
+            // Compare-and-select rather than `f32::min`/`max`, whose NaN and signed-zero
+            // rules cost three instructions each: `p` has no NaN and no -0 (`z > 0`, and
+            // `ax`, `ay` are +0 or non-zero), so the results are the same.
             for k in 0..3 {
                 sum[k] += p[k] as f64;
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
+                lo[k] = if p[k] < lo[k] { p[k] } else { lo[k] };
+                hi[k] = if p[k] > hi[k] { p[k] } else { hi[k] };
             }
         }
         (self.sum, self.lo, self.hi) = (sum, lo, hi);
@@ -1532,9 +1535,11 @@ fn merge_overlapping(
                 e2[0] * p[0] + e2[1] * p[1] + e2[2] * p[2],
                 nrm[0] * p[0] + nrm[1] * p[1] + nrm[2] * p[2] + plane[3],
             ];
+            // Compare-and-select (see `Acc::add_run`); these bounds are only compared.
+            let (l, hh) = (&mut lo[c - 1], &mut hi[c - 1]);
             for k in 0..3 {
-                lo[c - 1][k] = lo[c - 1][k].min(q[k]);
-                hi[c - 1][k] = hi[c - 1][k].max(q[k]);
+                l[k] = if q[k] < l[k] { q[k] } else { l[k] };
+                hh[k] = if q[k] > hh[k] { q[k] } else { hh[k] };
             }
             if r == 2 {
                 let cell = [footprint_cell(q[0]), footprint_cell(q[1])];
