@@ -1795,8 +1795,8 @@ const CELL_RECIPROCAL: f64 = 1.0 / FOOTPRINT_CELL_M as f64;
 /// product with the f64 reciprocal, not a division (two per footprint pixel were a tenth of
 /// [`merge_overlapping`]): the cell's f32 value times that reciprocal is slightly above 1,
 /// so an exact multiple of the cell still rounds to its integer, and any other f32 `x` lies
-/// at least 2^-24 of a cell from a boundary, far beyond the product's rounding (test
-/// `reciprocal_cells_equal_division`).
+/// farther from a cell boundary than the product's rounding reaches (test
+/// `reciprocal_cells_equal_division`, around every boundary within 100 m).
 fn footprint_cell(x: f32) -> i32 {
     (x as f64 * CELL_RECIPROCAL + 10_000.0) as i32 - 10_000
 }
