@@ -292,13 +292,15 @@ impl Segmenter {
         let s2 = (cfg.downsample * cfg.downsample) as f64;
         let pix_area = s2 / (frame.fx * frame.fy);
         let mut planes: Vec<[f64; 4]> = Vec::new();
+        // Inliers of each plane in `planes`.
+        let mut sizes: Vec<usize> = Vec::new();
         std::mem::swap(&mut self.rest, &mut self.cloud);
         // Up to `max_planes` fits, until one is too small. A narrow fit (an object's face) is
         // set aside (its inliers leave the fitting cloud) and the search goes on. Going on
-        // past a small fit too (the consensus search finds a large plane, not always the
-        // largest) made the Washington frames' IoU independent of the RNG seed (0.878 at
-        // seeds 1-3, against 0.878/0.842/0.836), but the extra planes it found cost the
-        // desk_1 scenes 5 of 34 soda cans, merged into neighbours.
+        // past a small fit too cost the desk_1 scenes 5 of 34 soda cans (the extra planes'
+        // objects merged into neighbours). The Washington frames' IoU does not depend on the
+        // RNG seed (0.876-0.878 at seeds 1-8) since the planes are ordered by size below and
+        // merged parts keep their whole footprints (`merge_overlapping`).
         let max_planes = cfg.max_planes.min(MAX_SEGMENTS);
         for _ in 0..max_planes {
             if self.rest.len() < 3 {
@@ -319,10 +321,11 @@ impl Segmenter {
             if !big {
                 break;
             }
-            // A narrow plane parallel to the first (largest, normally the table or floor) is
+            // A narrow plane parallel to the largest so far (normally the table or floor) is
             // a support (a turntable, a shelf) that objects stand on and stays a plane.
             let n = fit.coeffs;
-            let support = planes.first().is_some_and(|p: &[f64; 4]| {
+            let support = largest(&sizes).is_some_and(|k| {
+                let p = planes[k];
                 (p[0] * n[0] + p[1] * n[1] + p[2] * n[2]).abs() >= SUPPORT_MIN_COS
             });
             let wide = support
@@ -332,6 +335,7 @@ impl Segmenter {
                 self.stats.plane_iterations.push(fit.iterations);
                 self.stats.plane_areas_m2.push(area);
                 planes.push(fit.coeffs);
+                sizes.push(n_in);
             } else {
                 self.stats.narrow_planes += 1;
             }
@@ -343,6 +347,17 @@ impl Segmenter {
             self.rest.retain_into(&self.keep, &mut self.cloud);
             std::mem::swap(&mut self.rest, &mut self.cloud);
         }
+        // Largest first (stable): the first plane is the dominant one (the table objects
+        // stand on) for the steps below. The search usually finds the largest plane first,
+        // but not always: once its validities settle on a smaller plane, MMLESAC's priors
+        // hold it there (seen at other RNG seeds on the Washington frames, where a 41k-pixel
+        // plane came before the 79k-pixel table and a bowl and a phone were lost).
+        let mut order: Vec<usize> = (0..planes.len()).collect();
+        order.sort_by_key(|&k| std::cmp::Reverse(sizes[k]));
+        let planes: Vec<[f64; 4]> = order.iter().map(|&k| planes[k]).collect();
+        let st = &mut self.stats;
+        st.plane_iterations = order.iter().map(|&k| st.plane_iterations[k]).collect();
+        st.plane_areas_m2 = order.iter().map(|&k| st.plane_areas_m2[k]).collect();
         let np = planes.len();
 
         // 3. Full-resolution classification: plane, background, or object candidate.
@@ -1089,6 +1104,11 @@ fn fill_runs(
     }
 }
 
+/// Index of the largest of `sizes` (the first of equals), `None` if empty.
+fn largest(sizes: &[usize]) -> Option<usize> {
+    (0..sizes.len()).rev().max_by_key(|&k| sizes[k])
+}
+
 fn find(parent: &mut [u32], mut a: u32) -> u32 {
     while parent[a as usize] != a {
         let g = parent[parent[a as usize] as usize];
@@ -1499,7 +1519,11 @@ fn merge_overlapping(
         .map(|o| support_of(o, planes, cfg) != 0)
         .collect();
     // Footprint of the supported parts: occupied cells of the plane's in-plane grid
-    // (sorted, distinct).
+    // (sorted, distinct). Only pairs of supported parts compare footprints, but a part
+    // resting on nothing that joins a supported one (a bowl's cut-off front rim) brings its
+    // cells, taken then ([`part_cells`]; such joins are rare): the rest of the bowl's near
+    // wall lies next to the rim, not next to the inside (Washington bowl_1_1_1 when the
+    // turntable top is found as a plane: the wall stayed apart).
     let mut cells: Vec<Vec<[i32; 2]>> = vec![Vec::new(); n];
     // Per part: 0 too small to take part, 1 taking part, 2 also supported (footprint).
     let role: Vec<u8> = objs
@@ -1630,9 +1654,15 @@ fn merge_overlapping(
                         hi[a][k] = hi[a][k].max(hi[b][k]);
                     }
                     let mb = std::mem::take(&mut members[b]);
-                    members[a].extend(mb);
                     let cb = std::mem::take(&mut cells[b]);
                     cells[a].extend(cb);
+                    if supported[a] {
+                        for &m in mb.iter().filter(|&&m| !supported[m]) {
+                            let grid = (&*comp, zbuf, ax, frame, axes);
+                            part_cells(m, &objs[m], grid, &mut cells[a]);
+                        }
+                    }
+                    members[a].extend(mb);
                     cells[a].sort_unstable();
                     cells[a].dedup();
                     alive.remove(y);
@@ -1665,6 +1695,46 @@ fn merge_overlapping(
     for c in comp.iter_mut().filter(|c| **c != 0) {
         *c = root[*c as usize];
     }
+}
+
+/// What [`part_cells`] reads: components, depths, ray slopes per column, the frame, and the
+/// plane's in-plane axes.
+type FootprintGrid<'a> = (
+    &'a [u32],
+    &'a [f32],
+    &'a [f32],
+    &'a FrameHeader,
+    [[f32; 3]; 2],
+);
+
+/// Adds to `out` the footprint cells of part `m` (0-based; its pixels are `comp == m + 1`,
+/// within `o`'s box), as [`merge_overlapping`]'s pass over the image takes them; `out` is
+/// then sorted and without repeats.
+fn part_cells(
+    m: usize,
+    o: &Acc,
+    (comp, zbuf, ax, frame, [e1, e2]): FootprintGrid<'_>,
+    out: &mut Vec<[i32; 2]>,
+) {
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let b = o.bbox;
+    let (u1, v1) = ((b.x1 as usize).min(w), (b.y1 as usize).min(h));
+    for v in (b.y0 as usize)..v1 {
+        let ay = ((v as f64 - frame.cy) / frame.fy) as f32;
+        for u in (b.x0 as usize)..u1 {
+            let i = v * w + u;
+            if comp[i] as usize != m + 1 {
+                continue;
+            }
+            let z = zbuf[i];
+            let p = [ax[u] * z, ay * z, z];
+            let q0 = e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2];
+            let q1 = e2[0] * p[0] + e2[1] * p[1] + e2[2] * p[2];
+            out.push([footprint_cell(q0), footprint_cell(q1)]);
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
 }
 
 /// Largest object [`merge_overlapping`] builds from a part resting on no plane and one

@@ -5,13 +5,17 @@ use common::*;
 use depthflow_segment::{SegmentConfig, Segmenter};
 
 fn washington_mean_iou(single_object: bool) -> Option<f64> {
+    washington_mean_iou_with(SegmentConfig {
+        single_object,
+        ..Default::default()
+    })
+}
+
+fn washington_mean_iou_with(cfg: SegmentConfig) -> Option<f64> {
+    let single_object = cfg.single_object;
     let dir = depthflow_contract::data_or_skip("washington-object-full")?;
     let frames = washington_frames(&dir);
     assert_eq!(frames.len(), 11, "expected the 11 Washington full frames");
-    let cfg = SegmentConfig {
-        single_object,
-        ..Default::default()
-    };
     let mut seg = Segmenter::new(cfg);
     let mut sum = 0.0;
     for (depth, mask) in &frames {
@@ -121,6 +125,23 @@ fn washington_mean_iou(single_object: bool) -> Option<f64> {
 fn washington_default_mode_iou() {
     if let Some(mean) = washington_mean_iou(false) {
         assert!(mean >= 0.85, "mean IoU {mean:.3}");
+    }
+}
+
+/// The score must not hinge on a lucky RNG seed. Measured at seeds 1-6: 0.877, 0.878,
+/// 0.876, 0.877, 0.878, 0.877. Before the planes were ordered by size and merged parts kept
+/// their whole footprints: 0.841, 0.836, 0.876 at seeds 1-3 (a bowl split in two, or lost
+/// with a phone when a smaller plane was found before the table).
+#[test]
+fn washington_iou_does_not_depend_on_the_seed() {
+    for seed in 1..=6 {
+        let cfg = SegmentConfig {
+            seed,
+            ..Default::default()
+        };
+        if let Some(mean) = washington_mean_iou_with(cfg) {
+            assert!(mean >= 0.87, "seed {seed}: mean IoU {mean:.3}");
+        }
     }
 }
 
