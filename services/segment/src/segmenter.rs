@@ -1552,13 +1552,8 @@ fn merge_overlapping(
             if r == 0 {
                 continue;
             }
-            let z = zbuf[i];
-            let p = [ax[u] * z, ay * z, z];
-            let q = [
-                e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2],
-                e2[0] * p[0] + e2[1] * p[1] + e2[2] * p[2],
-                nrm[0] * p[0] + nrm[1] * p[1] + nrm[2] * p[2] + plane[3],
-            ];
+            let p = [ax[u] * zbuf[i], ay * zbuf[i], zbuf[i]];
+            let q = [dot3(e1, p), dot3(e2, p), dot3(nrm, p) + plane[3]];
             // Compare-and-select (see `Acc::add_run`); these bounds are only compared.
             let (l, hh) = (&mut lo[c - 1], &mut hi[c - 1]);
             for k in 0..3 {
@@ -1707,9 +1702,16 @@ type FootprintGrid<'a> = (
     [[f32; 3]; 2],
 );
 
-/// Adds to `out` the footprint cells of part `m` (0-based; its pixels are `comp == m + 1`,
-/// within `o`'s box), as [`merge_overlapping`]'s pass over the image takes them; `out` is
-/// then sorted and without repeats.
+/// `a . b` in the order [`merge_overlapping`] and [`part_cells`] both use, so that a part's
+/// cells come out the same from either.
+#[inline(always)]
+fn dot3(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// Appends to `out` the footprint cells of part `m` (0-based; its pixels are
+/// `comp == m + 1`, within `o`'s box), as [`merge_overlapping`]'s pass over the image takes
+/// them (unsorted, with repeats).
 fn part_cells(
     m: usize,
     o: &Acc,
@@ -1726,15 +1728,10 @@ fn part_cells(
             if comp[i] as usize != m + 1 {
                 continue;
             }
-            let z = zbuf[i];
-            let p = [ax[u] * z, ay * z, z];
-            let q0 = e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2];
-            let q1 = e2[0] * p[0] + e2[1] * p[1] + e2[2] * p[2];
-            out.push([footprint_cell(q0), footprint_cell(q1)]);
+            let p = [ax[u] * zbuf[i], ay * zbuf[i], zbuf[i]];
+            out.push([footprint_cell(dot3(e1, p)), footprint_cell(dot3(e2, p))]);
         }
     }
-    out.sort_unstable();
-    out.dedup();
 }
 
 /// Largest object [`merge_overlapping`] builds from a part resting on no plane and one
