@@ -350,8 +350,8 @@ impl Segmenter {
         // Largest first (stable): the first plane is the dominant one (the table objects
         // stand on) for the steps below. The search usually finds the largest plane first,
         // but not always: once its validities settle on a smaller plane, MMLESAC's priors
-        // hold it there (seen at other RNG seeds on the Washington frames, where a 41k-pixel
-        // plane came before the 79k-pixel table and a bowl and a phone were lost).
+        // hold it there (seen at other RNG seeds on the Washington frames: a 41k-pixel plane
+        // came before the 79k-pixel table, and a bowl merged with its neighbour).
         let mut order: Vec<usize> = (0..planes.len()).collect();
         order.sort_by_key(|&k| std::cmp::Reverse(sizes[k]));
         let planes: Vec<[f64; 4]> = order.iter().map(|&k| planes[k]).collect();

@@ -130,8 +130,8 @@ fn washington_default_mode_iou() {
 
 /// The score must not hinge on a lucky RNG seed. Measured at seeds 1-6: 0.877, 0.878,
 /// 0.876, 0.877, 0.878, 0.877. Before the planes were ordered by size and merged parts kept
-/// their whole footprints: 0.841, 0.836, 0.876 at seeds 1-3 (a bowl split in two, or lost
-/// with a phone when a smaller plane was found before the table).
+/// their whole footprints: 0.841, 0.836, 0.876 at seeds 1-3 (a bowl split in two, or merged
+/// with its neighbour when a smaller plane was found before the table).
 #[test]
 fn washington_iou_does_not_depend_on_the_seed() {
     for seed in 1..=6 {
