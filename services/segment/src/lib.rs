@@ -182,6 +182,9 @@ pub struct SegmentConfig {
     pub single_object: bool,
     pub max_iterations: usize,
     pub confidence: f64,
+    /// MMLESAC stops by the inlier fraction under its guided sampler
+    /// ([`FitParams::guided_bound`]): 1.5-3 ms faster per frame, off by default (see there).
+    pub guided_bound: bool,
     /// Hypotheses are scored on this many random points (see [`FitParams::score_points`]).
     pub score_points: usize,
 }
@@ -212,6 +215,7 @@ impl Default for SegmentConfig {
             single_object: false,
             max_iterations: 500,
             confidence: 0.99,
+            guided_bound: false,
             score_points: 2048,
         }
     }
@@ -225,6 +229,7 @@ impl SegmentConfig {
             max_iterations: self.max_iterations,
             confidence: self.confidence,
             score_points: self.score_points,
+            guided_bound: self.guided_bound,
             ..FitParams::default()
         }
     }

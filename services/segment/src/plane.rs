@@ -36,6 +36,15 @@ pub struct FitParams {
     pub em_iterations: usize,
     /// Run exactly `max_iterations` hypotheses (benchmarks, comparisons).
     pub fixed_iterations: bool,
+    /// MMLESAC only: stop by `guided_bound` below (the inlier fraction under the guided
+    /// sampler) rather than by the plain fraction... Off by default: it keeps every
+    /// segmentation check (Washington 0.877-0.883 at the default seed and seeds 1-6,
+    /// synthetic 0.906, desk_1 87 of 92 found) and cuts the stage by 1.5 ms on TUM and 2.8 ms on desk_1, but models trained
+    /// on scenes cut this way named fewer desk_1 objects when trained without scene data
+    /// (0.816, 0.874, 0.908, 0.908 for `synthetic:1-4`, against 0.966, 0.954, 0.966, 0.977).
+    pub guided_bound: bool,
+    /// ...but not before this many hypotheses (instead of `min_iterations`).
+    pub guided_min_iterations: usize,
 }
 
 impl Default for FitParams {
@@ -49,6 +58,8 @@ impl Default for FitParams {
             refit_rounds: 2,
             em_iterations: 3,
             fixed_iterations: false,
+            guided_bound: false,
+            guided_min_iterations: 100,
         }
     }
 }
@@ -91,6 +102,37 @@ pub fn iteration_bound(outlier_fraction: f64, confidence: f64, k: i32) -> f64 {
     }
     let p = confidence.clamp(0.0, 1.0 - 1e-12);
     ((1.0 - p).ln() / (1.0 - good).ln()).max(0.0)
+}
+
+/// [`iteration_bound`] for MMLESAC's guided sampler: the inlier fraction is the chance that
+/// one point drawn with probability `P(c_i) / sum P` is an inlier of the best hypothesis
+/// (`r2 < 1`), `sum_inliers P / sum P`. This is eq. 11's "fraction of the consensus" under
+/// the sampler Algorithm 1 actually uses; with all `P` equal (before the first update) it is
+/// the plain `|inliers| / n`, bit for bit. The plain fraction assumes uniform draws and ran
+/// every small plane's fit to the 500-hypothesis cap (three of six on TUM fr1/desk frame
+/// 1, and most of desk_1's), although the guided sampler draws that plane's points far more often.
+///
+/// Once the validities favour the consensus this bound falls to a few hypotheses: it
+/// measures how soon the current plane would be drawn again, not how thoroughly the rest
+/// was searched. So the search runs at least [`FitParams::guided_min_iterations`] (100)
+/// hypotheses. With the plain floor of 20 the dominant plane's fit stopped after 20-90,
+/// a less exact table cost desk_1 2 of its 92 objects (mugs); stopping only the later fits
+/// by this bound lost a Washington ball at one seed (IoU 0.21) and a phone in turntable
+/// mode; with a floor of 50, desk_1 lost the same 2 mugs. With 100 the segmentation checks
+/// hold (see `PLANES.md`, "Guided stopping bound"), but the classifier trained on scenes
+/// cut this way did worse, so it is off by default ([`FitParams::guided_bound`]).
+fn guided_bound(r2: &[f32], validity: &[f32], cum: &[f64], confidence: f64) -> f64 {
+    let total = cum.last().copied().unwrap_or(0.0);
+    let inl: f64 = r2
+        .iter()
+        .zip(validity)
+        .filter(|(r, _)| **r < 1.0)
+        .map(|(_, &p)| p as f64)
+        .sum();
+    if total <= 0.0 {
+        return f64::INFINITY;
+    }
+    iteration_bound(1.0 - inl / total, confidence, 3)
 }
 
 /// The plane through three points, `None` if they are (nearly) collinear.
@@ -318,7 +360,8 @@ impl Subset {
 ///   at `T` (eq. 7-8) and accumulates `S_i += [inlier]` (eq. 9); once `j >= 0.15 upp_max`
 ///   the validities become `P_i = S_i / n_best` (eq. 10, `n_best` = number of
 ///   accumulations) and the best score is re-evaluated under them. `upp_max` follows eq.
-///   11-12 (see [`iteration_bound`]). Deviation: `P_i` is clamped to `[0.02, 0.98]` so
+///   11-12 (see [`iteration_bound`]) with eq. 11's fraction read under the guided sampler
+///   (`guided_bound`). Deviation: `P_i` is clamped to `[0.02, 0.98]` so
 ///   that no point becomes unsampleable or a certain inlier (the paper leaves `S_i = 0`
 ///   undefined for the log and the sampler).
 ///
@@ -416,8 +459,14 @@ fn fit_plane_body<R: Rng + ?Sized>(
     let mut j = 0usize;
     let mut degenerate = 0usize;
     let max_iter = params.max_iterations.max(1);
+    let guided_stop = guided && params.guided_bound;
+    let min_iter = if guided_stop {
+        params.guided_min_iterations
+    } else {
+        params.min_iterations
+    };
     while j < max_iter {
-        if !params.fixed_iterations && j >= params.min_iterations && (j as f64) >= bound {
+        if !params.fixed_iterations && j >= min_iter && (j as f64) >= bound {
             break;
         }
         // Draw 3 distinct points.
@@ -467,7 +516,11 @@ fn fit_plane_body<R: Rng + ?Sized>(
                 sub.r2(h, inv_t, &mut r2);
             }
             let inl = count_inliers(&r2);
-            bound = iteration_bound(1.0 - inl as f64 / m as f64, params.confidence, 3);
+            bound = if guided_stop {
+                guided_bound(&r2, &validity, &cum, params.confidence)
+            } else {
+                iteration_bound(1.0 - inl as f64 / m as f64, params.confidence, 3)
+            };
             if guided {
                 n_best += 1;
                 for (a, &r) in acc.iter_mut().zip(&r2) {
@@ -486,6 +539,9 @@ fn fit_plane_body<R: Rng + ?Sized>(
                     rebuild_cum(&validity, &mut cum);
                     score_ceiling(&lc, &mut ceiling);
                     best_score = mmlesac_score(h, inv_t, &sub, &lc, &ceiling, f64::NEG_INFINITY);
+                    if guided_stop {
+                        bound = guided_bound(&r2, &validity, &cum, params.confidence);
+                    }
                 }
             }
         }
@@ -810,6 +866,38 @@ mod tests {
         assert!((b - 34.5).abs() < 0.5, "{b}");
         assert_eq!(iteration_bound(0.0, 0.99, 3), 0.0);
         assert!(iteration_bound(1.0, 0.99, 3).is_infinite());
+    }
+
+    #[test]
+    fn guided_bound_is_the_plain_bound_under_equal_validities() {
+        // 300 of 1,000 points are inliers.
+        let r2: Vec<f32> = (0..1000)
+            .map(|i| if i % 10 < 3 { 0.5 } else { 4.0 })
+            .collect();
+        let cum_of = |v: &[f32]| -> Vec<f64> {
+            v.iter()
+                .scan(0.0f64, |s, &p| {
+                    *s += p as f64;
+                    Some(*s)
+                })
+                .collect()
+        };
+        let even = vec![0.5f32; 1000];
+        let plain = iteration_bound(0.7, 0.99, 3);
+        let b = guided_bound(&r2, &even, &cum_of(&even), 0.99);
+        assert_eq!(b.to_bits(), plain.to_bits());
+        // Validities that favour the consensus: a drawn point is an inlier with chance
+        // 300 * 0.98 / (300 * 0.98 + 700 * 0.02) = 0.9545.
+        let fav: Vec<f32> = r2
+            .iter()
+            .map(|&r| if r < 1.0 { 0.98 } else { 0.02 })
+            .collect();
+        let b = guided_bound(&r2, &fav, &cum_of(&fav), 0.99);
+        let expect = iteration_bound(1.0 - 294.0 / 308.0, 0.99, 3);
+        assert!((b - expect).abs() < 1e-6 * expect, "{b} vs {expect}");
+        assert!(b < 5.0 && plain > 160.0, "{b} {plain}");
+        // No validity mass: no bound.
+        assert!(guided_bound(&r2, &even, &[], 0.99).is_infinite());
     }
 
     #[test]
