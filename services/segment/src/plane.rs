@@ -776,12 +776,15 @@ fn score_ceiling(lc: &[f32], ceiling: &mut Ceiling) {
     // `c - 2 r^2` is computed as the score computes it, and rounding is monotonic, so the
     // offsets are exact bounds of the arguments. In f32 (so it runs eight lanes wide): the
     // allowance's own rounding is 6e-8 of it.
+    // A plain loop, not `extend(map(..))`: the iterator's fold is a function of its own,
+    // compiled without the caller's AVX2, and ran four lanes wide.
     for (pt, off) in ceiling.point.iter_mut().zip([0.0f32, 2.0, 8.0]) {
         pt.clear();
-        pt.extend(lc.iter().map(|&c| {
+        pt.resize(lc.len(), 0.0);
+        for (p, &c) in pt.iter_mut().zip(lc) {
             let u = softplus(c - off);
-            u + 1e-5 * u.abs().max(1.0)
-        }));
+            *p = u + 1e-5 * u.abs().max(1.0);
+        }
     }
     ceiling.rest.clear();
     ceiling.rest.resize(blocks + 1, 0.0);
