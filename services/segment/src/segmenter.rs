@@ -479,14 +479,18 @@ impl Segmenter {
         self.comp.clear();
         self.comp.resize(npix, 0);
         let mut objs: Vec<Acc> = Vec::new();
+        // Runs `[v, l, r]` of the component being filled.
+        let mut runs: Vec<[u32; 3]> = Vec::new();
         let (cu, cv) = (w as f64 * 0.5, h as f64 * 0.5);
         for seed in 0..npix {
             if labels[seed] != CANDIDATE || self.comp[seed] != 0 {
                 continue;
             }
             let id = objs.len() as u32 + 1;
-            let mut acc = Acc::new(np);
             let (zbuf, tol) = (&self.zbuf, &self.tol);
+            // The fill only records its runs; they are summed here, in the fill's order. Work
+            // in the callback ran in a function of its own, outside the AVX2 body.
+            runs.clear();
             fill_runs(
                 pixel_at(seed, w),
                 (w, h),
@@ -499,19 +503,17 @@ impl Segmenter {
                     z: zbuf,
                     tol,
                 },
-                |v, run| {
-                    let zrow = &zbuf[v * w..(v + 1) * w];
-                    acc.add_run::<false>(v, run, zrow, &ax, ay[v]);
-                    for (k, c) in pf.iter().enumerate() {
-                        let mut m = acc.min_h[k];
-                        for (&z, &a) in zrow[run.0..=run.1].iter().zip(&ax[run.0..=run.1]) {
-                            let p = [a * z, ay[v] * z, z];
-                            m = m.min(c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3]);
-                        }
-                        acc.min_h[k] = m;
-                    }
-                },
+                |v, (l, r)| runs.push([v as u32, l as u32, r as u32]),
             );
+            let mut acc = Acc::new(np);
+            for &[v, l, r] in &runs {
+                let (v, l, r) = (v as usize, l as usize, r as usize);
+                let zrow = &zbuf[v * w..(v + 1) * w];
+                acc.add_run::<false>(v, (l, r), zrow, &ax, ay[v]);
+                for (m, c) in acc.min_h.iter_mut().zip(&pf) {
+                    *m = run_min_height(c, &zrow[l..=r], &ax[l..=r], ay[v], *m);
+                }
+            }
             objs.push(acc);
         }
 
@@ -1102,6 +1104,34 @@ fn fill_runs(
             }
         }
     }
+}
+
+/// The lowest of `m` and the heights above plane `c` of the pixels of one run (depths `z`,
+/// `ax` of their columns, the row's `ay`), computed as `c . p + c[3]` with `p = (a z, ay z, z)`.
+/// In eight lanes: the heights have no NaN and no -0 (`z > 0`, and `c[3] > 0` for an oriented
+/// plane), so a compare-and-select minimum in any order is the `f32::min` fold's result.
+#[inline(always)]
+fn run_min_height(c: &[f32; 4], z: &[f32], ax: &[f32], ay: f32, m: f32) -> f32 {
+    let n = z.len().min(ax.len());
+    let (zc, zt) = z[..n].as_chunks::<8>();
+    let (ac, at) = ax[..n].as_chunks::<8>();
+    let height = |a: f32, z: f32| {
+        let p = [a * z, ay * z, z];
+        c[0] * p[0] + c[1] * p[1] + c[2] * p[2] + c[3]
+    };
+    let mut lanes = [m; 8];
+    for (zb, ab) in zc.iter().zip(ac) {
+        for l in 0..8 {
+            let hg = height(ab[l], zb[l]);
+            lanes[l] = if hg < lanes[l] { hg } else { lanes[l] };
+        }
+    }
+    let mut m = lanes.iter().fold(m, |a, &b| if b < a { b } else { a });
+    for (&zv, &a) in zt.iter().zip(at) {
+        let hg = height(a, zv);
+        m = if hg < m { hg } else { m };
+    }
+    m
 }
 
 /// Index of the largest of `sizes` (the first of equals), `None` if empty.
