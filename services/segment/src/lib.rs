@@ -183,7 +183,8 @@ pub struct SegmentConfig {
     pub max_iterations: usize,
     pub confidence: f64,
     /// MMLESAC stops by the inlier fraction under its guided sampler
-    /// ([`FitParams::guided_bound`]): 1.5-3 ms faster per frame, off by default (see there).
+    /// ([`FitParams::guided_bound`]; false: the plain fraction, which ran the small planes'
+    /// fits to `max_iterations`).
     pub guided_bound: bool,
     /// Hypotheses are scored on this many random points (see [`FitParams::score_points`]).
     pub score_points: usize,
@@ -215,7 +216,7 @@ impl Default for SegmentConfig {
             single_object: false,
             max_iterations: 500,
             confidence: 0.99,
-            guided_bound: false,
+            guided_bound: true,
             score_points: 2048,
         }
     }

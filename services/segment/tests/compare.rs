@@ -55,7 +55,21 @@ fn rows(name: &str, cloud: &Cloud, gt: Option<[f64; 4]>, truth: Option<&[bool]>)
         ..Default::default()
     };
     let mut reference_plane = gt;
-    for m in METHODS {
+    // MMLESAC twice: with its default stopping bound (the guided sampler's) and the plain one.
+    let variants = METHODS.iter().flat_map(|&m| {
+        let plain = (m == PlaneMethod::Mmlesac).then_some((m, false));
+        std::iter::once((m, true)).chain(plain)
+    });
+    for (m, guided_bound) in variants {
+        let params = FitParams {
+            guided_bound,
+            ..params
+        };
+        let label = if guided_bound {
+            m.to_string()
+        } else {
+            format!("{m}, plain bound")
+        };
         let (mut ang, mut f, mut it, mut ms) = (0.0, 0.0, 0.0, 0.0);
         for s in 0..SEEDS {
             let mut rng = ChaCha8Rng::seed_from_u64(s);
@@ -76,7 +90,7 @@ fn rows(name: &str, cloud: &Cloud, gt: Option<[f64; 4]>, truth: Option<&[bool]>)
             "-".into()
         };
         println!(
-            "| {name} ({} pts) | {m} | {:.3} | {f1s} | {:.0} | {:.2} |",
+            "| {name} ({} pts) | {label} | {:.3} | {f1s} | {:.0} | {:.2} |",
             cloud.len(),
             ang / k,
             it / k,

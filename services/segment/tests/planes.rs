@@ -211,7 +211,7 @@ fn bad_input_is_an_error_or_empty_never_a_panic() {
     ));
 }
 
-/// The guided stopping bound (`FitParams::guided_bound`, off by default) finds the plane as
+/// The guided stopping bound (`FitParams::guided_bound`, the default) finds the plane as
 /// the plain bound does. It runs at least `guided_min_iterations` (100) hypotheses, and at
 /// 80 % outliers far fewer than the plain bound (measured: 106 against 560).
 #[test]

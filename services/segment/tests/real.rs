@@ -119,8 +119,9 @@ fn washington_mean_iou_with(cfg: SegmentConfig) -> Option<f64> {
     Some(mean)
 }
 
-/// Default config, the check that matters: measured 0.878 (apple 0.930 0.919, ball 0.829
-/// 0.829 0.834, bowl 0.940 0.947 0.952, cell phone 0.823 0.805 0.846).
+/// Default config, the check that matters: measured 0.881 (apple 0.930 0.918, ball 0.829
+/// 0.829 0.834, bowl 0.940 0.947 0.952, cell phone 0.836 0.833 0.838; with the plain MMLESAC
+/// bound 0.878: apple 0.919, phones 0.823 0.805 0.846).
 #[test]
 fn washington_default_mode_iou() {
     if let Some(mean) = washington_mean_iou(false) {
@@ -129,7 +130,8 @@ fn washington_default_mode_iou() {
 }
 
 /// The score must not hinge on a lucky RNG seed. Measured at seeds 1-6: 0.877, 0.878,
-/// 0.876, 0.877, 0.878, 0.877. Before the planes were ordered by size and merged parts kept
+/// 0.879, 0.883, 0.877, 0.877 (with the plain MMLESAC bound, `guided_bound = false`: 0.877,
+/// 0.878, 0.876, 0.877, 0.878, 0.877). Before the planes were ordered by size and merged parts kept
 /// their whole footprints: 0.841, 0.836, 0.876 at seeds 1-3 (a bowl split in two, or merged
 /// with its neighbour when a smaller plane was found before the table).
 #[test]
@@ -145,7 +147,7 @@ fn washington_iou_does_not_depend_on_the_seed() {
     }
 }
 
-/// Turntable mode: measured 0.878 (the same segment is picked on every frame).
+/// Turntable mode: measured 0.881 (the same segment is picked on every frame).
 #[test]
 fn washington_single_object_iou() {
     if let Some(mean) = washington_mean_iou(true) {
