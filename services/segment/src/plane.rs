@@ -39,7 +39,7 @@ pub struct FitParams {
     /// MMLESAC only: stop by `guided_bound` below (the inlier fraction under the guided
     /// sampler) rather than by the plain fraction... It keeps every segmentation check
     /// (Washington 0.877-0.883 at the default seed and seeds 1-6, synthetic 0.906, desk_1 87
-    /// of 92 found) and cuts the stage by 1.5 ms on TUM and 2.8 ms on desk_1. Models trained
+    /// of 92 found) and cuts the stage by 1-1.5 ms on TUM and 2-3 ms on desk_1. Models trained
     /// without scene data named desk_1's objects as well as with the plain bound over eight
     /// synthetic seeds (mean 0.904 against 0.921; the spread between seeds is 0.80-0.98).
     pub guided_bound: bool,
@@ -109,8 +109,8 @@ pub fn iteration_bound(outlier_fraction: f64, confidence: f64, k: i32) -> f64 {
 /// (`r2 < 1`), `sum_inliers P / sum P`. This is eq. 11's "fraction of the consensus" under
 /// the sampler Algorithm 1 actually uses; with all `P` equal (before the first update) it is
 /// the plain `|inliers| / n`, bit for bit. The plain fraction assumes uniform draws and ran
-/// every small plane's fit to the 500-hypothesis cap (three of six on TUM fr1/desk frame
-/// 1, and most of desk_1's), although the guided sampler draws that plane's points far more often.
+/// most small planes' fits to the 500-hypothesis cap (three of six on TUM fr1/desk frame 1,
+/// and most of desk_1's), although the guided sampler draws their points far more often.
 ///
 /// Once the validities favour the consensus this bound falls to a few hypotheses: it
 /// measures how soon the current plane would be drawn again, not how thoroughly the rest
