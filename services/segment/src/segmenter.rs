@@ -299,8 +299,9 @@ impl Segmenter {
         // set aside (its inliers leave the fitting cloud) and the search goes on. Going on
         // past a small fit too cost the desk_1 scenes 5 of 34 soda cans (the extra planes'
         // objects merged into neighbours). The Washington frames' IoU does not depend on the
-        // RNG seed (0.876-0.878 at seeds 1-8) since the planes are ordered by size below and
-        // merged parts keep their whole footprints (`merge_overlapping`).
+        // RNG seed (0.877-0.883 at seeds 1-6; 0.876-0.878 at seeds 1-8 with the plain MMLESAC
+        // bound) since the planes are ordered by size below and merged parts keep their whole
+        // footprints (`merge_overlapping`).
         let max_planes = cfg.max_planes.min(MAX_SEGMENTS);
         for _ in 0..max_planes {
             if self.rest.len() < 3 {
