@@ -602,12 +602,12 @@ impl Segmenter {
         }
         // Holes (no depth reading) inside an object, up to `MAX_HOLE` pixels across.
         fill_holes(labels, depth, w, h, np);
-        // Larger dropouts (specular or dark patches) enclosed by one object alone.
-        fill_enclosed(labels, depth, w, h, np, &mut self.comp, &mut self.stack);
 
-        // 7. The table, from the final labels.
+        // 7. The table, from the final labels. Run by run of one label (a filled hole has no
+        // point; it counts as a pixel). Summed before `fill_enclosed`, which only adds
+        // pixels without depth inside an object's box: it counts them as holes, and reads
+        // each object's pixel count and box from here instead of a pass of its own.
         let mut acc: Vec<Acc> = (0..np + kept.len()).map(|_| Acc::new(0)).collect();
-        // Run by run of one label (a filled hole has no point; it counts as a pixel).
         for (v, (lrow, zrow)) in labels
             .chunks_exact(w)
             .zip(self.zbuf.chunks_exact(w))
@@ -619,6 +619,16 @@ impl Segmenter {
                 }
             }
         }
+        // Larger dropouts (specular or dark patches) enclosed by one object alone.
+        fill_enclosed(
+            labels,
+            depth,
+            (w, h),
+            np,
+            &mut acc,
+            &mut self.comp,
+            &mut self.stack,
+        );
         let mut records: Vec<SegmentRecord> = Vec::with_capacity(acc.len());
         for (k, a) in acc.iter().enumerate() {
             records.push(if k < np {
@@ -1926,43 +1936,31 @@ const MAX_ENCLOSED_FRACTION: f64 = 0.5;
 /// object, the region does not touch the image border, and it is smaller than
 /// [`MAX_ENCLOSED_FRACTION`] of the object. Nothing was measured there, so an enclosed
 /// dropout can only be the object's own surface (or a hole through it, which a depth
-/// sensor cannot tell apart).
+/// sensor cannot tell apart). `acc`: the table's rows (planes, then objects) as summed from
+/// `labels`; the pixels given to an object are added to its row as holes.
 fn fill_enclosed(
     labels: &mut [u16],
     depth: &[u16],
-    w: usize,
-    h: usize,
+    (w, h): (usize, usize),
     np: usize,
+    acc: &mut [Acc],
     seen: &mut Vec<u32>,
     stack: &mut Vec<[u32; 2]>,
 ) {
     let npix = w * h;
-    // Per object label: pixels and box `[u0, v0, u1, v1)`.
-    let mut sizes: Vec<u32> = Vec::new();
-    let mut boxes: Vec<[usize; 4]> = Vec::new();
-    for (v, row) in labels.chunks_exact(w).enumerate() {
-        for (u, &l) in row.iter().enumerate() {
-            let l = l as usize;
-            if l > np {
-                if sizes.len() < l + 1 {
-                    sizes.resize(l + 1, 0);
-                    boxes.resize(l + 1, [usize::MAX, usize::MAX, 0, 0]);
-                }
-                sizes[l] += 1;
-                let b = &mut boxes[l];
-                *b = [b[0].min(u), b[1].min(v), b[2].max(u + 1), b[3].max(v + 1)];
-            }
-        }
-    }
     // An enclosed region lies inside its object's box (it has that object on all four
     // sides), so only pixels inside some object's box are visited: `seen` is 0 outside every
     // box, 1 inside one, 2 once visited. A region reaching a pixel outside all boxes is
     // not enclosed; nothing beyond that pixel could change this.
     seen.clear();
     seen.resize(npix, 0);
-    for b in boxes.iter().filter(|b| b[0] < b[2]) {
-        for v in b[1]..b[3] {
-            seen[v * w + b[0]..v * w + b[2]].fill(1);
+    for a in acc.iter().skip(np) {
+        let b = a.bbox;
+        let (u0, u1) = (b.x0 as usize, (b.x1 as usize).min(w));
+        for v in b.y0 as usize..(b.y1 as usize).min(h) {
+            if u0 < u1 {
+                seen[v * w + u0..v * w + u1].fill(1);
+            }
         }
     }
     let mut region: Vec<u32> = Vec::new();
@@ -2004,13 +2002,15 @@ fn fill_enclosed(
                 }
             }
         }
-        if let (true, Some(o)) = (ok, owner) {
-            let size = sizes.get(o as usize).copied().unwrap_or(0) as f64;
-            if (region.len() as f64) <= MAX_ENCLOSED_FRACTION * size {
-                for &i in &region {
-                    labels[i as usize] = o;
-                }
+        // The owner is an object (label > np >= 0): row `o - 1` of `acc`.
+        if let (true, Some(o)) = (ok, owner)
+            && let Some(a) = acc.get_mut(o as usize - 1)
+            && (region.len() as f64) <= MAX_ENCLOSED_FRACTION * (a.count + a.holes) as f64
+        {
+            for &i in &region {
+                labels[i as usize] = o;
             }
+            a.holes += region.len() as u32;
         }
     }
 }
