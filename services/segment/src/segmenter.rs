@@ -594,7 +594,6 @@ impl Segmenter {
         for (r, &(ci, _)) in kept.iter().enumerate() {
             comp_label[ci + 1] = (np + r + 1) as u16;
         }
-        self.stack.clear();
         for (i, l) in labels.iter_mut().enumerate() {
             if *l == CANDIDATE {
                 *l = comp_label.get(self.comp[i] as usize).copied().unwrap_or(0);
@@ -620,15 +619,7 @@ impl Segmenter {
             }
         }
         // Larger dropouts (specular or dark patches) enclosed by one object alone.
-        fill_enclosed(
-            labels,
-            depth,
-            (w, h),
-            np,
-            &mut acc,
-            &mut self.comp,
-            &mut self.stack,
-        );
+        fill_enclosed(labels, depth, (w, h), np, &mut acc);
         let mut records: Vec<SegmentRecord> = Vec::with_capacity(acc.len());
         for (k, a) in acc.iter().enumerate() {
             records.push(if k < np {
@@ -1938,79 +1929,125 @@ const MAX_ENCLOSED_FRACTION: f64 = 0.5;
 /// dropout can only be the object's own surface (or a hole through it, which a depth
 /// sensor cannot tell apart). `acc`: the table's rows (planes, then objects) as summed from
 /// `labels`; the pixels given to an object are added to its row as holes.
+///
+/// By runs: the regions are the components of the rows' runs of such pixels (runs in
+/// neighbouring rows that share a column are joined). A pixel-by-pixel flood fill of the
+/// regions inside the objects' boxes (an enclosed region lies inside its object's box)
+/// gave the same labels (test `enclosed_runs_equal_the_flood_fill`) in twice the time on
+/// the desk_1 frames, a fifth of whose pixels have no depth.
 fn fill_enclosed(
     labels: &mut [u16],
     depth: &[u16],
     (w, h): (usize, usize),
     np: usize,
     acc: &mut [Acc],
-    seen: &mut Vec<u32>,
-    stack: &mut Vec<[u32; 2]>,
 ) {
-    let npix = w * h;
-    // An enclosed region lies inside its object's box (it has that object on all four
-    // sides), so only pixels inside some object's box are visited: `seen` is 0 outside every
-    // box, 1 inside one, 2 once visited. A region reaching a pixel outside all boxes is
-    // not enclosed; nothing beyond that pixel could change this.
-    seen.clear();
-    seen.resize(npix, 0);
-    for a in acc.iter().skip(np) {
-        let b = a.bbox;
-        let (u0, u1) = (b.x0 as usize, (b.x1 as usize).min(w));
-        for v in b.y0 as usize..(b.y1 as usize).min(h) {
-            if u0 < u1 {
-                seen[v * w + u0..v * w + u1].fill(1);
+    let n = w * h;
+    let (labels, depth) = (&mut labels[..n], &depth[..n]);
+    let hole = |j: usize| depth[j] == 0 && labels[j] == 0;
+    // Runs `[v, l, r]` (pixels `l..=r` of row `v`), row by row; `first[v]` is row `v`'s first.
+    let mut runs: Vec<[u32; 3]> = Vec::new();
+    let mut first: Vec<usize> = Vec::with_capacity(h + 1);
+    // Per run, then per region (at its root): whether it can still be enclosed, the lowest
+    // and highest label of its labelled or measured neighbours, its pixels.
+    let mut ok: Vec<bool> = Vec::new();
+    let mut lab: Vec<[u16; 2]> = Vec::new();
+    let mut size: Vec<u32> = Vec::new();
+    for v in 0..h {
+        first.push(runs.len());
+        let row = v * w;
+        let mut u = 0;
+        while u < w {
+            if !hole(row + u) {
+                u += 1;
+                continue;
+            }
+            let l = u;
+            while u < w && hole(row + u) {
+                u += 1;
+            }
+            let r = u - 1;
+            let fine = l > 0 && r + 1 < w && v > 0 && v + 1 < h;
+            // Left and right of a run lie pixels with a label or a depth (or the border).
+            let (mut lo, mut hi) = (u16::MAX, 0u16);
+            for j in [l.checked_sub(1), (r + 1 < w).then_some(r + 1)]
+                .into_iter()
+                .flatten()
+            {
+                lo = lo.min(labels[row + j]);
+                hi = hi.max(labels[row + j]);
+            }
+            // Above and below: the other regions' pixels are theirs; joined runs share one.
+            for nv in [v.wrapping_sub(1), v + 1] {
+                if fine && nv < h {
+                    let (nl, nd) = (
+                        &labels[nv * w + l..=nv * w + r],
+                        &depth[nv * w + l..=nv * w + r],
+                    );
+                    for (&x, &d) in nl.iter().zip(nd) {
+                        let other = d != 0 || x != 0;
+                        lo = if other && x < lo { x } else { lo };
+                        hi = if other && x > hi { x } else { hi };
+                    }
+                }
+            }
+            runs.push([v as u32, l as u32, r as u32]);
+            ok.push(fine);
+            lab.push([lo, hi]);
+            size.push((r + 1 - l) as u32);
+        }
+    }
+    first.push(runs.len());
+    // Join runs of neighbouring rows that share a column (lower index as the root).
+    let mut parent: Vec<u32> = (0..runs.len() as u32).collect();
+    for v in 1..h {
+        let (mut a, a1) = (first[v - 1], first[v]);
+        let (mut b, b1) = (first[v], first[v + 1]);
+        while a < a1 && b < b1 {
+            let ([_, al, ar], [_, bl, br]) = (runs[a], runs[b]);
+            if al <= br && bl <= ar {
+                let (ra, rb) = (find(&mut parent, a as u32), find(&mut parent, b as u32));
+                if ra != rb {
+                    parent[ra.max(rb) as usize] = ra.min(rb);
+                }
+            }
+            // The run ending first overlaps nothing further on in the other row.
+            if ar <= br {
+                a += 1;
+            } else {
+                b += 1;
             }
         }
     }
-    let mut region: Vec<u32> = Vec::new();
-    for s0 in 0..npix {
-        if depth[s0] != 0 || labels[s0] != 0 || seen[s0] != 1 {
+    let root: Vec<u32> = (0..runs.len() as u32)
+        .map(|k| find(&mut parent, k))
+        .collect();
+    for k in 0..runs.len() {
+        let r = root[k] as usize;
+        if r != k {
+            ok[r] &= ok[k];
+            lab[r] = [lab[r][0].min(lab[k][0]), lab[r][1].max(lab[k][1])];
+            size[r] += size[k];
+        }
+    }
+    // Objects' pixels before any region is given to them.
+    let pixels: Vec<u32> = acc.iter().map(|a| a.count + a.holes).collect();
+    for (k, &[v, l, r]) in runs.iter().enumerate() {
+        let g = root[k] as usize;
+        let [o, o2] = lab[g];
+        // One owner, an object (label > np >= 0): row `o - 1` of `acc`.
+        if !ok[g] || o != o2 || (o as usize) <= np {
             continue;
         }
-        region.clear();
-        stack.clear();
-        stack.push(pixel_at(s0, w));
-        seen[s0] = 2;
-        let mut owner: Option<u16> = None;
-        let mut ok = true;
-        while let Some([u, v]) = stack.pop() {
-            let (u, v) = (u as usize, v as usize);
-            let i = v * w + u;
-            region.push(i as u32);
-            if u == 0 || v == 0 || u + 1 == w || v + 1 == h {
-                ok = false;
+        let Some(&own) = pixels.get(o as usize - 1) else {
+            continue;
+        };
+        if size[g] as f64 <= MAX_ENCLOSED_FRACTION * own as f64 {
+            let row = v as usize * w;
+            labels[row + l as usize..=row + r as usize].fill(o);
+            if let Some(a) = acc.get_mut(o as usize - 1) {
+                a.holes += r + 1 - l;
             }
-            for [uj, vj] in neighbours4(u, v, w, h).into_iter().flatten() {
-                let j = vj as usize * w + uj as usize;
-                if depth[j] == 0 && labels[j] == 0 {
-                    match seen[j] {
-                        0 => ok = false,
-                        1 => {
-                            seen[j] = 2;
-                            stack.push([uj, vj]);
-                        }
-                        _ => {}
-                    }
-                    continue;
-                }
-                let l = labels[j];
-                if (l as usize) <= np || owner.is_some_and(|o| o != l) {
-                    ok = false;
-                } else {
-                    owner = Some(l);
-                }
-            }
-        }
-        // The owner is an object (label > np >= 0): row `o - 1` of `acc`.
-        if let (true, Some(o)) = (ok, owner)
-            && let Some(a) = acc.get_mut(o as usize - 1)
-            && (region.len() as f64) <= MAX_ENCLOSED_FRACTION * (a.count + a.holes) as f64
-        {
-            for &i in &region {
-                labels[i as usize] = o;
-            }
-            a.holes += region.len() as u32;
         }
     }
 }
@@ -2018,6 +2055,146 @@ fn fill_enclosed(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::Rng;
+
+    /// [`fill_enclosed`] as it was: sizes and boxes from a scan of the labels, then a
+    /// pixel-by-pixel flood fill of the regions inside the boxes.
+    fn fill_enclosed_by_flood(labels: &mut [u16], depth: &[u16], w: usize, h: usize, np: usize) {
+        let npix = w * h;
+        let mut sizes = vec![0u32; u16::MAX as usize + 1];
+        let mut boxes = vec![[usize::MAX, usize::MAX, 0, 0]; u16::MAX as usize + 1];
+        for (i, &l) in labels.iter().enumerate() {
+            let (u, v, l) = (i % w, i / w, l as usize);
+            if l > np {
+                sizes[l] += 1;
+                let b = &mut boxes[l];
+                *b = [b[0].min(u), b[1].min(v), b[2].max(u + 1), b[3].max(v + 1)];
+            }
+        }
+        let mut seen = vec![0u8; npix];
+        for b in boxes.iter().filter(|b| b[0] < b[2]) {
+            for v in b[1]..b[3] {
+                seen[v * w + b[0]..v * w + b[2]].fill(1);
+            }
+        }
+        for s0 in 0..npix {
+            if depth[s0] != 0 || labels[s0] != 0 || seen[s0] != 1 {
+                continue;
+            }
+            let (mut region, mut stack) = (Vec::new(), vec![pixel_at(s0, w)]);
+            seen[s0] = 2;
+            let (mut owner, mut ok) = (None, true);
+            while let Some([u, v]) = stack.pop() {
+                let (u, v) = (u as usize, v as usize);
+                region.push(v * w + u);
+                ok &= !(u == 0 || v == 0 || u + 1 == w || v + 1 == h);
+                for [uj, vj] in neighbours4(u, v, w, h).into_iter().flatten() {
+                    let j = vj as usize * w + uj as usize;
+                    if depth[j] == 0 && labels[j] == 0 {
+                        match seen[j] {
+                            0 => ok = false,
+                            1 => {
+                                seen[j] = 2;
+                                stack.push([uj, vj]);
+                            }
+                            _ => {}
+                        }
+                        continue;
+                    }
+                    let l = labels[j];
+                    if (l as usize) <= np || owner.is_some_and(|o| o != l) {
+                        ok = false;
+                    } else {
+                        owner = Some(l);
+                    }
+                }
+            }
+            if let (true, Some(o)) = (ok, owner)
+                && region.len() as f64 <= MAX_ENCLOSED_FRACTION * sizes[o as usize] as f64
+            {
+                for &i in &region {
+                    labels[i] = o;
+                }
+            }
+        }
+    }
+
+    /// Random frames of object boxes (with dropouts inside, some reaching out of them or to
+    /// the border), plane pixels, measured unlabelled pixels and noise.
+    #[test]
+    fn enclosed_runs_equal_the_flood_fill() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let (w, h) = (64usize, 48usize);
+        let mut filled = 0usize;
+        for frame in 0..400 {
+            let np = rng.random_range(0..3usize);
+            let objects = rng.random_range(1..6usize);
+            let mut labels = vec![0u16; w * h];
+            let mut depth = vec![1000u16; w * h];
+            for l in labels.iter_mut() {
+                *l = if np > 0 && rng.random_bool(0.3) {
+                    rng.random_range(1..=np as u16)
+                } else {
+                    0
+                };
+            }
+            for k in 0..objects {
+                let (u0, v0) = (rng.random_range(0..w - 4), rng.random_range(0..h - 4));
+                let (u1, v1) = (
+                    rng.random_range(u0 + 3..=(u0 + 30).min(w)),
+                    rng.random_range(v0 + 3..=(v0 + 30).min(h)),
+                );
+                let o = (np + 1 + k) as u16;
+                for v in v0..v1 {
+                    labels[v * w + u0..v * w + u1].fill(o);
+                }
+            }
+            // Dropouts: blobs of pixels without depth and label, and single pixels.
+            for _ in 0..rng.random_range(1..12) {
+                let (u0, v0) = (rng.random_range(0..w), rng.random_range(0..h));
+                let (bw, bh) = (rng.random_range(1..9), rng.random_range(1..9));
+                for v in v0..(v0 + bh).min(h) {
+                    for u in u0..(u0 + bw).min(w) {
+                        if rng.random_bool(0.9) {
+                            labels[v * w + u] = 0;
+                            depth[v * w + u] = 0;
+                        }
+                    }
+                }
+            }
+            for i in 0..w * h {
+                if rng.random_bool(0.03) {
+                    labels[i] = 0;
+                    depth[i] = if rng.random_bool(0.5) { 0 } else { 900 };
+                }
+            }
+            let mut expected = labels.clone();
+            fill_enclosed_by_flood(&mut expected, &depth, w, h, np);
+            // The table's rows as the stage sums them: planes, then objects.
+            let z: Vec<f32> = depth.iter().map(|&d| d as f32 * 1e-3).collect();
+            let ax = vec![0.0f32; w];
+            let mut acc: Vec<Acc> = (0..np + objects).map(|_| Acc::new(0)).collect();
+            for (v, (lrow, zrow)) in labels.chunks_exact(w).zip(z.chunks_exact(w)).enumerate() {
+                for (l, run) in row_runs(lrow) {
+                    if let Some(a) = (l as usize).checked_sub(1).and_then(|k| acc.get_mut(k)) {
+                        a.add_run::<true>(v, (run.start, run.end - 1), zrow, &ax, 0.0);
+                    }
+                }
+            }
+            let before: Vec<u32> = acc.iter().map(|a| a.count + a.holes).collect();
+            let mut got = labels.clone();
+            fill_enclosed(&mut got, &depth, (w, h), np, &mut acc);
+            assert_eq!(got, expected, "frame {frame}");
+            // The given pixels are counted as the objects' holes.
+            for (k, a) in acc.iter().enumerate() {
+                let now = got.iter().filter(|&&l| l as usize == k + 1).count() as u32;
+                assert_eq!(a.count + a.holes, now, "frame {frame}, label {}", k + 1);
+                filled += (now - before[k]) as usize;
+            }
+        }
+        // The frames exercise the fill, not only the rejections.
+        assert!(filled > 1_000, "only {filled} pixels filled");
+    }
 
     /// The division [`footprint_cell`] replaced.
     fn cell_by_division(x: f32) -> i32 {
