@@ -521,9 +521,11 @@ impl Segmenter {
         // 4b. Components that come within the continuity tolerance of each other in 3-D
         // (within a few pixels in the image) are one object: Kinect edge dropouts and
         // self-occlusion (a bowl's rim in front of its inside) break 4-connectivity.
-        merge_near(
+        // `root[c]`: the component that component `c` (in `comp`) joined; `comp` itself is
+        // relabelled only if `reclaim` runs (two passes over the image saved).
+        let mut root = merge_near(
             &mut objs,
-            &mut self.comp,
+            &self.comp,
             &self.zbuf,
             &ax,
             frame,
@@ -533,10 +535,18 @@ impl Segmenter {
         // 4b'. Parts of one object split by self-occlusion (a bowl's front wall hides the
         // rim from its inside) overlap in height above the dominant plane with nearly
         // touching footprints; stacked parts (a bowl on a turntable) do not overlap in height.
-        merge_overlapping(&mut objs, &mut self.comp, &self.zbuf, &ax, frame, &pf, &cfg);
+        let parts = (&self.comp[..], &mut root[..]);
+        merge_overlapping(&mut objs, parts, &self.zbuf, &ax, frame, &pf, &cfg);
 
         // 4c. Optionally (`reclaim_steps`, off by default) plane-band pixels attached to a
         // sizeable object, above the plane and on a steep surface go to the object.
+        // It reads and extends the merged components: `comp` is relabelled first (the root
+        // of a root is itself, so `root` still applies after).
+        if cfg.reclaim_steps > 0 && np > 0 {
+            for c in self.comp.iter_mut() {
+                *c = root.get(*c as usize).copied().unwrap_or(0);
+            }
+        }
         self.reclaim(&mut objs, labels, &pf, &ax, frame, &cfg);
 
         // 5. Keep sizeable components, find the plane each rests on.
@@ -596,7 +606,8 @@ impl Segmenter {
         }
         for (i, l) in labels.iter_mut().enumerate() {
             if *l == CANDIDATE {
-                *l = comp_label.get(self.comp[i] as usize).copied().unwrap_or(0);
+                let c = root.get(self.comp[i] as usize).copied().unwrap_or(0);
+                *l = comp_label.get(c as usize).copied().unwrap_or(0);
             }
         }
         // Holes (no depth reading) inside an object, up to `MAX_HOLE` pixels across.
@@ -1153,23 +1164,25 @@ fn find(parent: &mut [u32], mut a: u32) -> u32 {
 /// Unites components whose pixels, within [`MERGE_RADIUS`] pixels of each other, are closer
 /// in 3-D than the depth-continuity tolerance, and folds their accumulators into the lowest
 /// id (so the result does not depend on scan order). Merged-away components keep count 0.
+/// Returns, per component id (0: none), the id it was folded into (its own if none); `comp`
+/// is not relabelled.
 fn merge_near(
     objs: &mut [Acc],
-    comp: &mut [u32],
+    comp: &[u32],
     zbuf: &[f32],
     ax: &[f32],
     frame: &FrameHeader,
     continuity_m: f64,
-) {
+) -> Vec<u32> {
     let n = objs.len();
+    let mut parent: Vec<u32> = (0..=n as u32).collect();
     if n < 2 {
-        return;
+        return parent;
     }
     let (w, h) = (frame.width as usize, frame.height as usize);
     let ay: Vec<f32> = (0..h)
         .map(|v| ((v as f64 - frame.cy) / frame.fy) as f32)
         .collect();
-    let mut parent: Vec<u32> = (0..=n as u32).collect();
     let mut any = false;
     for v in 0..h {
         for u in 0..w {
@@ -1254,7 +1267,7 @@ fn merge_near(
         }
     }
     if !any {
-        return;
+        return parent;
     }
     let root: Vec<u32> = (0..=n as u32).map(|c| find(&mut parent, c)).collect();
     for c in 1..=n {
@@ -1266,10 +1279,7 @@ fn merge_near(
             objs[c - 1].holes = 0;
         }
     }
-    // Most pixels are 0 (`root[0] = 0`): a branch is cheaper than a gather and a store each.
-    for c in comp.iter_mut().filter(|c| **c != 0) {
-        *c = root[*c as usize];
-    }
+    root
 }
 
 impl Segmenter {
@@ -1526,7 +1536,7 @@ const MAX_OBJECT_M: f32 = 0.6;
 /// overlap in height.
 fn merge_overlapping(
     objs: &mut [Acc],
-    comp: &mut [u32],
+    (comp, root): (&[u32], &mut [u32]),
     zbuf: &[f32],
     ax: &[f32],
     frame: &FrameHeader,
@@ -1571,11 +1581,15 @@ fn merge_overlapping(
     // repeat from the row above is already in the part's list (only repeats are skipped,
     // so the sorted, distinct lists are the same).
     let mut above: Vec<(u32, [i32; 2])> = vec![(0, [0, 0]); w];
+    // One row's in-plane coordinates and heights.
+    let mut q = [vec![0f32; w], vec![0f32; w], vec![0f32; w]];
+    // Run by run of one part: the bounds in registers across the run, eight lanes wide
+    // (per pixel, each bound waited on the last pixel's store).
     for v in 0..h {
         let ay = ((v as f64 - frame.cy) / frame.fy) as f32;
-        for u in 0..w {
-            let i = v * w + u;
-            let c = comp[i] as usize;
+        let (crow, zrow) = (&comp[v * w..(v + 1) * w], &zbuf[v * w..(v + 1) * w]);
+        for (c, run) in row_runs(crow) {
+            let c = root.get(c as usize).copied().unwrap_or(0) as usize;
             let r = c
                 .checked_sub(1)
                 .and_then(|k| role.get(k))
@@ -1584,22 +1598,36 @@ fn merge_overlapping(
             if r == 0 {
                 continue;
             }
-            let p = [ax[u] * zbuf[i], ay * zbuf[i], zbuf[i]];
-            let q = [dot3(e1, p), dot3(e2, p), dot3(nrm, p) + plane[3]];
-            // Compare-and-select (see `Acc::add_run`); these bounds are only compared.
+            let [q0, q1, q2] = &mut q;
+            let (q0, q1, q2) = (
+                &mut q0[run.clone()],
+                &mut q1[run.clone()],
+                &mut q2[run.clone()],
+            );
+            for ((((x, y), t), &z), &a) in q0
+                .iter_mut()
+                .zip(q1.iter_mut())
+                .zip(q2.iter_mut())
+                .zip(&zrow[run.clone()])
+                .zip(&ax[run.clone()])
+            {
+                let p = [a * z, ay * z, z];
+                (*x, *y, *t) = (dot3(e1, p), dot3(e2, p), dot3(nrm, p) + plane[3]);
+            }
             let (l, hh) = (&mut lo[c - 1], &mut hi[c - 1]);
-            for k in 0..3 {
-                l[k] = if q[k] < l[k] { q[k] } else { l[k] };
-                hh[k] = if q[k] > hh[k] { q[k] } else { hh[k] };
+            for (k, qk) in [&*q0, &*q1, &*q2].into_iter().enumerate() {
+                (l[k], hh[k]) = run_bounds(qk, l[k], hh[k]);
             }
             if r == 2 {
-                let cell = [footprint_cell(q[0]), footprint_cell(q[1])];
-                let key = (c as u32, cell);
-                // Neighbouring pixels mostly share a cell: skip the repeats before sorting.
-                if above[u] != key && cells[c - 1].last() != Some(&cell) {
-                    cells[c - 1].push(cell);
+                for (u, (&x, &y)) in run.zip(q0.iter().zip(q1.iter())) {
+                    let cell = [footprint_cell(x), footprint_cell(y)];
+                    let key = (c as u32, cell);
+                    // Neighbouring pixels mostly share a cell: skip the repeats before sorting.
+                    if above[u] != key && cells[c - 1].last() != Some(&cell) {
+                        cells[c - 1].push(cell);
+                    }
+                    above[u] = key;
                 }
-                above[u] = key;
             }
         }
     }
@@ -1659,13 +1687,13 @@ fn merge_overlapping(
                         && 2 * objs[small].count < objs[large].count
                         && lo[small][2] >= lo[large][2] + FRAGMENT_LIFT_M
                         && hi[small][2] <= hi[large][2] + pads[small].max(pads[large])
-                        && parts_touch(comp, w, h, objs, &members[small], &members[large])
+                        && parts_touch((comp, root), w, h, objs, &members[small], &members[large])
                 };
                 let rim = || {
                     diag <= MIXED_MAX_M
                         && (hi[a][2] - hi[b][2]).abs() <= RIM_LEVEL_M
                         && rim_split(&objs[a], &cells[a], &objs[b], &cells[b], axes)
-                        && parts_touch(comp, w, h, objs, &members[a], &members[b])
+                        && parts_touch((comp, root), w, h, objs, &members[a], &members[b])
                 };
                 let near = ov >= 0.5 * ra.min(rb)
                     && diag <= if mixed { MIXED_MAX_M } else { MAX_OBJECT_M }
@@ -1685,7 +1713,7 @@ fn merge_overlapping(
                     cells[a].extend(cb);
                     if supported[a] {
                         for &m in mb.iter().filter(|&&m| !supported[m]) {
-                            let grid = (&*comp, zbuf, ax, frame, axes);
+                            let grid = ((comp, &*root), zbuf, ax, frame, axes);
                             part_cells(m, &objs[m], grid, &mut cells[a]);
                         }
                     }
@@ -1708,9 +1736,9 @@ fn merge_overlapping(
     if !any {
         return;
     }
-    let root: Vec<u32> = (0..=n as u32).map(|c| find(&mut parent, c)).collect();
+    let top: Vec<u32> = (0..=n as u32).map(|c| find(&mut parent, c)).collect();
     for c in 1..=n {
-        let r = root[c] as usize;
+        let r = top[c] as usize;
         if r != c {
             let o = objs[c - 1].clone();
             objs[r - 1].merge(&o);
@@ -1718,16 +1746,47 @@ fn merge_overlapping(
             objs[c - 1].holes = 0;
         }
     }
-    // Most pixels are 0 (`root[0] = 0`): a branch is cheaper than a gather and a store each.
-    for c in comp.iter_mut().filter(|c| **c != 0) {
-        *c = root[*c as usize];
+    for r in root.iter_mut() {
+        *r = top.get(*r as usize).copied().unwrap_or(0);
     }
+}
+
+/// The lowest and highest of `lo`, `hi` and the values `q`, compared and selected in eight
+/// lanes: the values have no NaN, so the results are those of a pass in order (up to the
+/// sign of a zero, which only meets comparisons and differences).
+#[inline(always)]
+fn run_bounds(q: &[f32], lo: f32, hi: f32) -> (f32, f32) {
+    let (chunks, tail) = q.as_chunks::<8>();
+    let (mut l8, mut h8) = ([lo; 8], [hi; 8]);
+    for b in chunks {
+        for k in 0..8 {
+            l8[k] = if b[k] < l8[k] { b[k] } else { l8[k] };
+            h8[k] = if b[k] > h8[k] { b[k] } else { h8[k] };
+        }
+    }
+    let (mut l, mut h) = (lo, hi);
+    for &x in l8.iter().chain(tail) {
+        l = if x < l { x } else { l };
+    }
+    for &x in h8.iter().chain(tail) {
+        h = if x > h { x } else { h };
+    }
+    (l, h)
+}
+
+/// The components (`comp`, per pixel) and the ids they were folded into (`root`).
+type Parts<'a> = (&'a [u32], &'a [u32]);
+
+/// Part id (0: none) of pixel `i`.
+fn part_at(comp: &[u32], root: &[u32], i: usize) -> usize {
+    let c = comp.get(i).copied().unwrap_or(0);
+    root.get(c as usize).copied().unwrap_or(0) as usize
 }
 
 /// What [`part_cells`] reads: components, depths, ray slopes per column, the frame, and the
 /// plane's in-plane axes.
 type FootprintGrid<'a> = (
-    &'a [u32],
+    Parts<'a>,
     &'a [f32],
     &'a [f32],
     &'a FrameHeader,
@@ -1747,7 +1806,7 @@ fn dot3(a: [f32; 3], b: [f32; 3]) -> f32 {
 fn part_cells(
     m: usize,
     o: &Acc,
-    (comp, zbuf, ax, frame, [e1, e2]): FootprintGrid<'_>,
+    ((comp, root), zbuf, ax, frame, [e1, e2]): FootprintGrid<'_>,
     out: &mut Vec<[i32; 2]>,
 ) {
     let (w, h) = (frame.width as usize, frame.height as usize);
@@ -1757,7 +1816,7 @@ fn part_cells(
         let ay = ((v as f64 - frame.cy) / frame.fy) as f32;
         for u in (b.x0 as usize)..u1 {
             let i = v * w + u;
-            if comp[i] as usize != m + 1 {
+            if part_at(comp, root, i) != m + 1 {
                 continue;
             }
             let p = [ax[u] * zbuf[i], ay * zbuf[i], zbuf[i]];
@@ -1789,9 +1848,16 @@ const FRAGMENT_GAP_PX: usize = 2;
 /// Whether a pixel of one of the parts `xs` (0-based ids) lies within [`FRAGMENT_GAP_PX`]
 /// along its row or column of a pixel of one of the parts `ys`. Visits only the boxes of
 /// `xs`; called only for the rare pairs that pass every other fragment test.
-fn parts_touch(comp: &[u32], w: usize, h: usize, objs: &[Acc], xs: &[usize], ys: &[usize]) -> bool {
+fn parts_touch(
+    (comp, root): Parts<'_>,
+    w: usize,
+    h: usize,
+    objs: &[Acc],
+    xs: &[usize],
+    ys: &[usize],
+) -> bool {
     let is_y = |j: usize| {
-        let d = comp[j] as usize;
+        let d = part_at(comp, root, j);
         d != 0 && ys.contains(&(d - 1))
     };
     for &x in xs {
@@ -1800,7 +1866,7 @@ fn parts_touch(comp: &[u32], w: usize, h: usize, objs: &[Acc], xs: &[usize], ys:
         for v in (b.y0 as usize)..v1 {
             for u in (b.x0 as usize)..u1 {
                 let i = v * w + u;
-                if comp[i] as usize != x + 1 {
+                if part_at(comp, root, i) != x + 1 {
                     continue;
                 }
                 let hit = (1..=FRAGMENT_GAP_PX).any(|k| {
