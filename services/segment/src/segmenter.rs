@@ -483,10 +483,9 @@ impl Segmenter {
         // Runs `[v, l, r]` of the component being filled.
         let mut runs: Vec<[u32; 3]> = Vec::new();
         let (cu, cv) = (w as f64 * 0.5, h as f64 * 0.5);
-        for seed in 0..npix {
-            if labels[seed] != CANDIDATE || self.comp[seed] != 0 {
-                continue;
-            }
+        let mut from = 0;
+        while let Some(seed) = next_seed(labels, &self.comp, from, |l| l == CANDIDATE) {
+            from = seed + 1;
             let id = objs.len() as u32 + 1;
             let (zbuf, tol) = (&self.zbuf, &self.tol);
             // The fill only records its runs; they are summed here, in the fill's order. Work
@@ -1020,6 +1019,33 @@ struct Field<'a> {
     tol: &'a [f32],
 }
 
+/// The first pixel from `from` on whose label `seed` accepts and that no component has
+/// taken yet (`comp == 0`), in index order. Sixteen pixels at a time without a branch: the
+/// scan with a branch per pixel, in the large segment function, kept its counter on the
+/// stack and took 0.6 ms of a desk_1 frame.
+#[inline(always)]
+fn next_seed(
+    labels: &[u16],
+    comp: &[u32],
+    from: usize,
+    seed: impl Fn(u16) -> bool,
+) -> Option<usize> {
+    let n = labels.len().min(comp.len());
+    let mut i = from;
+    while i + 16 <= n {
+        let (l, c) = (&labels[i..i + 16], &comp[i..i + 16]);
+        let mut any = false;
+        for k in 0..16 {
+            any |= seed(l[k]) & (c[k] == 0);
+        }
+        if any {
+            break;
+        }
+        i += 16;
+    }
+    (i..n).find(|&j| seed(labels[j]) && comp[j] == 0)
+}
+
 /// Pixels per block of [`fill_runs`]'s neighbour-row tests.
 const FILL_BLOCK: usize = 64;
 
@@ -1305,11 +1331,11 @@ impl Segmenter {
         let mut area: Vec<f64> = vec![0.0];
         let mut runs: Vec<[u32; 3]> = Vec::new();
         let mut first: Vec<usize> = vec![0, 0];
-        for seed in 0..npix {
+        let mut from = 0;
+        let plane = |l: u16| l != 0 && l != CANDIDATE;
+        while let Some(seed) = next_seed(labels, &self.comp, from, plane) {
+            from = seed + 1;
             let l = labels[seed];
-            if l == 0 || l == CANDIDATE || self.comp[seed] != 0 {
-                continue;
-            }
             let (zbuf, tol) = (&self.zbuf, &self.tol);
             // Only `area < min_plane_patch_m2` is used, and the terms are >= 0, so the sum
             // stops growing once it reaches that: the big planes then carry no serial
