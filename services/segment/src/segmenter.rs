@@ -603,10 +603,14 @@ impl Segmenter {
         for (r, &(ci, _)) in kept.iter().enumerate() {
             comp_label[ci + 1] = (np + r + 1) as u16;
         }
-        for (i, l) in labels.iter_mut().enumerate() {
+        // Per component (before the merges): its final label.
+        let label_of: Vec<u16> = root
+            .iter()
+            .map(|&r| comp_label.get(r as usize).copied().unwrap_or(0))
+            .collect();
+        for (l, &c) in labels.iter_mut().zip(&self.comp) {
             if *l == CANDIDATE {
-                let c = root.get(self.comp[i] as usize).copied().unwrap_or(0);
-                *l = comp_label.get(c as usize).copied().unwrap_or(0);
+                *l = label_of.get(c as usize).copied().unwrap_or(0);
             }
         }
         // Holes (no depth reading) inside an object, up to `MAX_HOLE` pixels across.
