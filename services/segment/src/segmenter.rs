@@ -1214,25 +1214,33 @@ fn merge_near(
         .map(|v| ((v as f64 - frame.cy) / frame.fy) as f32)
         .collect();
     let mut any = false;
+    let comp = &comp[..w * h];
+    // Per pixel of a row: whether it is a component's boundary pixel (only those can be near
+    // another component), found for the whole row in vector lanes first; a test per pixel
+    // with a branch each was a third of this function's time.
+    let mut edge = vec![0u8; w];
     for v in 0..h {
-        for u in 0..w {
+        let row = &comp[v * w..(v + 1) * w];
+        if v == 0 || v + 1 == h || w < 3 {
+            for (e, &a) in edge.iter_mut().zip(row) {
+                *e = u8::from(a != 0);
+            }
+        } else {
+            let (up, dn) = (&comp[(v - 1) * w..v * w], &comp[(v + 1) * w..(v + 2) * w]);
+            edge[0] = u8::from(row[0] != 0);
+            edge[w - 1] = u8::from(row[w - 1] != 0);
+            for (k, e) in edge[1..w - 1].iter_mut().enumerate() {
+                let a = row[k + 1];
+                let inner = (row[k] == a) & (row[k + 2] == a) & (up[k + 1] == a) & (dn[k + 1] == a);
+                *e = u8::from(a != 0) & u8::from(!inner);
+            }
+        }
+        for (u, &e) in edge.iter().enumerate() {
+            if e == 0 {
+                continue;
+            }
             let i = v * w + u;
             let a = comp[i];
-            if a == 0 {
-                continue;
-            }
-            // Only boundary pixels can be near another component.
-            if u > 0
-                && u + 1 < w
-                && v > 0
-                && v + 1 < h
-                && comp[i - 1] == a
-                && comp[i + 1] == a
-                && comp[i - w] == a
-                && comp[i + w] == a
-            {
-                continue;
-            }
             let z = zbuf[i];
             let p = [ax[u] * z, ay[v] * z, z];
             let zz = (z as f64).max(0.5);
