@@ -1789,11 +1789,20 @@ fn merge_overlapping(
     }
 }
 
-/// The lowest and highest of `lo`, `hi` and the values `q`, compared and selected in eight
-/// lanes: the values have no NaN, so the results are those of a pass in order (up to the
-/// sign of a zero, which only meets comparisons and differences).
+/// The lowest and highest of `lo`, `hi` and the values `q`, compared and selected (in eight
+/// lanes for long runs): the values have no NaN, so the results are those of a pass in
+/// order (up to the sign of a zero, which only meets comparisons and differences).
 #[inline(always)]
 fn run_bounds(q: &[f32], lo: f32, hi: f32) -> (f32, f32) {
+    let (mut l, mut h) = (lo, hi);
+    // Most runs are short: lanes only pay off from a few blocks on.
+    if q.len() < 32 {
+        for &x in q {
+            l = if x < l { x } else { l };
+            h = if x > h { x } else { h };
+        }
+        return (l, h);
+    }
     let (chunks, tail) = q.as_chunks::<8>();
     let (mut l8, mut h8) = ([lo; 8], [hi; 8]);
     for b in chunks {
@@ -1802,7 +1811,6 @@ fn run_bounds(q: &[f32], lo: f32, hi: f32) -> (f32, f32) {
             h8[k] = if b[k] > h8[k] { b[k] } else { h8[k] };
         }
     }
-    let (mut l, mut h) = (lo, hi);
     for &x in l8.iter().chain(tail) {
         l = if x < l { x } else { l };
     }
