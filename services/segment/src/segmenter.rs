@@ -786,30 +786,72 @@ const MAX_HOLE: usize = 8;
 /// on both ends when both ends are the same object (Kinect shadows and specular dropouts
 /// inside an object's silhouette).
 fn fill_holes(labels: &mut [u16], depth: &[u16], w: usize, h: usize, np: usize) {
+    let n = w * h;
+    let (labels, depth) = (&mut labels[..n], &depth[..n]);
     let is_obj = |l: u16| l as usize > np;
-    for pass in 0..2 {
-        let (outer, inner) = if pass == 0 { (h, w) } else { (w, h) };
-        for a in 0..outer {
-            let idx = |b: usize| if pass == 0 { a * w + b } else { b * w + a };
-            let mut b = 0;
-            while b < inner {
-                if depth[idx(b)] != 0 || labels[idx(b)] != 0 || b == 0 {
-                    b += 1;
+    for (lrow, drow) in labels.chunks_exact_mut(w).zip(depth.chunks_exact(w)) {
+        let mut b = 1;
+        while b < w {
+            // Sixteen pixels with a depth or a label at a time.
+            if b + 16 <= w {
+                let (l16, d16) = (&lrow[b..b + 16], &drow[b..b + 16]);
+                let holes = l16
+                    .iter()
+                    .zip(d16)
+                    .fold(false, |o, (&l, &d)| o | ((l == 0) & (d == 0)));
+                if !holes {
+                    b += 16;
                     continue;
                 }
-                let start = b;
-                while b < inner && depth[idx(b)] == 0 && labels[idx(b)] == 0 {
-                    b += 1;
+            }
+            if drow[b] != 0 || lrow[b] != 0 {
+                b += 1;
+                continue;
+            }
+            let start = b;
+            while b < w && drow[b] == 0 && lrow[b] == 0 {
+                b += 1;
+            }
+            if b < w && b - start <= MAX_HOLE {
+                let (l0, l1) = (lrow[start - 1], lrow[b]);
+                if l0 == l1 && is_obj(l0) {
+                    lrow[start..b].fill(l0);
                 }
-                if b < inner && b - start <= MAX_HOLE {
-                    let (l0, l1) = (labels[idx(start - 1)], labels[idx(b)]);
-                    if l0 == l1 && is_obj(l0) {
-                        for c in start..b {
-                            labels[idx(c)] = l0;
-                        }
+            }
+        }
+    }
+    // Columns, walked row by row in vector lanes (a walk down each column missed the cache):
+    // per column, the length of the run of holes ending in the row above (up to
+    // `MAX_HOLE + 1`) and the label above that run. A run from the top row has label 0
+    // above it, so it is never filled, as in the row pass.
+    let cap = MAX_HOLE as u16 + 1;
+    let mut len = vec![0u16; w];
+    let mut above = vec![0u16; w];
+    let mut fire = vec![0u8; w];
+    for v in 0..h {
+        let row = v * w;
+        let (lrow, drow) = (&labels[row..row + w], &depth[row..row + w]);
+        let mut any = 0u8;
+        for ((((f, &k), &a), &l), &d) in fire.iter_mut().zip(&len).zip(&above).zip(lrow).zip(drow) {
+            let hole = (l == 0) & (d == 0);
+            *f = u8::from(!hole & (k >= 1) & (k <= MAX_HOLE as u16) & (a == l) & is_obj(l));
+            any |= *f;
+        }
+        if any != 0 {
+            for u in 0..w {
+                if fire[u] != 0 {
+                    let l = labels[row + u];
+                    for r in v - len[u] as usize..v {
+                        labels[r * w + u] = l;
                     }
                 }
             }
+        }
+        let (lrow, drow) = (&labels[row..row + w], &depth[row..row + w]);
+        for (((k, a), &l), &d) in len.iter_mut().zip(above.iter_mut()).zip(lrow).zip(drow) {
+            let hole = (l == 0) & (d == 0);
+            *k = if hole { (*k + 1).min(cap) } else { 0 };
+            *a = if hole { *a } else { l };
         }
     }
 }
@@ -2229,6 +2271,84 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// [`fill_holes`] as it was: the column pass walked down each column.
+    fn fill_holes_by_columns(labels: &mut [u16], depth: &[u16], w: usize, h: usize, np: usize) {
+        let is_obj = |l: u16| l as usize > np;
+        for pass in 0..2 {
+            let (outer, inner) = if pass == 0 { (h, w) } else { (w, h) };
+            for a in 0..outer {
+                let idx = |b: usize| if pass == 0 { a * w + b } else { b * w + a };
+                let mut b = 0;
+                while b < inner {
+                    if depth[idx(b)] != 0 || labels[idx(b)] != 0 || b == 0 {
+                        b += 1;
+                        continue;
+                    }
+                    let start = b;
+                    while b < inner && depth[idx(b)] == 0 && labels[idx(b)] == 0 {
+                        b += 1;
+                    }
+                    if b < inner && b - start <= MAX_HOLE {
+                        let (l0, l1) = (labels[idx(start - 1)], labels[idx(b)]);
+                        if l0 == l1 && is_obj(l0) {
+                            for c in start..b {
+                                labels[idx(c)] = l0;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn hole_rows_and_columns_equal_the_column_walk() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut filled = 0usize;
+        for frame in 0..300 {
+            let (w, h) = (rng.random_range(1..70usize), rng.random_range(1..50usize));
+            let np = rng.random_range(0..3usize);
+            let mut labels = vec![0u16; w * h];
+            let mut depth = vec![1000u16; w * h];
+            // Objects as blocks, then holes of every length up to past `MAX_HOLE` across
+            // rows and columns, and some unlabelled measured pixels.
+            for k in 0..rng.random_range(0..5usize) {
+                let (u0, v0) = (rng.random_range(0..w), rng.random_range(0..h));
+                let (u1, v1) = (rng.random_range(u0..=w), rng.random_range(v0..=h));
+                for v in v0..v1 {
+                    labels[v * w + u0..v * w + u1].fill((np + 1 + k) as u16);
+                }
+            }
+            for l in labels.iter_mut() {
+                if *l == 0 && np > 0 && rng.random_bool(0.2) {
+                    *l = rng.random_range(1..=np as u16);
+                }
+            }
+            for _ in 0..rng.random_range(0..20) {
+                let (u0, v0) = (rng.random_range(0..w), rng.random_range(0..h));
+                let (bw, bh) = (rng.random_range(1..12), rng.random_range(1..12));
+                for v in v0..(v0 + bh).min(h) {
+                    for u in u0..(u0 + bw).min(w) {
+                        labels[v * w + u] = 0;
+                        depth[v * w + u] = 0;
+                    }
+                }
+            }
+            for i in 0..w * h {
+                if rng.random_bool(0.02) {
+                    labels[i] = 0;
+                }
+            }
+            let mut expected = labels.clone();
+            fill_holes_by_columns(&mut expected, &depth, w, h, np);
+            let mut got = labels.clone();
+            fill_holes(&mut got, &depth, w, h, np);
+            assert_eq!(got, expected, "frame {frame} ({w}x{h})");
+            filled += got.iter().zip(&labels).filter(|(a, b)| a != b).count();
+        }
+        assert!(filled > 1_000, "only {filled} pixels filled");
     }
 
     /// Random frames of object boxes (with dropouts inside, some reaching out of them or to
