@@ -1436,24 +1436,26 @@ impl Segmenter {
                 continue;
             };
             pr.sort_unstable();
-            let (mut sum, mut count, mut above, mut secondary) = (0.0f64, 0u32, 0.0f64, false);
+            // A patch is one plane's pixels (the fill took one label).
+            let Some(&[v0, l0, _]) = pr.first() else {
+                continue;
+            };
+            let l = labels[v0 as usize * w + l0 as usize];
+            let Some(&p) = (l as usize).checked_sub(1).and_then(|k| pf.get(k)) else {
+                continue;
+            };
+            let (d, secondary) = (pf[0], l > 1);
+            let (mut sum, mut count, mut above) = (0.0f64, 0u32, 0.0f64);
             for &[v, u0, u1] in pr.iter() {
                 let (v, u0, u1) = (v as usize, u0 as usize, u1 as usize);
-                for u in u0..=u1 {
-                    let i = v * w + u;
-                    let Some(p) = (labels[i] as usize).checked_sub(1).and_then(|k| pf.get(k))
-                    else {
-                        continue;
-                    };
-                    let z = self.zbuf[i];
-                    let hg = p[0] * ax[u] * z + p[1] * ay[v] * z + p[2] * z + p[3];
+                let ayv = ay[v];
+                for (&z, &a) in self.zbuf[v * w + u0..=v * w + u1].iter().zip(&ax[u0..=u1]) {
+                    let hg = p[0] * a * z + p[1] * ayv * z + p[2] * z + p[3];
                     let t = threshold_at(f64::from(z), cfg.threshold_m, cfg.noise_sigmas);
                     sum += f64::from(hg.abs()) / t;
                     count += 1;
-                    if labels[i] > 1 {
-                        let d = pf[0];
-                        secondary = true;
-                        above += f64::from(d[0] * ax[u] * z + d[1] * ay[v] * z + d[2] * z + d[3]);
+                    if secondary {
+                        above += f64::from(d[0] * a * z + d[1] * ayv * z + d[2] * z + d[3]);
                     }
                 }
             }
