@@ -1261,6 +1261,9 @@ fn merge_near(
     // another component), found for the whole row in vector lanes first; a test per pixel
     // with a branch each was a third of this function's time.
     let mut edge = vec![0u8; w];
+    // The pair of components last found near each other: once joined they stay joined,
+    // so their further pixel pairs (along the rest of their common boundary) are skipped.
+    let mut joined = (0u32, 0u32);
     for v in 0..h {
         let row = &comp[v * w..(v + 1) * w];
         if v == 0 || v + 1 == h || w < 3 {
@@ -1283,6 +1286,21 @@ fn merge_near(
             }
             let i = v * w + u;
             let a = comp[i];
+            // Most boundary pixels have no other component in their window: one
+            // branch-free test per window row (8 columns and `MERGE_RADIUS` rows, a
+            // superset) rules that out before the radius is worked out.
+            let last = (v + MERGE_RADIUS as usize).min(h - 1);
+            if u >= 3 && u + 5 <= w && MERGE_RADIUS <= 3 {
+                let other = (v..=last).any(|vv| {
+                    let s = vv * w + u - 3;
+                    comp[s..s + 8]
+                        .iter()
+                        .fold(false, |o, &b| o | ((b != 0) & (b != a)))
+                });
+                if !other {
+                    continue;
+                }
+            }
             let z = zbuf[i];
             let p = [ax[u] * z, ay[v] * z, z];
             let zz = (z as f64).max(0.5);
@@ -1299,20 +1317,6 @@ fn merge_near(
             } else {
                 1
             };
-            // Most boundary pixels have no other component in their window: one
-            // branch-free test per window row (8 columns, a superset) rules that out.
-            let last = (v + r as usize).min(h - 1);
-            if u >= 3 && u + 5 <= w && MERGE_RADIUS <= 3 {
-                let other = (v..=last).any(|vv| {
-                    let s = vv * w + u - 3;
-                    comp[s..s + 8]
-                        .iter()
-                        .fold(false, |o, &b| o | ((b != 0) & (b != a)))
-                });
-                if !other {
-                    continue;
-                }
-            }
             for dv in 0..=r {
                 let vv = v as isize + dv;
                 if vv >= h as isize {
@@ -1330,12 +1334,13 @@ fn merge_near(
                     let uu = uu as usize;
                     let j = vv * w + uu;
                     let b = comp[j];
-                    if b == 0 || b == a {
+                    if b == 0 || b == a || joined == (a, b) {
                         continue;
                     }
                     let zj = zbuf[j];
                     let d = [ax[uu] * zj - p[0], ay[vv] * zj - p[1], zj - p[2]];
                     if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < tol2 {
+                        joined = (a, b);
                         let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
                         if ra != rb {
                             parent[ra.max(rb) as usize] = ra.min(rb);
