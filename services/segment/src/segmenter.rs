@@ -785,6 +785,8 @@ const MAX_HOLE: usize = 8;
 /// Gives runs (rows, then columns) of up to [`MAX_HOLE`] pixels without depth to the object
 /// on both ends when both ends are the same object (Kinect shadows and specular dropouts
 /// inside an object's silhouette).
+// Inlined into the AVX2 body: its row loops then run in AVX2 lanes (0.53 -> 0.36 ms on desk_1).
+#[inline(always)]
 fn fill_holes(labels: &mut [u16], depth: &[u16], w: usize, h: usize, np: usize) {
     let n = w * h;
     let (labels, depth) = (&mut labels[..n], &depth[..n]);
@@ -1621,6 +1623,8 @@ const MAX_OBJECT_M: f32 = 0.6;
 /// belongs to a neighbour: a bowl's rim cut off by self-occlusion, whose inside stands on a
 /// turntable top found as a plane. Stacked parts (a bowl on the turntable) touch but do not
 /// overlap in height.
+// Inlined into the AVX2 body: its run loops then run in AVX2 lanes.
+#[inline(always)]
 fn merge_overlapping(
     objs: &mut [Acc],
     (comp, root): (&[u32], &mut [u32]),
@@ -2096,6 +2100,8 @@ const MAX_ENCLOSED_FRACTION: f64 = 0.5;
 /// regions inside the objects' boxes (an enclosed region lies inside its object's box)
 /// gave the same labels (test `enclosed_runs_equal_the_flood_fill`) in twice the time on
 /// the desk_1 frames, a fifth of whose pixels have no depth.
+// Inlined into the AVX2 body: its row scans then run in AVX2 lanes.
+#[inline(always)]
 fn fill_enclosed(
     labels: &mut [u16],
     depth: &[u16],
