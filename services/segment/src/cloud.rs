@@ -60,6 +60,7 @@ impl Cloud {
         self.pixel.clear();
     }
 
+    #[inline]
     pub fn push(&mut self, p: [f32; 3], w: f32, pixel: u32) {
         self.x.push(p[0]);
         self.y.push(p[1]);
@@ -133,13 +134,13 @@ impl Cloud {
                         (d as f64 * unit, u as f64, v as f64)
                     }
                     Kernel::Box => {
+                        // Invalid pixels are 0: they add nothing to the sum, and are not
+                        // counted (no branch per pixel).
                         let (mut sum, mut n) = (0u64, 0u32);
-                        for row in depth.chunks_exact(w).skip(y0).take(y1 - y0) {
+                        for row in depth[y0 * w..y1 * w].chunks_exact(w) {
                             for &d in &row[x0..x1] {
-                                if d != 0 {
-                                    sum += d as u64;
-                                    n += 1;
-                                }
+                                sum += d as u64;
+                                n += u32::from(d != 0);
                             }
                         }
                         let z = if n == 0 {
