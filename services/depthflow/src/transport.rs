@@ -59,6 +59,11 @@ const SIZES: [(u32, u32, usize); 3] = [(640, 480, 200), (1920, 1080, 100), (3840
 const WARMUP: usize = 3;
 /// A hop that takes longer than this means the peer is gone.
 const TIMEOUT: Duration = Duration::from_secs(10);
+/// Longest single event wait; the waits repeat, re-checking the subscriber, until
+/// [`TIMEOUT`]. One wait of the whole timeout sometimes slept through a notification
+/// (about 1 run in 20 of the unit test stopped after its third reply, which had been
+/// delivered; with 100 ms waits, none in 100 runs, and no reply took 90 ms).
+const WAIT_SLICE: Duration = Duration::from_millis(100);
 
 /// Separates the services of successive runs in one process.
 static RUN: AtomicU64 = AtomicU64::new(0);
@@ -284,18 +289,19 @@ fn iceoryx2_hops(frame: &[u16], n: usize) -> anyhow::Result<Hops> {
                 *sample.user_header_mut() = t0;
                 sample.send().map_err(|e| anyhow!("send: {e:?}"))?;
                 notifier.notify().map_err(|e| anyhow!("notify: {e:?}"))?;
+                let waiting = Instant::now();
                 loop {
                     match reply_sub.receive() {
                         Ok(Some(_)) => break,
                         Ok(None) => {}
                         Err(e) => bail!("receive reply: {e:?}"),
                     }
-                    let woke = reply_listener
-                        .timed_wait(|_| {}, TIMEOUT)
-                        .map_err(|e| anyhow!("wait for reply: {e:?}"))?;
-                    if woke == 0 && !reply_sub.has_samples().unwrap_or(false) {
+                    if waiting.elapsed() > TIMEOUT {
                         bail!("no reply within {TIMEOUT:?}");
                     }
+                    reply_listener
+                        .timed_wait(|_| {}, WAIT_SLICE)
+                        .map_err(|e| anyhow!("wait for reply: {e:?}"))?;
                 }
             }
             Ok(start.elapsed())
@@ -361,6 +367,7 @@ fn iceoryx2_peer(
     ready.send(()).map_err(|_| anyhow!("sender gone"))?;
 
     let mut one_way = Vec::with_capacity(total);
+    let mut waiting = Instant::now();
     while one_way.len() < total {
         match subscriber.receive() {
             Ok(Some(sample)) => {
@@ -375,6 +382,7 @@ fn iceoryx2_peer(
                 let t1 = mono_ns();
                 drop(sample);
                 one_way.push(t1.saturating_sub(sent));
+                waiting = Instant::now();
                 reply_pub
                     .send_copy(t1)
                     .map_err(|e| anyhow!("send reply: {e:?}"))?;
@@ -383,12 +391,15 @@ fn iceoryx2_peer(
                     .map_err(|e| anyhow!("notify reply: {e:?}"))?;
             }
             Ok(None) => {
-                let woke = listener
-                    .timed_wait(|_| {}, TIMEOUT)
-                    .map_err(|e| anyhow!("wait for frame: {e:?}"))?;
-                if woke == 0 && !subscriber.has_samples().unwrap_or(false) {
-                    bail!("no frame within {TIMEOUT:?}");
+                if waiting.elapsed() > TIMEOUT {
+                    bail!(
+                        "no frame within {TIMEOUT:?} (after {} of {total})",
+                        one_way.len()
+                    );
                 }
+                listener
+                    .timed_wait(|_| {}, WAIT_SLICE)
+                    .map_err(|e| anyhow!("wait for frame: {e:?}"))?;
             }
             Err(e) => bail!("receive frame: {e:?}"),
         }
