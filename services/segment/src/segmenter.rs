@@ -1668,12 +1668,14 @@ fn merge_overlapping(
             (true, true) => 2,
         })
         .collect();
-    // Per column, the (part, cell) last recorded there: a cell spans several rows, and a
-    // repeat from the row above is already in the part's list (only repeats are skipped,
-    // so the sorted, distinct lists are the same).
-    let mut above: Vec<(u32, [i32; 2])> = vec![(0, [0, 0]); w];
-    // One row's in-plane coordinates and heights.
+    // Per column, the part and cell last seen there: a cell spans several pixels of a row
+    // and several rows, and a cell already seen (to the left in the run, or above in the
+    // same column, by the same part) is already in the part's list. Only such repeats are
+    // skipped, so the sorted, distinct lists are the same.
+    let (mut above_c, mut above_u, mut above_v) = (vec![0u32; w], vec![0i32; w], vec![0i32; w]);
+    // One row's in-plane coordinates and heights, and one run's cells.
     let mut q = [vec![0f32; w], vec![0f32; w], vec![0f32; w]];
+    let (mut cell_u, mut cell_v, mut seen) = (vec![0i32; w], vec![0i32; w], vec![0u8; w]);
     // Run by run of one part: the bounds in registers across the run, eight lanes wide
     // (per pixel, each bound waited on the last pixel's store).
     for v in 0..h {
@@ -1710,15 +1712,33 @@ fn merge_overlapping(
                 (l[k], hh[k]) = run_bounds(qk, l[k], hh[k]);
             }
             if r == 2 {
-                for (u, (&x, &y)) in run.zip(q0.iter().zip(q1.iter())) {
-                    let cell = [footprint_cell(x), footprint_cell(y)];
-                    let key = (c as u32, cell);
-                    // Neighbouring pixels mostly share a cell: skip the repeats before sorting.
-                    if above[u] != key && cells[c - 1].last() != Some(&cell) {
-                        cells[c - 1].push(cell);
-                    }
-                    above[u] = key;
+                // In vector lanes: the cells, whether each repeats its left or upper
+                // neighbour's; then a push per new cell only.
+                let n = run.len();
+                let (cu, cv) = (&mut cell_u[..n], &mut cell_v[..n]);
+                for (((a, b), &x), &y) in cu.iter_mut().zip(cv.iter_mut()).zip(&*q0).zip(&*q1) {
+                    (*a, *b) = (footprint_cell(x), footprint_cell(y));
                 }
+                let c32 = c as u32;
+                let (ac, au, av) = (
+                    &mut above_c[run.clone()],
+                    &mut above_u[run.clone()],
+                    &mut above_v[run.clone()],
+                );
+                let sn = &mut seen[..n];
+                for k in 0..n {
+                    let up = (ac[k] == c32) & (au[k] == cu[k]) & (av[k] == cv[k]);
+                    let left = k > 0 && (cu[k] == cu[k - 1]) & (cv[k] == cv[k - 1]);
+                    sn[k] = u8::from(up | left);
+                }
+                for k in 0..n {
+                    if sn[k] == 0 {
+                        cells[c - 1].push([cu[k], cv[k]]);
+                    }
+                }
+                ac.fill(c32);
+                au.copy_from_slice(cu);
+                av.copy_from_slice(cv);
             }
         }
     }
