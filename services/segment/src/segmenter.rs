@@ -2389,9 +2389,9 @@ mod tests {
     #[test]
     fn enclosed_runs_equal_the_flood_fill() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let (w, h) = (64usize, 48usize);
         let mut filled = 0usize;
         for frame in 0..400 {
+            let (w, h) = (rng.random_range(5..70usize), rng.random_range(5..50usize));
             let np = rng.random_range(0..3usize);
             let objects = rng.random_range(1..6usize);
             let mut labels = vec![0u16; w * h];

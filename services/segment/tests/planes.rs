@@ -211,6 +211,64 @@ fn bad_input_is_an_error_or_empty_never_a_panic() {
     ));
 }
 
+/// Frames of odd and tiny sizes (the row loops work in blocks of 8 and 16 pixels and look
+/// at neighbouring rows and columns): a floor with boxes standing on it, dropouts and
+/// noise; every label names a row of the table.
+#[test]
+fn odd_frame_sizes_segment_without_panic() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut seg = Segmenter::new(SegmentConfig::default());
+    let mut objects = 0;
+    for &(w, h) in &[
+        (1u32, 1u32),
+        (1, 9),
+        (9, 1),
+        (2, 2),
+        (3, 3),
+        (15, 4),
+        (17, 9),
+        (33, 20),
+        (65, 47),
+        (161, 121),
+    ] {
+        let k = Intrinsics::WASHINGTON.scaled(w as f64 / 640.0, h as f64 / 480.0);
+        let f = header(w, h, k, 0.001);
+        let mut depth = vec![0u16; (w * h) as usize];
+        for v in 0..h {
+            for u in 0..w {
+                let ray_y = (v as f64 - k.cy) / k.fy;
+                let denom = 0.8 * ray_y + 0.6;
+                let mut t = if denom > 1e-6 { 1.2 / denom } else { 0.0 };
+                if (u * 4 / w.max(1)) % 2 == 1 && (v * 3 / h.max(1)) == 1 {
+                    t = t.min(1.3);
+                }
+                if rng.random_bool(0.1) {
+                    t = 0.0;
+                } else if rng.random_bool(0.05) {
+                    t *= rng.random_range(0.5..1.5);
+                }
+                if t > 0.0 && t < 6.0 {
+                    depth[(v * w + u) as usize] = (t * 1000.0).round() as u16;
+                }
+            }
+        }
+        let mut labels = vec![0u16; depth.len()];
+        let rows = seg.segment(&f, &depth, &mut labels).unwrap();
+        assert!(
+            labels.iter().all(|&l| (l as usize) <= rows.len()),
+            "{w}x{h}: a label past the table's {} rows",
+            rows.len()
+        );
+        for (k, r) in rows.iter().enumerate() {
+            let n = labels.iter().filter(|&&l| l as usize == k + 1).count() as u32;
+            assert_eq!(r.pixel_count, n, "{w}x{h}, row {k}");
+        }
+        objects += rows.iter().filter(|r| r.kind == SEGMENT_OBJECT).count();
+    }
+    // The larger frames are segmented, not only survived.
+    assert!(objects > 0);
+}
+
 /// The guided stopping bound (`FitParams::guided_bound`, the default) finds the plane as
 /// the plain bound does. It runs at least `guided_min_iterations` (100) hypotheses, and at
 /// 80 % outliers far fewer than the plain bound (measured: 106 against 560).
