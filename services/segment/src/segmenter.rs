@@ -1319,6 +1319,46 @@ fn merge_near(
             } else {
                 1
             };
+            // The window rows in vector lanes where all eight columns `u-3..u+5` exist (the
+            // pairs' order does not matter: the roots are the lowest ids either way).
+            if u >= 3 && u + 5 <= w && MERGE_RADIUS <= 3 {
+                for dv in 0..=r as usize {
+                    let vv = v + dv;
+                    if vv >= h {
+                        break;
+                    }
+                    let s = vv * w + u - 3;
+                    let (cb, zb, ab) = (&comp[s..s + 8], &zbuf[s..s + 8], &ax[u - 3..u + 5]);
+                    let ayv = ay[vv];
+                    let mut hit = [false; 8];
+                    let mut any_hit = false;
+                    for l in 0..8 {
+                        let du = l as isize - 3;
+                        let inside = (-r..=r).contains(&du) & ((dv > 0) | (du > 0));
+                        let (b, zj) = (cb[l], zb[l]);
+                        let d = [ab[l] * zj - p[0], ayv * zj - p[1], zj - p[2]];
+                        let near = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < tol2;
+                        hit[l] = inside & (b != 0) & (b != a) & near;
+                        any_hit |= hit[l];
+                    }
+                    if !any_hit {
+                        continue;
+                    }
+                    for l in 0..8 {
+                        let b = cb[l];
+                        if !hit[l] || joined == (a, b) {
+                            continue;
+                        }
+                        joined = (a, b);
+                        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                        if ra != rb {
+                            parent[ra.max(rb) as usize] = ra.min(rb);
+                            any = true;
+                        }
+                    }
+                }
+                continue;
+            }
             for dv in 0..=r {
                 let vv = v as isize + dv;
                 if vv >= h as isize {
