@@ -882,13 +882,19 @@ fn plane_area(cloud: &Cloud, fit: &PlaneFit, pix_area: f64) -> f64 {
 fn plane_span(cloud: &Cloud, fit: &PlaneFit, width: usize, s: usize) -> f64 {
     let s = s.max(1);
     let gw = width.div_ceil(s);
-    // Each inlier's grid cell, computed once (three integer divisions each).
+    // Each inlier's grid cell, computed once (two 32-bit integer divisions each: the
+    // pixel indices and sizes fit, and a 64-bit division takes up to twice as long).
+    let (w32, s32) = (
+        width.min(u32::MAX as usize) as u32,
+        s.min(u32::MAX as usize) as u32,
+    );
     let cells: Vec<usize> = fit
         .inliers
         .iter()
         .map(|&i| {
-            let p = cloud.pixel[i as usize] as usize;
-            ((p / width) / s) * gw + (p % width) / s
+            let p = cloud.pixel[i as usize];
+            let (row, col) = (p / w32.max(1), p % w32.max(1));
+            (row / s32) as usize * gw + (col / s32) as usize
         })
         .collect();
     // Inlier index per grid cell (`u32::MAX`: none).
