@@ -1173,9 +1173,17 @@ fn fill_runs(
                     &z[row + u0..][..len],
                     &tol[row + u0..][..len],
                 );
+                let mut any = 0u8;
                 for k in 0..len {
                     let reach = (zn[k] - zc[k]).abs() <= tc[k];
                     ok[k] = u8::from(c[k] == 0) & u8::from(lb[k] == want) & u8::from(reach);
+                    any |= ok[k];
+                }
+                // Nothing reachable (often the row the fill came from, already filled).
+                if any == 0 {
+                    prev = false;
+                    u0 += len;
+                    continue;
                 }
                 start[0] = u8::from(ok[0] != 0 && !(prev && joined(nrow + u0 - 1, nrow + u0)));
                 if len > 1 {
