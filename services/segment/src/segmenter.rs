@@ -1139,6 +1139,37 @@ fn fill_runs(
         }
         comp[row + su] = id;
         let (mut l, mut r) = (su, su);
+        // Sixteen pixels at a time while a whole block joins (most of a large surface's
+        // row), then pixel by pixel.
+        const B: usize = 16;
+        while l >= B {
+            let j0 = row + l - B;
+            let (c, lb) = (&comp[j0..j0 + B], &labels[j0..j0 + B]);
+            let (zb, tb) = (&z[j0..j0 + B + 1], &tol[j0 + 1..j0 + B + 1]);
+            let mut all = true;
+            for k in 0..B {
+                all &= (c[k] == 0) & (lb[k] == want) & ((zb[k] - zb[k + 1]).abs() <= tb[k]);
+            }
+            if !all {
+                break;
+            }
+            comp[j0..j0 + B].fill(id);
+            l -= B;
+        }
+        while r + B < w {
+            let j0 = row + r + 1;
+            let (c, lb) = (&comp[j0..j0 + B], &labels[j0..j0 + B]);
+            let (zb, tb) = (&z[j0 - 1..j0 + B], &tol[j0 - 1..j0 + B - 1]);
+            let mut all = true;
+            for k in 0..B {
+                all &= (c[k] == 0) & (lb[k] == want) & ((zb[k + 1] - zb[k]).abs() <= tb[k]);
+            }
+            if !all {
+                break;
+            }
+            comp[j0..j0 + B].fill(id);
+            r += B;
+        }
         while l > 0 {
             let j = row + l - 1;
             if comp[j] != 0 || !member(j) || !joined(j + 1, j) {
