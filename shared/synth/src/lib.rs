@@ -26,7 +26,7 @@
 //! |---|---|---|---|
 //! | apple | ellipsoid | 8.0 x 8.0 x 7.5 | 8 % |
 //! | banana | three capsules on an arc (sagitta 0.17 x length) | 18 x 4 x 4 | 8 % |
-//! | bowl | spherical shell through rim and base, 6 mm wall, open top, flat foot | 16.5 dia x 6.5 | 12 % |
+//! | bowl | spherical shell through rim and base, 6 mm wall, open top, flat foot | 17.5 dia x 6.5 | 20 % |
 //! | cap | half-ellipsoid crown + visor 7 cm forward: a half-ellipsoid arched across, rising to 0.3 x the crown height at the crown | 19 dia x 9.5 (+ visor) | 5 % |
 //! | cereal_box | upright box | 19 x 7 x 27 | 5 % |
 //! | coffee_mug | hollow cylinder, 4 mm wall, + handle of three capsules | 8 dia x 9.5 | 5 % |
@@ -38,7 +38,13 @@
 //! Bowls vary most: the two real bowls of `washington-object` are 15 and 18 cm across (mask
 //! width), and with the earlier 16 cm +-5 % a model trained on synthetic bowls called 99.7 %
 //! of the real bowl_1 crops `cap` (91.9 % right with 16.5 cm +-12 % on 2026-12-15; 32.1 % on
-//! 2026-12-17, see the README's Measured section).
+//! 2026-12-17, see the README's Measured section). Through the descriptor stage the real
+//! crops still came out larger than every synthetic bowl: principal extents (5th-95th
+//! percentile) of bowl_2's crops 6.68 and of bowl_1's 6.8-7.3 descriptor units against a
+//! synthetic mean of 5.68 and 90th percentile of 6.21 with 16.5 cm +-12 %. Trained as the
+//! scenes must-show trains but without bowl_1, a model then named 23.6 % of bowl_1's crops
+//! (its 45- and 60-degree videos all `cereal_box` and `cap`); with 17.5 cm +-20 % (14-21 cm,
+//! the range of real soup and cereal bowls) 100 % with codebook seeds 0 and 7 (2026-12-18).
 //!
 //! # Sensor model (Kinect v1), see [`NoiseParams`]
 //! In order: grazing-incidence loss on objects (a pixel whose viewing ray meets the surface
@@ -107,8 +113,8 @@ use thiserror::Error;
 /// Version of the rendered output: bumped whenever the same `(seed, index)` renders
 /// differently (the pinned checksum in `tests/render.rs` changes with it), so caches of
 /// things trained on synthetic scenes (the default model) are rebuilt. 2: grazing-incidence
-/// loss, wider bowl sizes. 3: necked soda cans, arched cap visors.
-pub const GENERATOR_VERSION: u32 = 3;
+/// loss, wider bowl sizes. 3: necked soda cans, arched cap visors. 4: bowls 17.5 cm +-20 %.
+pub const GENERATOR_VERSION: u32 = 4;
 
 /// The ten object categories, in class-id order.
 pub const CLASSES: [&str; 10] = [

@@ -9,7 +9,7 @@ use crate::geom::{Part, Shape, V3};
 pub const NOMINAL: [([f64; 3], f64); 10] = [
     ([0.080, 0.080, 0.075], 0.08), // apple: slightly flattened ellipsoid
     ([0.180, 0.040, 0.040], 0.08), // banana: arc of three capsules (chord x, thickness)
-    ([0.165, 0.165, 0.065], 0.12), // bowl: spherical shell cap, open top
+    ([0.175, 0.175, 0.065], 0.20), // bowl: spherical shell cap, open top, 14-21 cm
     ([0.190, 0.190, 0.095], 0.05), // cap: half-ellipsoid crown (x, y dia, height) + visor
     ([0.190, 0.070, 0.270], 0.05), // cereal_box: upright box
     ([0.080, 0.080, 0.095], 0.05), // coffee_mug: hollow cylinder (dia, height) + handle
