@@ -147,6 +147,25 @@ pub struct DescriptorConfig {
     /// weights 2, 3, 4, 6, 8. With 4, the `ksp` leave-video-out accuracy on the four
     /// Washington classes is 99.83 % (99.78 % with 8) and synthetic 10-fold 98.0 % (98.3 %).
     pub global_weight: f32,
+    /// Rings of the object's outline dropped before anything is computed (4-neighbour
+    /// erosion of the pixels with a valid depth; fewer rings when `min_valid_pixels` would
+    /// not remain). A Kinect depth pixel at an object's edge mixes the object with what lies
+    /// behind it (the sensor matches a window of its pattern that straddles the edge), so a
+    /// real object's outer ring reads too deep, and the renderer's exact silhouettes do not.
+    /// A quadratic fitted to the depth of each mask (its curvature along the mean ray, per
+    /// unit radius²) made every real Washington crop look more convex than its synthetic
+    /// class: bowl_1 -0.1 / -0.8 / -3.5 (videos 1, 2, 4) against synthetic bowls -9.4 /
+    /// -8.2 / -7.1, apple_1 7.6 / 8.1 / 3.9 against 2.7. Without two rings: bowl_1 -11.1 /
+    /// -9.1 / -6.5 against -9.8 / -7.9 / -6.3, apple_1 2.5 / 2.5 / 1.6 against 2.1.
+    ///
+    /// Default 0 (off). With 2, a model from `washington-object` + `synthetic:S` named Scenes
+    /// desk_1's objects better for S = 1-4 (0.943, 0.943, 0.989, 0.931 against 0.851, 0.977,
+    /// 0.897, 0.966) but 0.724 at S = 5 (0.816), 22 of 32 soda cans called `food_can`; with 1,
+    /// 0.667 at S = 5. Trained as the scenes must-show trains on desk_1's first half, it named
+    /// the second half 0.896 (0.979; 4 soda cans `food_can`). The soda cans' width is
+    /// calibrated by the renderer's grazing-angle loss (`depthflow-synth`), which the erosion
+    /// upsets (2026-12-18).
+    pub border_px: u32,
 }
 
 impl Default for DescriptorConfig {
@@ -167,6 +186,7 @@ impl Default for DescriptorConfig {
             kmeans_iterations: 20,
             kmeans_max_samples: 40_000,
             global_weight: 4.0,
+            border_px: 0,
         }
     }
 }
@@ -219,6 +239,9 @@ impl DescriptorConfig {
         }
         if !(self.global_weight.is_finite() && self.global_weight > 0.0) {
             return bad(format!("global_weight {} must be > 0", self.global_weight));
+        }
+        if self.border_px > 16 {
+            return bad(format!("border_px {} > 16", self.border_px));
         }
         if self.kmeans_max_samples < self.codebook_size {
             return bad("kmeans_max_samples < codebook_size".into());
@@ -460,7 +483,7 @@ impl Extractor {
     /// Patch-level descriptors and global values (for codebook learning).
     pub fn patch_features(&self, obj: &ObjectView) -> Result<PatchFeatures, DescriptorError> {
         let cfg = &self.model.config;
-        let p = prep::prepare(obj, cfg.min_valid_pixels)?;
+        let p = prep::prepare(obj, cfg.min_valid_pixels, cfg.border_px)?;
         extract::patch_features(&p, &self.kernels, cfg)
     }
 

@@ -41,15 +41,23 @@ pub(crate) struct Prepared {
 
 /// Crops, converts and filters one segment, compiled for the dispatched instruction set as
 /// [`crate::extract::simd`] says (the filters' loops vectorise 8 wide).
-pub(crate) fn prepare(v: &ObjectView, min_valid: usize) -> Result<Prepared, DescriptorError> {
+pub(crate) fn prepare(
+    v: &ObjectView,
+    min_valid: usize,
+    border_px: u32,
+) -> Result<Prepared, DescriptorError> {
     crate::extract::simd(
         #[inline(always)]
-        || prepare_body(v, min_valid),
+        || prepare_body(v, min_valid, border_px),
     )
 }
 
 #[inline(always)]
-fn prepare_body(v: &ObjectView, min_valid: usize) -> Result<Prepared, DescriptorError> {
+fn prepare_body(
+    v: &ObjectView,
+    min_valid: usize,
+    border_px: u32,
+) -> Result<Prepared, DescriptorError> {
     let (fw, fh) = (v.width as usize, v.height as usize);
     let n = fw
         .checked_mul(fh)
@@ -122,6 +130,10 @@ fn prepare_body(v: &ObjectView, min_valid: usize) -> Result<Prepared, Descriptor
             min: min_valid,
         });
     }
+    if border_px > 0 && erode(&mut obj, w, h, border_px, min_valid) {
+        valid.clear();
+        valid.extend((0..w * h).filter(|&i| obj[i]).map(|i| i as u32));
+    }
     fill_outside(&mut z, &obj, w, h, &valid);
     let (gx, gy) = gradients(&z, w, h);
     let mut gmag = vec![0f32; w * h];
@@ -147,6 +159,39 @@ fn prepare_body(v: &ObjectView, min_valid: usize) -> Result<Prepared, Descriptor
         lbp,
         lstd,
     })
+}
+
+/// Drops up to `rings` outer rings of `obj` (a pixel goes when one of its 4-neighbours is not
+/// an object pixel or lies outside the box), stopping before fewer than `min_keep` remain
+/// (see [`crate::DescriptorConfig::border_px`]). Whether anything was dropped.
+pub(crate) fn erode(obj: &mut [bool], w: usize, h: usize, rings: u32, min_keep: usize) -> bool {
+    let mut next = vec![false; w * h];
+    let mut changed = false;
+    for _ in 0..rings {
+        let mut kept = 0usize;
+        for r in 0..h {
+            for c in 0..w {
+                let i = r * w + c;
+                let keep = obj[i]
+                    && c > 0
+                    && c + 1 < w
+                    && r > 0
+                    && r + 1 < h
+                    && obj[i - 1]
+                    && obj[i + 1]
+                    && obj[i - w]
+                    && obj[i + w];
+                next[i] = keep;
+                kept += keep as usize;
+            }
+        }
+        if kept < min_keep {
+            break;
+        }
+        obj.copy_from_slice(&next);
+        changed = true;
+    }
+    changed
 }
 
 /// Extends the object's depth outwards by neighbour averaging; far pixels get the mean depth.

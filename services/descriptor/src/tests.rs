@@ -143,7 +143,7 @@ fn gradient_items(
     let (w, h) = (16, 16);
     let d = synth_depth(w, h, 900.0 + offset_mm, seed);
     let m = vec![1u8; w * h];
-    let p = prep::prepare(&view(w, h, &d, &m), 3).unwrap();
+    let p = prep::prepare(&view(w, h, &d, &m), 3, 0).unwrap();
     let k = Kernels::new(16).unwrap();
     let (gx, gy) = prep::gradients(&p.z, w, h);
     let norm = p
@@ -271,7 +271,7 @@ fn dense_family_matches_the_per_patch_sum() {
             )
         })
         .collect();
-    let p = prep::prepare(&view(w, h, &d, &m), 3).unwrap();
+    let p = prep::prepare(&view(w, h, &d, &m), 3, 0).unwrap();
     let k = Kernels::new(16).unwrap();
     for stride in [8usize, 6, 16] {
         let fast = dense_family(
@@ -634,8 +634,8 @@ fn rotating_by_180_degrees_flips_orientations() {
     let d = synth_depth(w, h, 1000.0, 5);
     let rot: Vec<u16> = (0..w * h).map(|i| d[w * h - 1 - i]).collect();
     let m = vec![1u8; w * h];
-    let p = prep::prepare(&view(w, h, &d, &m), 3).unwrap();
-    let q = prep::prepare(&view(w, h, &rot, &m), 3).unwrap();
+    let p = prep::prepare(&view(w, h, &d, &m), 3, 0).unwrap();
+    let q = prep::prepare(&view(w, h, &rot, &m), 3, 0).unwrap();
     let half = kn::ANGLE_BINS / 2;
     for i in 0..w * h {
         let j = w * h - 1 - i;
@@ -936,7 +936,7 @@ fn compactness_of_simple_masks() {
     let check = |w: usize, h: usize, f: &dyn Fn(usize, usize) -> bool| {
         let d = vec![1000u16; w * h];
         let m: Vec<u8> = (0..w * h).map(|i| f(i % w, i / w) as u8).collect();
-        let p = prep::prepare(&view(w, h, &d, &m), 3).unwrap();
+        let p = prep::prepare(&view(w, h, &d, &m), 3, 0).unwrap();
         extract::compactness(&p)
     };
     let rect = check(30, 20, &|_, _| true);
@@ -953,6 +953,65 @@ fn compactness_of_simple_masks() {
         (x as i64 - 30).abs() + (y as i64 - 30).abs() <= 30
     });
     assert!(diamond > 0.9, "{diamond}");
+}
+
+#[test]
+fn erosion_drops_rings_but_keeps_enough_pixels() {
+    let (w, h) = (10, 10);
+    let full = vec![true; w * h];
+    let count = |o: &[bool]| o.iter().filter(|&&b| b).count();
+    let mut o = full.clone();
+    assert!(prep::erode(&mut o, w, h, 2, 0));
+    assert_eq!(count(&o), 36);
+    assert!(o[2 * w + 2] && !o[w + 1]);
+    // A second ring would leave 36 < 50: only the first goes.
+    let mut o = full.clone();
+    assert!(prep::erode(&mut o, w, h, 2, 50));
+    assert_eq!(count(&o), 64);
+    let mut o = full.clone();
+    assert!(!prep::erode(&mut o, w, h, 2, 65));
+    assert_eq!(o, full);
+    // A pixel beside a hole goes too (its depth window straddles the hole's edge).
+    let mut o = full.clone();
+    o[5 * w + 5] = false;
+    prep::erode(&mut o, w, h, 1, 0);
+    assert_eq!(count(&o), 64 - 5);
+}
+
+#[test]
+fn outline_rings_do_not_reach_the_descriptor() {
+    // Whatever depth an object's two outer rings read (a Kinect edge pixel mixes the object
+    // with what lies behind it), the descriptor is the same; without the erosion it moves.
+    let (ex0, objs) = trained();
+    let mut cfg = ex0.model().config.clone();
+    cfg.border_px = 2;
+    let ex = Extractor::new(DescriptorModel {
+        config: cfg,
+        codebooks: ex0.model().codebooks.clone(),
+    })
+    .unwrap();
+    let (d, m, w, h) = &objs[1];
+    let (w, h) = (*w, *h);
+    let inside: Vec<bool> = m.iter().map(|&v| v != 0).collect();
+    let mut core = inside.clone();
+    prep::erode(&mut core, w, h, 2, 0);
+    let mut behind = d.clone();
+    let mut ring = 0;
+    for i in 0..w * h {
+        if inside[i] && !core[i] {
+            behind[i] += 300;
+            ring += 1;
+        }
+    }
+    assert!(ring > 100, "{ring} ring pixels");
+    let a = ex.describe(&view(w, h, d, m)).unwrap();
+    let b = ex.describe(&view(w, h, &behind, m)).unwrap();
+    assert_eq!(a, b);
+    assert_eq!(ex0.model().config.border_px, 0);
+    let a0 = ex0.describe(&view(w, h, d, m)).unwrap();
+    let b0 = ex0.describe(&view(w, h, &behind, m)).unwrap();
+    assert_ne!(a0, b0);
+    assert_ne!(a, a0);
 }
 
 #[test]

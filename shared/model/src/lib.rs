@@ -44,8 +44,8 @@ pub const MAGIC: [u8; 8] = *b"DFMODEL\0";
 /// Format version written by this build (the only one it reads). 2: the Isomap part has
 /// pass-through indices. 3: the descriptor's position and spin bases are built separable
 /// (every patch descriptor changes, so codebooks learned before do not fit). 4: the Isomap
-/// part has a novelty radius.
-pub const FORMAT_VERSION: u32 = 4;
+/// part has a novelty radius. 5: the descriptor configuration has `border_px`.
+pub const FORMAT_VERSION: u32 = 5;
 /// Largest model file accepted (also the bincode decode limit).
 pub const MAX_MODEL_BYTES: usize = 512 * 1024 * 1024;
 const HEADER_LEN: usize = 24;
