@@ -44,7 +44,7 @@
 //! synthetic mean of 5.68 and 90th percentile of 6.21 with 16.5 cm +-12 %. Trained as the
 //! scenes must-show trains but without bowl_1, a model then named 23.6 % of bowl_1's crops
 //! (its 45- and 60-degree videos all `cereal_box` and `cap`); with 17.5 cm +-20 % (14-21 cm,
-//! the range of real soup and cereal bowls) 100 % with codebook seeds 0 and 7 (2026-12-18).
+//! the range of real soup and cereal bowls) 100 % with codebook seeds 0, 7, 1 and 2 (2026-12-18).
 //!
 //! # Sensor model (Kinect v1), see [`NoiseParams`]
 //! In order: grazing-incidence loss on objects (a pixel whose viewing ray meets the surface
