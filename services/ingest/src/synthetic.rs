@@ -1,7 +1,8 @@
-//! `synthetic:SEED[?frames=N&classes=a,b&objects=MIN-MAX&width=&height=&noise=0|1|correlated]`: rendered
-//! tabletop scenes from `depthflow-synth`, with full ground truth. Finite (`frames` per pass,
+//! `synthetic:SEED[?frames=N&classes=a,b&objects=MIN-MAX&distance=A-B&width=&height=&noise=0|1|correlated]`:
+//! rendered tabletop scenes from `depthflow-synth`, with full ground truth. Finite (`frames` per pass,
 //! default 1000) so that it behaves like a dataset; `--loop` rewinds to index 0, and the same
-//! seed and index always give the same frame.
+//! seed and index always give the same frame. `distance` is the camera's range (m) to the
+//! point it looks at, default 0.6-1.5.
 
 use crate::util::{check_options, class_list, parse_option, spec_err};
 use crate::{
@@ -24,7 +25,9 @@ pub struct SyntheticSource {
 pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceError> {
     check_options(
         spec,
-        &["frames", "classes", "objects", "width", "height", "noise"],
+        &[
+            "frames", "classes", "objects", "distance", "width", "height", "noise",
+        ],
     )?;
     if opts.depth_scale.is_some() {
         tracing::warn!("synthetic: --depth-scale ignored (the renderer sets its unit)");
@@ -47,22 +50,12 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
         ));
     }
     cfg.classes = classes;
-    if let Some(v) = spec.option("objects") {
-        let range = v.split_once('-').and_then(|(a, b)| {
-            Some((
-                a.trim().parse::<usize>().ok()?,
-                b.trim().parse::<usize>().ok()?,
-            ))
-        });
-        match range {
-            Some((a, b)) => {
-                cfg.min_objects = a;
-                cfg.max_objects = b;
-            }
-            None => {
-                return Err(spec_err(spec, format!("objects=`{v}` must be MIN-MAX")));
-            }
-        }
+    if let Some((a, b)) = parse_range::<usize>(spec, "objects")? {
+        cfg.min_objects = a;
+        cfg.max_objects = b;
+    }
+    if let Some(range) = parse_range::<f64>(spec, "distance")? {
+        cfg.distance_m = range;
     }
     for (key, slot) in [("width", &mut cfg.width), ("height", &mut cfg.height)] {
         if let Some(v) = parse_option::<u32>(spec, key)? {
@@ -97,6 +90,20 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
         frames,
         index: 0,
     }))
+}
+
+/// `key=MIN-MAX`, if given.
+fn parse_range<T: std::str::FromStr>(
+    spec: &SourceSpec,
+    key: &str,
+) -> Result<Option<(T, T)>, SourceError> {
+    let Some(v) = spec.option(key) else {
+        return Ok(None);
+    };
+    v.split_once('-')
+        .and_then(|(a, b)| Some((a.trim().parse().ok()?, b.trim().parse().ok()?)))
+        .map(Some)
+        .ok_or_else(|| spec_err(spec, format!("{key}=`{v}` must be MIN-MAX")))
 }
 
 /// The stem of synthetic frame `index` of `seed`.
@@ -240,11 +247,24 @@ mod tests {
             corr.truth.as_ref().unwrap().objects
         );
         assert_ne!(white.depth, corr.depth);
+        // The camera stands 2.5 m from a point 4 cm above the table, and the objects lie
+        // within 0.25 x that distance of it in the table's plane.
+        let far = one("synthetic:7?frames=1&width=160&height=120&distance=2.5-2.5");
+        let objects = &far.truth.as_ref().unwrap().objects;
+        assert!(!objects.is_empty());
+        for o in objects {
+            let c = o.center.unwrap();
+            let range = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+            assert!((1.8..3.2).contains(&range), "{} at {range} m", o.class_name);
+        }
         for bad in [
             "synthetic:x",
             "synthetic:1?frames=0",
             "synthetic:1?classes=unicorn",
             "synthetic:1?objects=3-2",
+            "synthetic:1?distance=2-1",
+            "synthetic:1?distance=0.1-0.2",
+            "synthetic:1?distance=far",
             "synthetic:1?noise=2",
             "synthetic:1?width=0",
             "synthetic:1?colour=1",
