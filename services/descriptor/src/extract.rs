@@ -572,6 +572,115 @@ pub(crate) fn compactness(p: &Prepared) -> f32 {
     ((p.valid.len() as f64 / best.max(1.0)).min(1.0)) as f32
 }
 
+/// Rings of the outline left out of the curvature fit: a Kinect pixel at an object's edge
+/// mixes the object with what lies behind it, and with them real crops fitted more convex
+/// than their synthetic class (see [`crate::DescriptorConfig::border_px`]).
+const CURVATURE_RINGS: u32 = 2;
+/// Fewest pixels the fit keeps when leaving rings out (else it keeps more rings).
+const CURVATURE_MIN_PIXELS: usize = 24;
+
+/// Principal curvatures of the segment's surface along its mean viewing ray, larger first,
+/// dimensionless and in (-1, 1): depth `d` along the ray is fitted by least squares as a
+/// quadratic `[a b] H [a b]^T + linear + constant` of the lateral coordinates `(a, b)`,
+/// which are divided by their RMS radius `s`; each eigenvalue `k` of `H / s` is reported as
+/// `k / (1 + |k|)`. The same shape at any size or range gives the same pair. Positive: convex
+/// towards the camera (depth grows away from the centre); negative: concave. A hemisphere
+/// seen from above gives 0.31 each, the inside of a hemispherical bowl -0.33 each, a
+/// cylinder seen from the side 0.34 and 0, a flat face two zeros
+/// (`tests::curvatures_tell_convex_from_concave_at_any_scale`).
+///
+/// The compression bounds thin objects: across a banana's 4 cm the fitted `k` reached 8.5
+/// (normalised by the RMS radius of its 18 cm length), and such tails raised the novelty
+/// radius that model training learns (from 3.5 to 5.4 on the scenes must-show recipe), so
+/// more clutter passed as known. Zeros when the fit is degenerate (fewer than 6 points, or
+/// points on a line).
+pub(crate) fn curvatures(p: &Prepared) -> Result<[f32; 2], DescriptorError> {
+    let mut inner = p.obj.clone();
+    crate::prep::erode(&mut inner, p.w, p.h, CURVATURE_RINGS, CURVATURE_MIN_PIXELS);
+    let pts: Vec<[f64; 3]> = p
+        .valid
+        .iter()
+        .filter(|&&i| inner[i as usize])
+        .map(|&i| p.pts[i as usize].map(f64::from))
+        .collect();
+    let n = pts.len();
+    if n < 6 {
+        return Ok([0.0; 2]);
+    }
+    let mut m = [0f64; 3];
+    for q in &pts {
+        (0..3).for_each(|k| m[k] += q[k] / n as f64);
+    }
+    let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let rn = norm(m);
+    if rn <= 0.0 {
+        return Ok([0.0; 2]);
+    }
+    let ray = m.map(|v| v / rn);
+    // Lateral axes: image right and down as seen along the ray (a camera's rays never run
+    // along its y axis, and the x axis is the fallback for rays near it).
+    let mut u = cross(ray, [0.0, 1.0, 0.0]);
+    if norm(u) < 1e-6 {
+        u = cross(ray, [1.0, 0.0, 0.0]);
+    }
+    let un = norm(u);
+    let u = u.map(|v| v / un);
+    let v = cross(ray, u);
+    let local: Vec<[f64; 3]> = pts
+        .iter()
+        .map(|q| {
+            let d = [q[0] - m[0], q[1] - m[1], q[2] - m[2]];
+            [dot(d, u), dot(d, v), dot(d, ray)]
+        })
+        .collect();
+    let s = (local.iter().map(|l| l[0] * l[0] + l[1] * l[1]).sum::<f64>() / n as f64).sqrt();
+    if s.is_nan() || s <= 1e-9 {
+        return Ok([0.0; 2]);
+    }
+    // Normal equations of the six-term fit, solved through their eigendecomposition so a
+    // rank-deficient set (a one-pixel-wide strip) gives the least-norm solution.
+    let mut ata = [[0f64; 6]; 6];
+    let mut atd = [0f64; 6];
+    for l in &local {
+        let (a, b) = (l[0] / s, l[1] / s);
+        let row = [a * a, b * b, a * b, a, b, 1.0];
+        for i in 0..6 {
+            atd[i] += row[i] * l[2];
+            for j in 0..6 {
+                ata[i][j] += row[i] * row[j];
+            }
+        }
+    }
+    let e = crate::basis::sym_eig(6, |i, j| ata[i][j])?;
+    let top = e.vals.first().copied().unwrap_or(0.0);
+    let mut c = [0f64; 6];
+    for (val, vec) in e.vals.iter().zip(&e.vecs) {
+        if *val > top * 1e-10 && *val > 0.0 {
+            let w = vec.iter().zip(&atd).map(|(x, y)| x * y).sum::<f64>() / val;
+            for (ci, x) in c.iter_mut().zip(vec) {
+                *ci += w * x;
+            }
+        }
+    }
+    // Eigenvalues of [[c0, c2/2], [c2/2, c1]].
+    let (mean, diff) = ((c[0] + c[1]) / 2.0, (c[0] - c[1]) / 2.0);
+    let r = (diff * diff + c[2] * c[2] / 4.0).sqrt();
+    let out = [(mean + r) / s, (mean - r) / s].map(|k| (k / (1.0 + k.abs())) as f32);
+    if out.iter().all(|k| k.is_finite()) {
+        Ok(out)
+    } else {
+        Err(DescriptorError::Numeric("non-finite curvature".into()))
+    }
+}
+
 fn convex_hull(pts: &[(i64, i64)]) -> Vec<(i64, i64)> {
     if pts.len() < 3 {
         return pts.to_vec();
@@ -736,6 +845,9 @@ fn patch_features_body(
         if cfg.families.shape {
             out.shape = shape;
             out.compactness = compactness(p);
+            if cfg.curvature {
+                out.curvatures = curvatures(p)?;
+            }
         }
         if cfg.families.size {
             out.size = size;

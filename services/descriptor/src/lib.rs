@@ -56,8 +56,11 @@ pub use stage::describe_frame;
 
 /// Number of kernel-PCA eigenvalues in the kpca family.
 pub const KPCA_COUNT: usize = 25;
-/// Global values appended to the shape block: compactness.
+/// Global values appended to the shape block: compactness, then (with
+/// [`DescriptorConfig::curvature`]) the two principal curvatures.
 pub const SHAPE_EXTRA: usize = 1;
+/// The principal curvatures appended to the shape block with [`DescriptorConfig::curvature`].
+pub const CURVATURE_COUNT: usize = 2;
 /// Global values appended to the size block: three principal extents and sqrt(area), scaled.
 pub const SIZE_EXTRA: usize = 4;
 /// Extents and sqrt(area) are multiplied by this (decimetres) so they sit near the unit range of
@@ -166,6 +169,23 @@ pub struct DescriptorConfig {
     /// calibrated by the renderer's grazing-angle loss (`depthflow-synth`), which the erosion
     /// upsets (2026-12-18).
     pub border_px: u32,
+    /// Appends the segment's two principal curvatures along the viewing ray to the shape
+    /// block's global values (see `extract::curvatures`): the sign tells a convex surface
+    /// (cap crown, apple, can side) from a concave one (a bowl's inside seen from above),
+    /// which neither size nor the pooled patches pin down. Added for the errors left on
+    /// Scenes desk_1: a real cap seen nearer and from above has a bowl's extents and was
+    /// called `bowl`. Measured on the real data with numpy first (two outer rings left out,
+    /// larger value, before the compression): bowl_1's crops -0.43 (10-90 %: -0.45 to
+    /// -0.41), bowl_2 -0.13, synthetic bowls -0.45; caps 0.27 and 0.36 (cap_1, cap_2),
+    /// 0.23-0.48 for 18 of desk_1's 19 caps through the segment stage, synthetic 0.50.
+    ///
+    /// Trained on `washington-object` + `synthetic:S` without scene data, desk_1 named 0.954
+    /// on average over S = 1-8 (0.900 without), caps called `bowl` 1 of 152 found (16);
+    /// desk_1 halves 0.979 / 0.949 (0.979 / 0.923); synthetic 10-fold 98.52 % (98.64 %),
+    /// Washington leave-video-out 99.78 % (99.83 %) (AMD EPYC, 2026-12-18,
+    /// `docs/measurements.md`). Not in the paper (its shape family is the spin images and
+    /// the compactness); false gives the paper's layout.
+    pub curvature: bool,
 }
 
 impl Default for DescriptorConfig {
@@ -187,6 +207,7 @@ impl Default for DescriptorConfig {
             kmeans_max_samples: 40_000,
             global_weight: 4.0,
             border_px: 0,
+            curvature: true,
         }
     }
 }
@@ -249,6 +270,11 @@ impl DescriptorConfig {
         Ok(())
     }
 
+    /// Global values at the end of the shape block.
+    pub fn shape_extra(&self) -> usize {
+        SHAPE_EXTRA + if self.curvature { CURVATURE_COUNT } else { 0 }
+    }
+
     /// Enabled patch families (pooled by a codebook), in vector order, with their patch dims.
     pub fn patch_families(&self) -> Vec<(u32, usize)> {
         let f = self.families;
@@ -299,6 +325,8 @@ pub struct PatchFeatures {
     pub size: FamilyPatches,
     /// Eq. 17-18 (shape family).
     pub compactness: f32,
+    /// Principal curvatures, larger first (shape family, with `curvature`).
+    pub curvatures: [f32; 2],
     /// Principal extents, metres, decreasing (size family).
     pub extents: [f32; 3],
     /// Metric area of the visible surface's projection, m² (size family).
@@ -385,7 +413,7 @@ impl DescriptorModel {
         let mut out = Vec::new();
         for f in self.layout() {
             let global = match f.family {
-                FAMILY_SHAPE => SHAPE_EXTRA as u32,
+                FAMILY_SHAPE => self.config.shape_extra() as u32,
                 FAMILY_SIZE => SIZE_EXTRA as u32,
                 FAMILY_KPCA => f.len,
                 _ => 0,
@@ -416,7 +444,7 @@ impl DescriptorModel {
             push(FAMILY_LBP, pooled);
         }
         if f.shape {
-            push(FAMILY_SHAPE, pooled + SHAPE_EXTRA);
+            push(FAMILY_SHAPE, pooled + c.shape_extra());
         }
         if f.size {
             push(FAMILY_SIZE, pooled + SIZE_EXTRA);
@@ -506,7 +534,12 @@ impl Extractor {
             out.extend(emk.pool(pf.family(*id), &cfg.pyramid)?);
             let gw = cfg.global_weight;
             match *id {
-                FAMILY_SHAPE => out.push(pf.compactness * gw),
+                FAMILY_SHAPE => {
+                    out.push(pf.compactness * gw);
+                    if cfg.curvature {
+                        out.extend(pf.curvatures.iter().map(|k| k * gw));
+                    }
+                }
                 FAMILY_SIZE => {
                     out.extend(pf.extents.iter().map(|e| e * METRIC_SCALE * gw));
                     out.push(pf.area_m2.max(0.0).sqrt() * METRIC_SCALE * gw);

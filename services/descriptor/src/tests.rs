@@ -1033,3 +1033,88 @@ fn extents_are_metric_and_sorted() {
         "{e:?}"
     );
 }
+
+#[test]
+fn curvatures_tell_convex_from_concave_at_any_scale() {
+    // Depth images of analytic surfaces, `r_m` their lateral radius (metres) at range `z0`.
+    let surface = |z0: f64, r_m: f64, f: &dyn Fn(f64, f64) -> Option<f64>| {
+        let (w, h) = (81usize, 81usize);
+        let mut d = vec![0u16; w * h];
+        let mut m = vec![0u8; w * h];
+        for r in 0..h {
+            for c in 0..w {
+                // Lateral position in units of the radius (the pixel grid spans +-1.2).
+                let (x, y) = ((c as f64 - 40.0) / 33.0, (r as f64 - 40.0) / 33.0);
+                if let Some(dz) = f(x, y) {
+                    d[r * w + c] = ((z0 + dz * r_m) * 1000.0).round() as u16;
+                    m[r * w + c] = 1;
+                }
+            }
+        }
+        let mut v = view(w, h, &d, &m);
+        // Pixels are r_m / 33 apart at z0.
+        v.intrinsics.fx = 33.0 * z0 / r_m;
+        v.intrinsics.fy = v.intrinsics.fx;
+        let p = prep::prepare(&v, 3, 0).unwrap();
+        extract::curvatures(&p).unwrap()
+    };
+    let disk = |x: f64, y: f64| (x * x + y * y <= 1.0).then_some(x * x + y * y);
+    let dome = |x: f64, y: f64| disk(x, y).map(|q| 1.0 - (1.0 - q).sqrt());
+    let bowl = |x: f64, y: f64| disk(x, y).map(|q| (1.0 - q).sqrt() - 1.0);
+    let flat = |x: f64, y: f64| disk(x, y).map(|_| 0.3 * x + 0.1 * y);
+    let can =
+        |x: f64, y: f64| (x.abs() <= 1.0 && y.abs() <= 1.0).then(|| 1.0 - (1.0 - x * x).sqrt());
+
+    let a = surface(1.0, 0.05, &dome);
+    assert!(a[0] > 0.2 && a[1] > 0.8 * a[0], "dome {a:?}");
+    // The same dome twice as large and twice as far: the same pair.
+    let b = surface(2.0, 0.10, &dome);
+    assert!(
+        (a[0] - b[0]).abs() < 0.05 * a[0] && (a[1] - b[1]).abs() < 0.05 * a[0],
+        "{a:?} {b:?}"
+    );
+    let c = surface(1.0, 0.05, &bowl);
+    assert!(c[0] < -0.2 && c[1] < c[0] * 0.8, "bowl {c:?}");
+    assert!(
+        (c[0] + a[1]).abs() < 0.05 && (c[1] + a[0]).abs() < 0.05,
+        "{a:?} {c:?}"
+    );
+    let f = surface(1.0, 0.05, &flat);
+    assert!(f[0].abs() < 0.02 && f[1].abs() < 0.02, "flat {f:?}");
+    let k = surface(1.0, 0.05, &can);
+    assert!(k[0] > 0.2 && k[1].abs() < 0.05, "can {k:?}");
+}
+
+#[test]
+fn curvature_fit_skips_the_outline_rings() {
+    // Two outer rings reading 30 cm too deep (mixed with the table behind) leave the
+    // curvatures as they are; the rest of the descriptor sees them.
+    let (ex, objs) = trained();
+    assert!(ex.model().config.curvature);
+    let (d, m, w, h) = &objs[1];
+    let (w, h) = (*w, *h);
+    let inside: Vec<bool> = m.iter().zip(d).map(|(&v, &z)| v != 0 && z != 0).collect();
+    let mut core = inside.clone();
+    prep::erode(&mut core, w, h, 2, 0);
+    let mut behind = d.clone();
+    for i in 0..w * h {
+        if inside[i] && !core[i] {
+            behind[i] += 300;
+        }
+    }
+    let pa = prep::prepare(&view(w, h, d, m), 3, 0).unwrap();
+    let pb = prep::prepare(&view(w, h, &behind, m), 3, 0).unwrap();
+    let (ka, kb) = (
+        extract::curvatures(&pa).unwrap(),
+        extract::curvatures(&pb).unwrap(),
+    );
+    assert_eq!(ka, kb);
+    assert!(ka[0] != 0.0, "{ka:?}");
+    // In the vector: right after compactness at the end of the shape block.
+    let layout = ex.model().layout();
+    let shape = layout.iter().find(|f| f.family == FAMILY_SHAPE).unwrap();
+    let v = ex.describe(&view(w, h, d, m)).unwrap();
+    let end = (shape.start + shape.len) as usize;
+    let gw = ex.model().config.global_weight;
+    assert_eq!(&v[end - 2..end], &[ka[0] * gw, ka[1] * gw]);
+}

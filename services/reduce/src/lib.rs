@@ -18,7 +18,7 @@
 //! [`LandmarkIsomap::with_passthrough`] names input values that are copied unchanged after the
 //! embedding (output = `components` Isomap coordinates, then the pass-through values). The
 //! descriptor's global, already low-dimensional metric values (principal extents, area,
-//! compactness, kernel-PCA spectrum: 30 of 11,230 values) are passed this way: in the kNN
+//! compactness, principal curvatures, kernel-PCA spectrum: 32 of 11,232 values) are passed this way: in the kNN
 //! graph of the full vector they weigh ~0.3 % of the distance, so Isomap all but discards
 //! the metric size that separates, e.g., a food can from a soda can. Measured on
 //! `synthetic:3` (3,118 objects, 10 classes, scikit-learn RBF SVM, 5-fold): Isomap alone

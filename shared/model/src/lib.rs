@@ -44,8 +44,9 @@ pub const MAGIC: [u8; 8] = *b"DFMODEL\0";
 /// Format version written by this build (the only one it reads). 2: the Isomap part has
 /// pass-through indices. 3: the descriptor's position and spin bases are built separable
 /// (every patch descriptor changes, so codebooks learned before do not fit). 4: the Isomap
-/// part has a novelty radius. 5: the descriptor configuration has `border_px`.
-pub const FORMAT_VERSION: u32 = 5;
+/// part has a novelty radius. 5: the descriptor configuration has `border_px`. 6: the
+/// descriptor configuration has `curvature` (two more global values in the shape block).
+pub const FORMAT_VERSION: u32 = 6;
 /// Largest model file accepted (also the bincode decode limit).
 pub const MAX_MODEL_BYTES: usize = 512 * 1024 * 1024;
 const HEADER_LEN: usize = 24;
