@@ -38,7 +38,7 @@
 //! Bowls vary most: the two real bowls of `washington-object` are 15 and 18 cm across (mask
 //! width), and with the earlier 16 cm +-5 % a model trained on synthetic bowls called 99.7 %
 //! of the real bowl_1 crops `cap` (91.9 % right with 16.5 cm +-12 % on 2026-12-15; 32.1 % on
-//! 2026-12-17, see the README's Measured section). Through the descriptor stage the real
+//! 2026-12-17, see `docs/measurements.md`). Through the descriptor stage the real
 //! crops still came out larger than every synthetic bowl: principal extents (5th-95th
 //! percentile) of bowl_2's crops 6.68 and of bowl_1's 6.8-7.3 descriptor units against a
 //! synthetic mean of 5.68 and 90th percentile of 6.21 with 16.5 cm +-12 %. Trained as the
