@@ -179,11 +179,11 @@ pub struct DescriptorConfig {
     /// -0.41), bowl_2 -0.13, synthetic bowls -0.45; caps 0.27 and 0.36 (cap_1, cap_2),
     /// 0.23-0.48 for 18 of desk_1's 19 caps through the segment stage, synthetic 0.50.
     ///
-    /// Trained on `washington-object` + `synthetic:S` without scene data, desk_1 named 0.954
-    /// on average over S = 1-8 (0.900 without), caps called `bowl` 1 of 152 found (16);
-    /// desk_1 halves 0.979 / 0.949 (0.979 / 0.923); synthetic 10-fold 98.52 % (98.64 %),
-    /// Washington leave-video-out 99.78 % (99.83 %) (AMD EPYC, 2026-12-18,
-    /// `docs/measurements.md`). Not in the paper (its shape family is the spin images and
+    /// With renderer version 4, trained on `washington-object` + `synthetic:S` without scene
+    /// data, desk_1 named 0.954 on average over S = 1-8 (0.900 without), caps called `bowl`
+    /// 1 of 152 found (16); desk_1 halves 0.979 / 0.949 (0.979 / 0.923); synthetic 10-fold
+    /// 98.52 % (98.64 %), Washington leave-video-out 99.78 % (99.83 %) (AMD EPYC,
+    /// 2026-12-18, `docs/measurements.md`). Not in the paper (its shape family is the spin images and
     /// the compactness); false gives the paper's layout.
     pub curvature: bool,
 }

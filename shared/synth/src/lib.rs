@@ -49,7 +49,7 @@
 //! # Sensor model (Kinect v1), see [`NoiseParams`]
 //! In order: grazing-incidence loss on objects (a pixel whose viewing ray meets the surface
 //! at more than the object's `theta_max` is lost; `theta_max` drawn per object from
-//! [`objects::GRAZING_COS`]: 72-80 degrees for matte classes, 50-65 for aluminium soda
+//! [`objects::GRAZING_COS`]: 72-80 degrees for matte classes, 62-72 for aluminium soda
 //! cans), projector shadow (projector 7.5 cm to the right of the IR camera; a pixel is lost
 //! when a nearer surface on its image row hides it from the projector, which is exact for a
 //! pure x baseline because the projector's epipolar lines are the rows), edge dropouts (a pixel
@@ -83,12 +83,18 @@
 //! test only asks the synthetic value to lie in the span of the two real sets (widened 1.5x).
 //! Random dropouts (0.05 %) match the 0.04-0.1 % of invalid pixels inside flat real patches.
 //!
-//! The grazing loss follows the turntable crops of `washington-object` (median over the
-//! rows of each crop of the depth span inside the mask; a cylinder of radius `r` seen from the
-//! side spans `r (1 - cos theta_max)`): soda cans 14-17 mm of 33 mm (real, 4 crops) against
-//! 33 mm without the loss and 13 mm with it (200 synthetic crops at 0.6-1.5 m); coffee mugs
-//! 26-31 mm of 40 mm. Without it the synthetic cans spanned their full radius in depth, and a
-//! model trained on them called real cans `banana` or `food_can`.
+//! The grazing loss follows the turntable crops of `washington-object` (30 degrees
+//! elevation): the width of valid depth in the middle third of a crop's rows is 0.92 of a
+//! real soda can's diameter (4 crops; about 0.89 without the pixel of sensor bleed each
+//! side) against 0.86 for synthetic ones (renderer version 5, 23 crops). The two depth
+//! measures of a can disagree under this model: a real row spans 17 mm in depth, the
+//! synthetic 24 mm (version 4's narrower cans matched the span, 17 mm, at 0.74 of the
+//! width). The width is the one the descriptor's extents, area and curvatures see, and
+//! models trained on version 4 called real cans `food_can` (see [`objects::GRAZING_COS`]);
+//! the real span is likely shortened by the sensor averaging depth across its matching
+//! window. Coffee mugs span 26-31 mm of 40 mm. Without any loss the synthetic cans spanned
+//! their full radius in depth, and a model trained on them called real cans `banana` or
+//! `food_can`.
 
 // Pixel loops index several parallel buffers (depth, instance, labels, ray tables) by the
 // same (u, v); iterator chains would hide that.
@@ -114,7 +120,8 @@ use thiserror::Error;
 /// differently (the pinned checksum in `tests/render.rs` changes with it), so caches of
 /// things trained on synthetic scenes (the default model) are rebuilt. 2: grazing-incidence
 /// loss, wider bowl sizes. 3: necked soda cans, arched cap visors. 4: bowls 17.5 cm +-20 %.
-pub const GENERATOR_VERSION: u32 = 4;
+/// 5: soda cans lose their side beyond 62-72 degrees of incidence instead of 50-65.
+pub const GENERATOR_VERSION: u32 = 5;
 
 /// The ten object categories, in class-id order.
 pub const CLASSES: [&str; 10] = [

@@ -23,12 +23,23 @@ pub const NOMINAL: [([f64; 3], f64); 10] = [
 /// object's pixels seen at an incidence angle beyond `theta_max` (the projected dots smear
 /// along the surface and no longer match); each object draws its own value from the range.
 /// Matte surfaces: 72-80 degrees. Aluminium (soda cans) reflects the pattern away at
-/// much smaller angles: 50-65 degrees. Measured on the real turntable crops (maskcrop width
-/// against the object's diameter, and the depth span of a row, which is `r (1 - cos
-/// theta_max)` for a cylinder of radius `r`): soda_can_2 keeps 47 of 55 expected pixels and
-/// spans 15 mm of its 33 mm radius (about 60 degrees), soda_can_1 about 50, the two coffee mugs
-/// 26-31 mm of 40 mm (about 74 degrees). Without this the synthetic soda cans spanned their
-/// full radius in depth and the classifier learned a can shape the sensor never shows.
+/// smaller angles: 62-72 degrees. Measured on the real turntable crops (30 degrees
+/// elevation) by the width of valid depth in the middle third of each crop's rows against the
+/// can's diameter: 0.92 for soda_can_1 and soda_can_2 (4 crops), about 0.89 without the
+/// pixel of sensor bleed on each side. A cylinder seen at elevation `e` keeps `sin(phi)` of
+/// its width where `cos(phi) = cos(theta_max) / cos(e)`, so 0.89 at 30 degrees is 67
+/// degrees; the range gives 0.86 on the synthetic crops (renderer version 5). Through the
+/// segment stage, desk_1's real cans (about 25 degrees elevation) are 5.7 cm wide between
+/// the 5th and 95th percentile of their points, about 0.96 of their diameter.
+///
+/// Until renderer version 4 the range was 50-65 degrees, from the depth span of a crop's
+/// row (`r (1 - cos theta_max)` for a cylinder of radius `r` seen from the side: soda_can_2
+/// spans 15 mm of its 33 mm radius). That measure ignored the elevation and is likely
+/// shortened by the sensor averaging depth across its matching window (version 5's cans
+/// span 24 mm where the real ones span 17), and it made the cans far too narrow: 0.74 of their width at 30 degrees and, seen from 60
+/// degrees, no side at all, only a lid. Models trained on them called real desk_1 cans
+/// `food_can` (21 of 256 found cans over synthetic seeds 1-8 without scene data; 6 with
+/// 62-72 degrees). The coffee mugs span 26-31 mm of 40 mm (about 74 degrees, matte).
 pub const GRAZING_COS: [[f64; 2]; 10] = [
     MATTE,
     MATTE,
@@ -39,8 +50,8 @@ pub const GRAZING_COS: [[f64; 2]; 10] = [
     MATTE,
     MATTE,
     MATTE,
-    // soda_can: cos 65 deg, cos 50 deg
-    [0.422_618_261_740_699_4, 0.642_787_609_686_539_3],
+    // soda_can: cos 72 deg, cos 62 deg
+    [0.309_016_994_374_947_4, 0.469_471_562_785_890_8],
 ];
 
 /// cos 80 deg, cos 72 deg.

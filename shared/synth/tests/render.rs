@@ -140,7 +140,7 @@ fn fitted_planes_recover_true_coefficients() {
     }
 }
 
-const PINNED_CHECKSUM: u64 = 0xccc3_cc48_eb3e_cf10;
+const PINNED_CHECKSUM: u64 = 0x0c79_4cbf_e16e_ffc0;
 
 #[test]
 fn rendering_is_deterministic_and_seeds_differ() {
