@@ -611,7 +611,8 @@ pub(crate) fn curvatures(p: &Prepared) -> Result<[f32; 2], DescriptorError> {
     for q in &pts {
         (0..3).for_each(|k| m[k] += q[k] / n as f64);
     }
-    let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    use crate::basis::dot;
+    let norm = |v: [f64; 3]| dot(&v, &v).sqrt();
     let cross = |a: [f64; 3], b: [f64; 3]| {
         [
             a[1] * b[2] - a[2] * b[1],
@@ -619,7 +620,6 @@ pub(crate) fn curvatures(p: &Prepared) -> Result<[f32; 2], DescriptorError> {
             a[0] * b[1] - a[1] * b[0],
         ]
     };
-    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let rn = norm(m);
     if rn <= 0.0 {
         return Ok([0.0; 2]);
@@ -638,7 +638,7 @@ pub(crate) fn curvatures(p: &Prepared) -> Result<[f32; 2], DescriptorError> {
         .iter()
         .map(|q| {
             let d = [q[0] - m[0], q[1] - m[1], q[2] - m[2]];
-            [dot(d, u), dot(d, v), dot(d, ray)]
+            [dot(&d, &u), dot(&d, &v), dot(&d, &ray)]
         })
         .collect();
     let s = (local.iter().map(|l| l[0] * l[0] + l[1] * l[1]).sum::<f64>() / n as f64).sqrt();
