@@ -1,4 +1,4 @@
-//! `synthetic:SEED[?frames=N&classes=a,b&objects=MIN-MAX&distance=A-B&width=&height=&noise=0|1|correlated]`:
+//! `synthetic:SEED[?frames=N&classes=a,b&objects=N|MIN-MAX&distance=A-B&width=&height=&noise=0|1|correlated]`:
 //! rendered tabletop scenes from `depthflow-synth`, with full ground truth. Finite (`frames` per pass,
 //! default 1000) so that it behaves like a dataset; `--loop` rewinds to index 0, and the same
 //! seed and index always give the same frame. `distance` is the camera's range (m) to the
@@ -92,7 +92,7 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
     }))
 }
 
-/// `key=MIN-MAX`, if given.
+/// `key=MIN-MAX` or `key=N` (N to N), if given.
 fn parse_range<T: std::str::FromStr>(
     spec: &SourceSpec,
     key: &str,
@@ -100,10 +100,14 @@ fn parse_range<T: std::str::FromStr>(
     let Some(v) = spec.option(key) else {
         return Ok(None);
     };
-    v.split_once('-')
-        .and_then(|(a, b)| Some((a.trim().parse().ok()?, b.trim().parse().ok()?)))
+    // A single value means exactly that value (`objects=6`), as a user would expect.
+    let (a, b) = v.split_once('-').unwrap_or((v, v));
+    a.trim()
+        .parse()
+        .ok()
+        .zip(b.trim().parse().ok())
         .map(Some)
-        .ok_or_else(|| spec_err(spec, format!("{key}=`{v}` must be MIN-MAX")))
+        .ok_or_else(|| spec_err(spec, format!("{key}=`{v}` must be N or MIN-MAX")))
 }
 
 /// The stem of synthetic frame `index` of `seed`.
@@ -257,7 +261,11 @@ mod tests {
             let range = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
             assert!((1.8..3.2).contains(&range), "{} at {range} m", o.class_name);
         }
+        // A single value is that value: `objects=4` puts exactly four objects in each frame.
+        let four = one("synthetic:7?frames=1&width=160&height=120&objects=4");
+        assert_eq!(four.truth.as_ref().unwrap().objects.len(), 4);
         for bad in [
+            "synthetic:1?objects=many",
             "synthetic:x",
             "synthetic:1?frames=0",
             "synthetic:1?classes=unicorn",

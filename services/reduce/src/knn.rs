@@ -36,10 +36,14 @@ fn lanes8(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f32 {
     let (cb, tb) = b[..n].as_chunks::<8>();
     let mut acc = [0f32; 8];
     for (x, y) in ca.iter().zip(cb) {
-        for l in 0..8 {
-            acc[l] += f(x[l], y[l]);
+        for (a, (&x, &y)) in acc.iter_mut().zip(x.iter().zip(y)) {
+            *a += f(x, y);
         }
     }
+    // Seen through `black_box`, LLVM no longer lays the lanes out for the pairwise tree
+    // below, which made it shuffle 128-bit halves in every step of the loop (half the time
+    // of `transform` went there); now one 256-bit add per chunk under AVX2. Same sums.
+    let acc = std::hint::black_box(acc);
     let tail: f32 = ta.iter().zip(tb).map(|(x, y)| f(*x, *y)).sum();
     let s = ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
     s + tail
