@@ -1,4 +1,4 @@
-//! `synthetic:SEED[?frames=N&classes=a,b&objects=N|MIN-MAX&distance=A-B&width=&height=&noise=0|1|correlated]`:
+//! `synthetic:SEED[?frames=N&classes=a,b&objects=N|MIN-MAX&distance=A-B&elevation=A-B&width=&height=&noise=0|1|correlated]`:
 //! rendered tabletop scenes from `depthflow-synth`, with full ground truth. Finite (`frames` per pass,
 //! default 1000) so that it behaves like a dataset; `--loop` rewinds to index 0, and the same
 //! seed and index always give the same frame. `distance` is the camera's range (m) to the
@@ -26,7 +26,14 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
     check_options(
         spec,
         &[
-            "frames", "classes", "objects", "distance", "width", "height", "noise",
+            "frames",
+            "classes",
+            "objects",
+            "distance",
+            "elevation",
+            "width",
+            "height",
+            "noise",
         ],
     )?;
     if opts.depth_scale.is_some() {
@@ -56,6 +63,9 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
     }
     if let Some(range) = parse_range::<f64>(spec, "distance")? {
         cfg.distance_m = range;
+    }
+    if let Some(range) = parse_range::<f64>(spec, "elevation")? {
+        cfg.elevation_deg = Some(range);
     }
     for (key, slot) in [("width", &mut cfg.width), ("height", &mut cfg.height)] {
         if let Some(v) = parse_option::<u32>(spec, key)? {
@@ -273,6 +283,8 @@ mod tests {
             "synthetic:1?distance=2-1",
             "synthetic:1?distance=0.1-0.2",
             "synthetic:1?distance=far",
+            "synthetic:1?elevation=2-30",
+            "synthetic:1?elevation=40-30",
             "synthetic:1?noise=2",
             "synthetic:1?width=0",
             "synthetic:1?colour=1",

@@ -13,7 +13,7 @@
 //! Camera frame x right, y down, z forward, pinhole [`Intrinsics::WASHINGTON`] scaled to the
 //! frame size. 75 % of the frames (by default) use the Washington RGB-D Object elevations,
 //! 30, 45 or 60 degrees (+-3) above the table plane (videos 1, 2, 4 of the real dataset); the
-//! rest a random elevation in 20-75 degrees (video 5). Distance 0.6-1.5 m to a point 4 cm above
+//! rest a random elevation in 8-75 degrees (video 5). Distance 0.6-1.5 m to a point 4 cm above
 //! the table at the centre of the object area, any azimuth, roll +-2 degrees. Every object's
 //! bounding box projects fully inside the image and at least 0.55 m from the camera; objects
 //! that end up with fewer than `min_visible_px` visible pixels (occluded) are removed.
@@ -121,7 +121,8 @@ use thiserror::Error;
 /// things trained on synthetic scenes (the default model) are rebuilt. 2: grazing-incidence
 /// loss, wider bowl sizes. 3: necked soda cans, arched cap visors. 4: bowls 17.5 cm +-20 %.
 /// 5: soda cans lose their side beyond 62-72 degrees of incidence instead of 50-65.
-pub const GENERATOR_VERSION: u32 = 5;
+/// 6: random views from 8-75 degrees of elevation instead of 20-75.
+pub const GENERATOR_VERSION: u32 = 6;
 
 /// The ten object categories, in class-id order.
 pub const CLASSES: [&str; 10] = [
@@ -177,6 +178,9 @@ pub struct SceneConfig {
     pub random_view_fraction: f64,
     /// Camera distance range to the look-at point, metres.
     pub distance_m: (f64, f64),
+    /// Every frame's elevation drawn in this range, degrees (video 5), instead of the
+    /// Washington mix above; `None` (the default) keeps the mix.
+    pub elevation_deg: Option<(f64, f64)>,
     /// Valid sensor range, metres; depths outside are 0.
     pub range_m: (f64, f64),
     /// Objects with fewer visible pixels than this (at 640x480; scaled by area) are removed.
@@ -195,6 +199,7 @@ impl Default for SceneConfig {
             noise_params: NoiseParams::default(),
             random_view_fraction: 0.25,
             distance_m: (0.6, 1.5),
+            elevation_deg: None,
             range_m: (0.5, 4.0),
             min_visible_px: 100,
         }
@@ -226,6 +231,13 @@ impl SceneConfig {
         if !(a >= 0.3 && a <= b && b <= 3.0) {
             return Err(SynthError::Config(format!(
                 "distance {a}..{b} m not in 0.3..=3"
+            )));
+        }
+        if let Some((a, b)) = self.elevation_deg
+            && !(a >= 5.0 && a <= b && b <= 89.0)
+        {
+            return Err(SynthError::Config(format!(
+                "elevation {a}..{b} degrees not in 5..=89"
             )));
         }
         Ok(())

@@ -6,6 +6,13 @@ use crate::{PlaneKind, SceneConfig};
 use rand::RngCore;
 use rand_chacha::ChaCha8Rng;
 
+/// Elevations of the random views (video 5), degrees above the table. Down to 8 because a
+/// robot's camera (0.5-1.2 m up) or a person's at the far end of a long table sees objects
+/// from nearly the side: trained on 20-75 only, bowls seen from 8-15 degrees were named
+/// right 2 times in 40 and mugs 22 in 47 (renderer version 6 raised these; see
+/// `docs/measurements.md`).
+const RANDOM_ELEVATION_DEG: (f64, f64) = (8.0, 75.0);
+
 pub fn uni(rng: &mut ChaCha8Rng, a: f64, b: f64) -> f64 {
     // 53 random bits: platform independent, unlike some library range samplers.
     let u = (rng.next_u64() >> 11) as f64 * (1.0 / 9_007_199_254_740_992.0);
@@ -193,8 +200,14 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
         tilt.cos(),
     ];
     // Viewpoint: Washington-like elevations (video 1, 2, 4 = 30, 45, 60 degrees) or random.
-    let (elev, video) = if uni(rng, 0.0, 1.0) < cfg.random_view_fraction {
-        (uni(rng, 20.0, 75.0), 5u8)
+    let mixed = uni(rng, 0.0, 1.0);
+    let (elev, video) = if let Some((a, b)) = cfg.elevation_deg {
+        (uni(rng, a, b), 5u8)
+    } else if mixed < cfg.random_view_fraction {
+        (
+            uni(rng, RANDOM_ELEVATION_DEG.0, RANDOM_ELEVATION_DEG.1),
+            5u8,
+        )
     } else {
         let k = pick(rng, 3);
         ([30.0, 45.0, 60.0][k] + uni(rng, -3.0, 3.0), [1u8, 2, 4][k])

@@ -170,6 +170,35 @@ fn rendering_is_deterministic_and_seeds_differ() {
     assert_eq!(h, PINNED_CHECKSUM);
 }
 
+/// `elevation_deg` puts every frame's camera in that range (video 5); the default mix's
+/// random views reach below 20 degrees, where a robot's camera sees objects nearly side on.
+#[test]
+fn elevation_range_is_kept() {
+    let low = SceneConfig {
+        elevation_deg: Some((10.0, 12.0)),
+        ..clean(160, 120)
+    };
+    for i in 0..20 {
+        let f = render(3, i, &low);
+        assert_eq!(f.camera.video, 5);
+        assert!((10.0..=12.0).contains(&f.camera.elevation_deg));
+    }
+    let mix = clean(160, 120);
+    let below_20 = (0..400)
+        .filter(|&i| render(3, i, &mix).camera.elevation_deg < 20.0)
+        .count();
+    // 25 % random views, 12 of their 67 degrees below 20: about 18 of 400 frames.
+    assert!(
+        (6..=36).contains(&below_20),
+        "{below_20} of 400 frames below 20 degrees"
+    );
+    let bad = SceneConfig {
+        elevation_deg: Some((30.0, 20.0)),
+        ..SceneConfig::default()
+    };
+    assert!(bad.validate().is_err());
+}
+
 #[test]
 fn every_class_appears_and_objects_are_visible() {
     let cfg = clean(320, 240);
@@ -197,7 +226,7 @@ fn every_class_appears_and_objects_are_visible() {
                 .count();
             assert_eq!(n as u32, o.pixel_count);
         }
-        assert!((20.0..=75.0).contains(&f.camera.elevation_deg));
+        assert!((8.0..=75.0).contains(&f.camera.elevation_deg));
         assert!((0.6..=1.5).contains(&f.camera.distance_m));
     }
     println!(
