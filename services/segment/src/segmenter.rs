@@ -1690,7 +1690,8 @@ const MAX_OBJECT_M: f32 = 0.6;
 
 /// Unites the parts of one object that self-occlusion cut apart (a bowl's front rim hides
 /// part of its inside, the two come out as separate components). In the frame of the first
-/// (dominant) plane — two in-plane axes and the height above it — two components merge
+/// (dominant) plane, or of the plane most object pixels stand on if nothing stands on the
+/// first (a wall) — two in-plane axes and the height above it — two components merge
 /// when their height ranges overlap by half the lower one (1 cm at least), the union stays
 /// object-sized ([`MAX_OBJECT_M`], [`MIXED_MAX_M`] if only one of them stands on a plane),
 /// and their footprints are close: if at least one rests on no plane ([`support_of`]),
@@ -1720,22 +1721,37 @@ fn merge_overlapping(
     cfg: &SegmentConfig,
 ) {
     let n = objs.len();
-    let Some(&plane) = planes.first() else {
-        return;
-    };
-    if n < 2 {
+    if n < 2 || planes.is_empty() {
         return;
     }
+    let support: Vec<u32> = objs.iter().map(|o| support_of(o, planes, cfg)).collect();
+    let supported: Vec<bool> = support.iter().map(|&s| s != 0).collect();
+    // Heights and footprints are taken in the frame of the largest plane, unless nothing
+    // stands on it: seen from low, the largest is the wall behind the table, and heights
+    // above a wall join nothing that belongs together. Then the plane most object pixels
+    // stand on.
+    let mut on = vec![0u64; planes.len()];
+    for (o, &s) in objs.iter().zip(&support) {
+        if let Some(c) = (s as usize).checked_sub(1).and_then(|k| on.get_mut(k))
+            && o.count >= OVERLAP_MIN_PIXELS
+        {
+            *c += u64::from(o.count);
+        }
+    }
+    let k = if on[0] > 0 {
+        0
+    } else {
+        on.iter()
+            .enumerate()
+            .fold(0, |best, (k, &c)| if c > on[best] { k } else { best })
+    };
+    let plane = planes[k];
     let (w, h) = (frame.width as usize, frame.height as usize);
     let nrm = [plane[0], plane[1], plane[2]];
     let axes = in_plane_axes(nrm.map(f64::from)).map(|e| e.map(|v| v as f32));
     let [e1, e2] = axes;
     let mut lo = vec![[f32::MAX; 3]; n];
     let mut hi = vec![[f32::MIN; 3]; n];
-    let supported: Vec<bool> = objs
-        .iter()
-        .map(|o| support_of(o, planes, cfg) != 0)
-        .collect();
     // Footprint of the supported parts: occupied cells of the plane's in-plane grid
     // (sorted, distinct). Only pairs of supported parts compare footprints, but a part
     // resting on nothing that joins a supported one (a bowl's cut-off front rim) brings its

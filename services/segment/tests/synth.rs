@@ -112,3 +112,62 @@ fn synthetic_scenes_planes_and_objects() {
     assert!(ang <= 1.0, "mean normal error {ang}");
     assert!(iou >= 0.9, "mean object IoU {iou}");
 }
+
+/// One bowl per frame seen from low (8-15 degrees of elevation), where the largest plane
+/// is the wall behind the table: the bowl's best object segment and how many of its
+/// pixels with a reading it covers (IoU).
+fn low_bowls(frames: u64) -> Vec<f64> {
+    let cfg = SceneConfig {
+        classes: vec!["bowl".into()],
+        min_objects: 1,
+        max_objects: 1,
+        elevation_deg: Some((8.0, 15.0)),
+        ..SceneConfig::default()
+    };
+    let mut seg = Segmenter::new(SegmentConfig::default());
+    let mut out = Vec::new();
+    for i in 0..frames {
+        let s = render(9, i, &cfg);
+        let f = header(&s);
+        let mut labels = vec![0u16; s.depth.len()];
+        let segs = seg.segment(&f, &s.depth, &mut labels).unwrap();
+        for o in &s.objects {
+            let mut best = 0.0f64;
+            for (k, r) in segs.iter().enumerate() {
+                if r.kind != SEGMENT_OBJECT {
+                    continue;
+                }
+                let l = k as u16 + 1;
+                let (mut inter, mut uni) = (0u64, 0u64);
+                for ((&a, &b), &d) in labels.iter().zip(&s.instance).zip(&s.depth) {
+                    let p = a == l;
+                    let t = b == o.instance && d != 0;
+                    inter += (p && t) as u64;
+                    uni += (p || t) as u64;
+                }
+                if uni > 0 {
+                    best = best.max(inter as f64 / uni as f64);
+                }
+            }
+            out.push(best);
+        }
+    }
+    out
+}
+
+/// Seen from low, a bowl's far wall shows over its front rim as a strip of its own, and
+/// only the frame of the plane it stands on (not the wall's) lets `merge_overlapping`
+/// join the two. Over these 40 frames: 8 whole (IoU >= 0.8), mean IoU 0.700, in the
+/// largest plane's frame; 21 whole, mean 0.784, in the supporting plane's.
+#[test]
+fn bowls_seen_from_low_stay_whole() {
+    let ious = low_bowls(40);
+    let whole = ious.iter().filter(|&&v| v >= 0.8).count();
+    let mean = ious.iter().sum::<f64>() / ious.len().max(1) as f64;
+    println!(
+        "bowls from 8-15 degrees: {whole} of {} whole (IoU >= 0.8), mean IoU {mean:.3}",
+        ious.len()
+    );
+    assert!(whole >= 20, "{whole} whole");
+    assert!(mean >= 0.77, "mean IoU {mean}");
+}
