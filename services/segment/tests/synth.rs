@@ -1,6 +1,6 @@
 //! Synthetic tabletop scenes (depthflow-synth, Kinect v1 noise) with per-pixel ground truth.
 
-use depthflow_contract::{FrameHeader, SEGMENT_OBJECT, SEGMENT_PLANE};
+use depthflow_contract::{FrameHeader, SEGMENT_OBJECT, SEGMENT_PLANE, SegmentRecord};
 use depthflow_segment::{SegmentConfig, Segmenter, normal_angle_deg};
 use depthflow_synth::{PlaneKind, SceneConfig, SynthFrame, render};
 
@@ -15,6 +15,29 @@ fn header(s: &SynthFrame) -> FrameHeader {
     f
 }
 
+/// IoU of the object segment that best covers ground-truth instance `inst` (its pixels with
+/// a depth reading: nothing can be segmented without one).
+fn best_object_iou(segs: &[SegmentRecord], labels: &[u16], s: &SynthFrame, inst: u16) -> f64 {
+    let mut best = 0.0f64;
+    for (k, r) in segs.iter().enumerate() {
+        if r.kind != SEGMENT_OBJECT {
+            continue;
+        }
+        let l = k as u16 + 1;
+        let (mut inter, mut uni) = (0u64, 0u64);
+        for ((&a, &b), &d) in labels.iter().zip(&s.instance).zip(&s.depth) {
+            let p = a == l;
+            let t = b == inst && d != 0;
+            inter += (p && t) as u64;
+            uni += (p || t) as u64;
+        }
+        if uni > 0 {
+            best = best.max(inter as f64 / uni as f64);
+        }
+    }
+    best
+}
+
 /// (mean object IoU, mean table/floor normal error, max normal error, objects, planes)
 fn evaluate(cfg: SegmentConfig, scenes: u64) -> (f64, f64, f64, usize, usize) {
     let mut seg = Segmenter::new(cfg);
@@ -27,25 +50,7 @@ fn evaluate(cfg: SegmentConfig, scenes: u64) -> (f64, f64, f64, usize, usize) {
         let segs = seg.segment(&f, &s.depth, &mut labels).unwrap();
         let mut scene_iou = Vec::new();
         for o in &s.objects {
-            // Ground truth: the object's pixels with a depth reading (nothing can be
-            // segmented without one).
-            let mut best = 0.0f64;
-            for (k, r) in segs.iter().enumerate() {
-                if r.kind != SEGMENT_OBJECT {
-                    continue;
-                }
-                let l = k as u16 + 1;
-                let (mut inter, mut uni) = (0u64, 0u64);
-                for ((&a, &b), &d) in labels.iter().zip(&s.instance).zip(&s.depth) {
-                    let p = a == l;
-                    let t = b == o.instance && d != 0;
-                    inter += (p && t) as u64;
-                    uni += (p || t) as u64;
-                }
-                if uni > 0 {
-                    best = best.max(inter as f64 / uni as f64);
-                }
-            }
+            let best = best_object_iou(&segs, &labels, &s, o.instance);
             scene_iou.push(best);
             iou_sum += best;
             n_obj += 1;
@@ -132,24 +137,7 @@ fn low_bowls(frames: u64) -> Vec<f64> {
         let mut labels = vec![0u16; s.depth.len()];
         let segs = seg.segment(&f, &s.depth, &mut labels).unwrap();
         for o in &s.objects {
-            let mut best = 0.0f64;
-            for (k, r) in segs.iter().enumerate() {
-                if r.kind != SEGMENT_OBJECT {
-                    continue;
-                }
-                let l = k as u16 + 1;
-                let (mut inter, mut uni) = (0u64, 0u64);
-                for ((&a, &b), &d) in labels.iter().zip(&s.instance).zip(&s.depth) {
-                    let p = a == l;
-                    let t = b == o.instance && d != 0;
-                    inter += (p && t) as u64;
-                    uni += (p || t) as u64;
-                }
-                if uni > 0 {
-                    best = best.max(inter as f64 / uni as f64);
-                }
-            }
-            out.push(best);
+            out.push(best_object_iou(&segs, &labels, &s, o.instance));
         }
     }
     out
