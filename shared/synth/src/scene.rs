@@ -200,6 +200,8 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
         tilt.cos(),
     ];
     // Viewpoint: Washington-like elevations (video 1, 2, 4 = 30, 45, 60 degrees) or random.
+    // Drawn even with a fixed elevation range, so the frame's later draws (distance,
+    // azimuth, objects) come from the same place in the stream either way.
     let mixed = uni(rng, 0.0, 1.0);
     let (elev, video) = if let Some((a, b)) = cfg.elevation_deg {
         (uni(rng, a, b), 5u8)
