@@ -66,17 +66,20 @@ fn desk_1_objects_are_found_whole() {
         .values()
         .fold([0; 3], |a, c| [0, 1, 2].map(|k| a[k] + c[k]));
     assert!(total[0] >= 90, "{} labelled objects", total[0]);
-    // 87 of 92 on 2026-12-17 (84 before caps kept their brims).
+    // 89 of 92 on 2026-12-18 (87 before boxes crossed the sensor's blind border, 84
+    // before caps kept their brims). The 3 left are slivers the left edge cuts (frames 3,
+    // 25 and 65: 41-52 pixels wide in colour; best box IoU 0, 0.24 and 0.08).
     assert!(
-        total[1] as f64 >= 0.92 * total[0] as f64,
+        total[1] as f64 >= 0.95 * total[0] as f64,
         "found {} of {}",
         total[1],
         total[0]
     );
     // A mug seen from above comes out as body, the inside of its far wall and its handle;
-    // merging the fragments made 30 of 37 boxes whole (25 before).
+    // merging the fragments made 30 of 37 boxes whole (25 before); 33 with boxes carried
+    // across the blind border.
     let mug = per.get("coffee_mug").copied().unwrap_or_default();
-    assert!(mug[2] >= 28, "coffee mugs whole: {mug:?}");
+    assert!(mug[2] >= 31, "coffee mugs whole: {mug:?}");
     // A cap's brim lies flat, 4 cm above the table, and was kept as a plane (a desk's
     // second, slightly tilted plane passes through it): 18 of 21 caps whole (15 before).
     let cap = per.get("cap").copied().unwrap_or_default();

@@ -2,6 +2,7 @@
 
 use crate::kernels::angle_bin;
 use crate::{DescriptorError, Mask, ObjectView};
+use depthflow_contract::PixelBox;
 
 /// Depth readings beyond this are treated as invalid (no indoor sensor measures them).
 const MAX_DEPTH_M: f32 = 20.0;
@@ -98,6 +99,10 @@ fn prepare_body(
             "box {b:?} is empty or outside {fw}x{fh}"
         )));
     }
+    let b = match v.mask {
+        Mask::Labels { labels, label } => trim_border_sides(b, labels, label, fw, fh),
+        Mask::Bytes(_) => b,
+    };
     let (w, h) = (b.width() as usize, b.height() as usize);
     let mut obj = vec![false; w * h];
     let mut z = vec![0f32; w * h];
@@ -527,4 +532,43 @@ pub(crate) fn smallest_eigvec(a: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
         return None;
     }
     Some(best.map(|v| v / nb))
+}
+
+/// The box without the rows and columns along the frame's edge that hold no pixel of the
+/// label: the segment stage carries the box of an object cut by the image's edge across the
+/// sensor's blind border band, and the features are the pixels' own, whatever the box.
+fn trim_border_sides(
+    mut b: PixelBox,
+    labels: &[u16],
+    label: u16,
+    fw: usize,
+    fh: usize,
+) -> PixelBox {
+    let has = |c0: u32, c1: u32, r0: u32, r1: u32| {
+        (r0..r1).any(|r| {
+            let row = r as usize * fw;
+            labels[row + c0 as usize..row + c1 as usize].contains(&label)
+        })
+    };
+    if b.x0 == 0 {
+        while b.x0 + 1 < b.x1 && !has(b.x0, b.x0 + 1, b.y0, b.y1) {
+            b.x0 += 1;
+        }
+    }
+    if b.x1 as usize == fw {
+        while b.x1 > b.x0 + 1 && !has(b.x1 - 1, b.x1, b.y0, b.y1) {
+            b.x1 -= 1;
+        }
+    }
+    if b.y0 == 0 {
+        while b.y0 + 1 < b.y1 && !has(b.x0, b.x1, b.y0, b.y0 + 1) {
+            b.y0 += 1;
+        }
+    }
+    if b.y1 as usize == fh {
+        while b.y1 > b.y0 + 1 && !has(b.x0, b.x1, b.y1 - 1, b.y1) {
+            b.y1 -= 1;
+        }
+    }
+    b
 }

@@ -865,6 +865,55 @@ fn describe_segments_keeps_order_and_skips_planes() {
     }
 }
 
+/// A label segment's box carried across the blind border to the frame's edge (as the
+/// segment stage does for objects cut by it) gives the features of its pixels' own box.
+#[test]
+fn box_carried_to_the_frame_edge_gives_the_same_features() {
+    let (ex, _) = trained();
+    let (w, h) = (160usize, 120usize);
+    let depth = synth_depth(w, h, 900.0, 3);
+    let mut labels = vec![0u16; w * h];
+    for r in 30..90 {
+        for c in 100..148 {
+            labels[r * w + c] = 2;
+        }
+    }
+    let view = |bbox| ObjectView {
+        width: w as u32,
+        height: h as u32,
+        depth: &depth,
+        depth_unit_m: 0.001,
+        intrinsics: Intrinsics {
+            fx: 570.3,
+            fy: 570.3,
+            cx: 80.0,
+            cy: 60.0,
+        },
+        mask: Mask::Labels {
+            labels: &labels,
+            label: 2,
+        },
+        bbox,
+    };
+    let tight = PixelBox {
+        x0: 100,
+        y0: 30,
+        x1: 148,
+        y1: 90,
+    };
+    let carried = PixelBox {
+        x1: w as u32,
+        y1: h as u32,
+        ..tight
+    };
+    let a = ex.describe(&view(tight)).unwrap();
+    assert_eq!(ex.describe(&view(carried)).unwrap(), a);
+    // Only the sides at the frame's edge are trimmed: a box wider inside the frame is the
+    // caller's crop, and its features are its own.
+    let wider = PixelBox { x0: 90, ..tight };
+    assert_ne!(ex.describe(&view(wider)).unwrap(), a);
+}
+
 #[test]
 fn degenerate_segments_give_errors_not_panics() {
     let (ex, _) = trained();

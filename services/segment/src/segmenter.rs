@@ -642,6 +642,9 @@ impl Segmenter {
                 a.record(SEGMENT_OBJECT, kept[k - np].1, [0.0; 4])
             });
         }
+        for r in records.iter_mut().skip(np).filter(|r| r.pixel_count > 0) {
+            reach_blind_border(&mut r.bbox, depth, w, h);
+        }
         self.stats.planes = np;
         self.stats.objects = kept.len();
         tracing::debug!(stats = ?self.stats, "segmented");
@@ -781,6 +784,63 @@ fn row_runs<T: PartialEq + Copy>(row: &[T]) -> impl Iterator<Item = (T, std::ops
 
 /// Widest run of invalid pixels [`fill_holes`] closes.
 const MAX_HOLE: usize = 8;
+/// Widest band along the image's border without depth that an object's box is carried
+/// across, pixels.
+const BLIND_BORDER_PX: usize = 24;
+/// Most depth readings such a band may hold beside the object (share of its pixels).
+const BLIND_BORDER_MAX_VALID: f64 = 0.1;
+
+/// Carries an object's box across a band without depth between it and the image's edge,
+/// to that edge. A Kinect-class sensor's depth, registered to its colour camera, has no
+/// readings in a band along the border (Scenes v1: the right 10-16 columns, the top 2-3
+/// rows, often 10-20 columns on the left), so an object that the image's edge cuts ends at
+/// the band in the label image while it goes on to the edge in the picture. In desk_1's
+/// odd frames a mug and a can cut by the right edge (frames 53 and 59) matched their
+/// labelled boxes at IoU 0.37 and 0.38 and were lost; carried across, 0.71 and 0.66, and the
+/// six other objects so cut match closer too, none farther. Only the box moves: the label
+/// image, pixel count, centroid and extent stay the pixels' own (the descriptor stage crops
+/// to the pixels).
+fn reach_blind_border(b: &mut PixelBox, depth: &[u16], w: usize, h: usize) {
+    let (x0, y0, x1, y1) = (b.x0 as usize, b.y0 as usize, b.x1 as usize, b.y1 as usize);
+    if x0 >= x1 || y0 >= y1 || x1 > w || y1 > h || depth.len() < w * h {
+        return;
+    }
+    // Share of readings in the band [c0, c1) x [r0, r1), if it is a band by its width `gap`.
+    let blind = |gap: usize, (c0, c1): (usize, usize), (r0, r1): (usize, usize)| {
+        if gap == 0 || gap > BLIND_BORDER_PX {
+            return false;
+        }
+        let valid: usize = (r0..r1)
+            .map(|r| {
+                depth[r * w + c0..r * w + c1]
+                    .iter()
+                    .filter(|&&d| d > 0)
+                    .count()
+            })
+            .sum();
+        (valid as f64) <= BLIND_BORDER_MAX_VALID * ((c1 - c0) * (r1 - r0)) as f64
+    };
+    let (left, right) = (
+        blind(x0, (0, x0), (y0, y1)),
+        blind(w - x1, (x1, w), (y0, y1)),
+    );
+    let (top, bottom) = (
+        blind(y0, (x0, x1), (0, y0)),
+        blind(h - y1, (x0, x1), (y1, h)),
+    );
+    if left {
+        b.x0 = 0;
+    }
+    if right {
+        b.x1 = w as u32;
+    }
+    if top {
+        b.y0 = 0;
+    }
+    if bottom {
+        b.y1 = h as u32;
+    }
+}
 
 /// Gives runs (rows, then columns) of up to [`MAX_HOLE`] pixels without depth to the object
 /// on both ends when both ends are the same object (Kinect shadows and specular dropouts
@@ -2595,5 +2655,44 @@ mod tests {
         assert_eq!(footprint_cell(0.0), 0);
         assert_eq!(footprint_cell(-1e-7), -1);
         assert!(checked > 1_100_000);
+    }
+
+    /// A box runs on to the image's edge across a band without depth beside it, not across
+    /// a band with readings, a wider one, or open image.
+    #[test]
+    fn boxes_cross_the_blind_border_only() {
+        let (w, h) = (64usize, 48usize);
+        // Readings everywhere but the right 10 columns and the top 2 rows.
+        let mut depth = vec![900u16; w * h];
+        for (i, d) in depth.iter_mut().enumerate() {
+            if i % w >= w - 10 || i / w < 2 {
+                *d = 0;
+            }
+        }
+        let bx = |x0, y0, x1, y1| PixelBox { x0, y0, x1, y1 };
+        let run = |b: PixelBox, depth: &[u16]| {
+            let mut b2 = b;
+            reach_blind_border(&mut b2, depth, w, h);
+            b2
+        };
+        // Against the right band and the top band: both carried to the edge.
+        assert_eq!(run(bx(40, 2, 54, 20), &depth), bx(40, 0, 64, 20));
+        // Inside the image with readings all round: unchanged.
+        assert_eq!(run(bx(20, 10, 30, 20), &depth), bx(20, 10, 30, 20));
+        // 4 px of readings between the box and the band: the gap holds readings (4 of 14
+        // columns), so it stays.
+        assert_eq!(run(bx(40, 10, 50, 20), &depth), bx(40, 10, 50, 20));
+        // A band wider than BLIND_BORDER_PX is not a sensor's border.
+        let mut wide = vec![900u16; w * h];
+        for (i, d) in wide.iter_mut().enumerate() {
+            if i % w < 30 {
+                *d = 0;
+            }
+        }
+        assert_eq!(run(bx(30, 10, 40, 20), &wide), bx(30, 10, 40, 20));
+        assert_eq!(run(bx(10, 10, 40, 20), &wide), bx(0, 10, 40, 20));
+        // Empty or out-of-frame boxes are left alone.
+        assert_eq!(run(bx(5, 5, 5, 9), &depth), bx(5, 5, 5, 9));
+        assert_eq!(run(bx(60, 5, 70, 9), &depth), bx(60, 5, 70, 9));
     }
 }

@@ -62,6 +62,9 @@ pub struct SegmentRecord {
     /// For objects: label of the supporting plane (0 = none). For planes: 0.
     pub support: u32,
     pub pixel_count: u32,
+    /// Box of the segment's pixels. An object's box runs on to the image's edge across a
+    /// band without depth readings between them (a Kinect's border band), where the image's
+    /// edge cuts the object.
     pub bbox: PixelBox,
     /// Mean of the segment's 3-D points, metres, camera frame (x right, y down, z forward).
     pub centroid: [f32; 3],
