@@ -1,8 +1,9 @@
-//! `synthetic:SEED[?frames=N&classes=a,b&objects=N|MIN-MAX&distance=A-B&elevation=A-B&width=&height=&noise=0|1|correlated]`:
+//! `synthetic:SEED[?frames=N&classes=a,b&objects=N|MIN-MAX&distance=A-B&elevation=A-B&cut=F&width=&height=&noise=0|1|correlated]`:
 //! rendered tabletop scenes from `depthflow-synth`, with full ground truth. Finite (`frames` per pass,
 //! default 1000) so that it behaves like a dataset; `--loop` rewinds to index 0, and the same
 //! seed and index always give the same frame. `distance` is the camera's range (m) to the
-//! point it looks at, default 0.6-1.5.
+//! point it looks at, default 0.6-1.5. `cut` is each object's chance to be placed where
+//! the image's edge cuts it, default 0 (see `SceneConfig::edge_cut_fraction`).
 
 use crate::util::{check_options, class_list, parse_option, spec_err};
 use crate::{
@@ -31,6 +32,7 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
             "objects",
             "distance",
             "elevation",
+            "cut",
             "width",
             "height",
             "noise",
@@ -66,6 +68,9 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
     }
     if let Some(range) = parse_range::<f64>(spec, "elevation")? {
         cfg.elevation_deg = Some(range);
+    }
+    if let Some(f) = parse_option::<f64>(spec, "cut")? {
+        cfg.edge_cut_fraction = f;
     }
     for (key, slot) in [("width", &mut cfg.width), ("height", &mut cfg.height)] {
         if let Some(v) = parse_option::<u32>(spec, key)? {
@@ -271,6 +276,13 @@ mod tests {
             let range = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
             assert!((1.8..3.2).contains(&range), "{} at {range} m", o.class_name);
         }
+        // `cut=1`: objects cut by the image's edge (at 160x120 their boxes reach it).
+        let cut = (0..4)
+            .map(|i| one(&format!("synthetic:{i}?frames=1&width=160&height=120&cut=1")))
+            .flat_map(|f| f.truth.map(|t| t.objects).unwrap_or_default())
+            .filter(|o| o.bbox.x0 == 0 || o.bbox.y0 == 0 || o.bbox.x1 == 160 || o.bbox.y1 == 120)
+            .count();
+        assert!(cut > 0, "no object cut by the edge");
         // A single value is that value: `objects=4` puts exactly four objects in each frame.
         let four = one("synthetic:7?frames=1&width=160&height=120&objects=4");
         assert_eq!(four.truth.as_ref().unwrap().objects.len(), 4);
@@ -285,6 +297,8 @@ mod tests {
             "synthetic:1?distance=far",
             "synthetic:1?elevation=2-30",
             "synthetic:1?elevation=40-30",
+            "synthetic:1?cut=1.5",
+            "synthetic:1?cut=some",
             "synthetic:1?noise=2",
             "synthetic:1?width=0",
             "synthetic:1?colour=1",

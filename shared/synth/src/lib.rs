@@ -185,6 +185,18 @@ pub struct SceneConfig {
     pub range_m: (f64, f64),
     /// Objects with fewer visible pixels than this (at 640x480; scaled by area) are removed.
     pub min_visible_px: u32,
+    /// Each object's chance to be drawn where the image's edge cuts it (at least 40 % of its
+    /// projected box still in view), as a moving camera sees objects come and go; views
+    /// with no such place on the table place it whole, so about half of this share ends up
+    /// cut (9 % of objects at 0.15; Scenes v1 desk_1: 12 of the 92 labelled objects of its
+    /// odd frames touch the edge). 0 by default, and then nothing is drawn for it, so the
+    /// default renders as before the option (`synthetic:SEED?cut=F` sets it). Not the
+    /// default because training on it did not pay: in the scenes must-show recipe, objects
+    /// of `synthetic:9?frames=150&cut=1` were named 0.907 against 0.864, but the five Scenes
+    /// classes alone 0.903 either way; desk_1 without scene data in training, S = 1-8, was
+    /// named 0.951 on average (0.910-0.966) against 0.941 (0.831-0.978) with the same
+    /// extra draw and no cut objects, and 0.969 on the unchanged stream (S = 1-4).
+    pub edge_cut_fraction: f64,
 }
 
 impl Default for SceneConfig {
@@ -202,6 +214,7 @@ impl Default for SceneConfig {
             elevation_deg: None,
             range_m: (0.5, 4.0),
             min_visible_px: 100,
+            edge_cut_fraction: 0.0,
         }
     }
 }
@@ -238,6 +251,12 @@ impl SceneConfig {
         {
             return Err(SynthError::Config(format!(
                 "elevation {a}..{b} degrees not in 5..=89"
+            )));
+        }
+        if !(0.0..=1.0).contains(&self.edge_cut_fraction) {
+            return Err(SynthError::Config(format!(
+                "edge cut fraction {} not in 0..=1",
+                self.edge_cut_fraction
             )));
         }
         Ok(())

@@ -13,6 +13,10 @@ use rand_chacha::ChaCha8Rng;
 /// `docs/measurements.md`).
 const RANDOM_ELEVATION_DEG: (f64, f64) = (8.0, 75.0);
 
+/// Least share of an edge-cut object's projected box left in the image. Less than this and
+/// what is left (a rim, a box's corner) no longer shows its class.
+const EDGE_CUT_MIN_SHARE: f64 = 0.4;
+
 pub fn uni(rng: &mut ChaCha8Rng, a: f64, b: f64) -> f64 {
     // 53 random bits: platform independent, unlike some library range samplers.
     let u = (rng.next_u64() >> 11) as f64 * (1.0 / 9_007_199_254_740_992.0);
@@ -136,6 +140,29 @@ impl Cam {
             cl(v0.floor() - 1.0, self.h),
             cl(v1.ceil() + 2.0, self.h),
         )
+    }
+
+    /// The share of the solid's projected bounding box that lies in the image, if all of it
+    /// is at least `min_z` in front of the camera.
+    fn box_share_in_view(&self, s: &Solid, min_z: f64) -> Option<f64> {
+        let (mut u0, mut u1, mut v0, mut v1) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
+        for p in s.corners() {
+            if p[2] < min_z {
+                return None;
+            }
+            let u = self.fx * p[0] / p[2] + self.cx;
+            let v = self.fy * p[1] / p[2] + self.cy;
+            (u0, u1, v0, v1) = (u0.min(u), u1.max(u), v0.min(v), v1.max(v));
+        }
+        let area = (u1 - u0) * (v1 - v0);
+        let cu = (u1.min(self.w as f64) - u0.max(0.0)).max(0.0);
+        let cv = (v1.min(self.h as f64) - v0.max(0.0)).max(0.0);
+        (area > 0.0).then(|| cu * cv / area)
     }
 
     fn inside(&self, s: &Solid, min_z: f64) -> bool {
@@ -289,7 +316,9 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
         .map(|p| Solid::new(vec![p], rct, cpos))
         .collect();
 
-    // Objects: rejection sampling of non-overlapping footprints inside the view.
+    // Objects: rejection sampling of non-overlapping footprints inside the view; an
+    // edge-cut object is drawn anywhere on the table and kept only where the image's edge
+    // cuts it (falling back to the whole placement when no such place is found).
     let n_obj = cfg.min_objects + pick(rng, cfg.max_objects.saturating_sub(cfg.min_objects) + 1);
     let mut objects: Vec<PlacedObject> = Vec::new();
     let mut discs: Vec<(f64, f64, f64)> = Vec::new();
@@ -302,11 +331,25 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
             1.0 + var * uni(rng, -1.0, 1.0),
         ];
         let parts = objects::build(class, s);
-        for _try in 0..80 {
+        // Drawn only when asked for, so that the default renders as before the option.
+        let cut = cfg.edge_cut_fraction > 0.0 && uni(rng, 0.0, 1.0) < cfg.edge_cut_fraction;
+        for t in 0..160 {
+            let cut_try = cut && t < 80;
+            if !cut && t >= 80 {
+                break;
+            }
             let yaw = uni(rng, 0.0, 2.0 * std::f64::consts::PI);
-            let rr = region * uni(rng, 0.0, 1.0).sqrt();
-            let ang = uni(rng, 0.0, 2.0 * std::f64::consts::PI);
-            let pos = [cxt + rr * ang.cos(), cyt + rr * ang.sin(), 0.0];
+            let pos = if cut_try {
+                [
+                    uni(rng, -len / 2.0, len / 2.0),
+                    uni(rng, -wid / 2.0, wid / 2.0),
+                    0.0,
+                ]
+            } else {
+                let rr = region * uni(rng, 0.0, 1.0).sqrt();
+                let ang = uni(rng, 0.0, 2.0 * std::f64::consts::PI);
+                [cxt + rr * ang.cos(), cyt + rr * ang.sin(), 0.0]
+            };
             let rz = rot_z(yaw);
             let rzt = transpose(&rz);
             // d_l = Rz^T R^T r ; o_l = Rz^T (C - pos)
@@ -319,7 +362,16 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
             let free = discs.iter().all(|&(x, y, r)| {
                 ((x - pos[0]).powi(2) + (y - pos[1]).powi(2)).sqrt() > r + rad + 0.01
             });
-            if !on_table || !free || !cam.inside(&solid, cfg.range_m.0 + 0.05) {
+            let min_z = cfg.range_m.0 + 0.05;
+            let in_view = if cut_try {
+                !cam.inside(&solid, min_z)
+                    && cam
+                        .box_share_in_view(&solid, min_z)
+                        .is_some_and(|f| f >= EDGE_CUT_MIN_SHARE)
+            } else {
+                cam.inside(&solid, min_z)
+            };
+            if !on_table || !free || !in_view {
                 continue;
             }
             let mid = scale(add(solid.lo, solid.hi), 0.5);

@@ -199,6 +199,49 @@ fn elevation_range_is_kept() {
     assert!(bad.validate().is_err());
 }
 
+/// Whether the object's visible box reaches the image's edge.
+fn touches_edge(o: &SynthObject, f: &SynthFrame) -> bool {
+    o.bbox.x0 == 0 || o.bbox.y0 == 0 || o.bbox.x1 == f.width || o.bbox.y1 == f.height
+}
+
+/// `edge_cut_fraction` is each object's chance to be drawn where the image's edge cuts it:
+/// none are cut at 0 (whole objects keep 2 px from the edge); at 1 about half are (a view
+/// whose table lies inside the image, or whose table edge beyond the image is out of range,
+/// has no such place, and the object is placed whole).
+#[test]
+fn edge_cut_share_is_kept() {
+    let count = |fraction: f64| {
+        let cfg = SceneConfig {
+            edge_cut_fraction: fraction,
+            ..clean(160, 120)
+        };
+        let (mut cut, mut all) = (0, 0);
+        for i in 0..60 {
+            let f = render(4, i, &cfg);
+            all += f.objects.len();
+            cut += f.objects.iter().filter(|o| touches_edge(o, &f)).count();
+        }
+        (cut, all)
+    };
+    let (none, n0) = count(0.0);
+    let (most, n1) = count(1.0);
+    let (some, n2) = count(0.15);
+    println!(
+        "objects cut by the edge: {none} of {n0} at 0, {some} of {n2} at 0.15, {most} of {n1} at 1"
+    );
+    assert_eq!(none, 0);
+    assert!(most * 10 >= n1 * 4, "{most} of {n1}");
+    assert!(
+        some * 100 >= n2 * 4 && some * 100 <= n2 * 20,
+        "{some} of {n2}"
+    );
+    let bad = SceneConfig {
+        edge_cut_fraction: 1.5,
+        ..SceneConfig::default()
+    };
+    assert!(bad.validate().is_err());
+}
+
 #[test]
 fn every_class_appears_and_objects_are_visible() {
     let cfg = clean(320, 240);
