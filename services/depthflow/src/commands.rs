@@ -679,8 +679,9 @@ const DEFAULT_MODEL_SOURCE: &str = "synthetic:1000?frames=400";
 /// plane patches go to the objects. 4: descriptor `global_weight` 8 -> 4. 5: background
 /// gate. 6: planes ordered by size, merged parts keep their footprints. 7: MMLESAC stops by
 /// the guided sampler's bound. 8: parts merged in the supporting plane's frame when
-/// nothing stands on the largest plane.
-const DEFAULT_MODEL_RECIPE: u32 = 8;
+/// nothing stands on the largest plane. 9: object boxes carried across a band without
+/// depth at the image's border (the training segments' match to their objects).
+const DEFAULT_MODEL_RECIPE: u32 = 9;
 
 /// The default model: cached under `$XDG_CACHE_HOME/depthflow` (or `~/.cache/depthflow`),
 /// trained once on synthetic scenes when missing.
