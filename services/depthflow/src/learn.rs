@@ -125,12 +125,11 @@ pub fn progress(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
-/// The view mask (1 inside) of object segment `i` (0-based) of a label image.
-fn segment_mask(labels: &[u16], i: usize) -> Vec<u8> {
-    labels
-        .iter()
-        .map(|&l| (l as usize == i + 1) as u8)
-        .collect()
+/// A training object's pixels: the dataset's own mask, or a segment of the label image
+/// (read in place, as the live descriptor stage reads it).
+enum JobMask {
+    Bytes(Vec<u8>),
+    Label(u16),
 }
 
 fn iou_mask(a: &[bool], b: &[bool]) -> f64 {
@@ -195,13 +194,18 @@ pub fn collect(
                 }
             };
             // (view mask, bbox, class, segment label)
-            let mut jobs: Vec<(Vec<u8>, PixelBox, String, u32)> = Vec::new();
+            let mut jobs: Vec<(JobMask, PixelBox, String, u32)> = Vec::new();
             let npix = h.pixel_count();
             match (&out.segments, &truth.instance) {
                 (None, Some(inst)) => {
                     for o in truth.objects.iter().filter(|o| want(&o.class_name)) {
                         let m: Vec<u8> = inst.iter().map(|&v| (v == o.instance) as u8).collect();
-                        jobs.push((m, o.bbox, o.class_name.clone(), o.instance as u32));
+                        jobs.push((
+                            JobMask::Bytes(m),
+                            o.bbox,
+                            o.class_name.clone(),
+                            o.instance as u32,
+                        ));
                     }
                 }
                 (Some((sh, labels)), inst) => {
@@ -227,7 +231,7 @@ pub fn collect(
                             && score >= 0.5
                         {
                             jobs.push((
-                                segment_mask(labels, i),
+                                JobMask::Label(i as u16 + 1),
                                 sh.segments()[i].bbox,
                                 o.class_name.clone(),
                                 i as u32 + 1,
@@ -239,8 +243,12 @@ pub fn collect(
                     if let Some(max_iou) = background.filter(|_| !truth.objects.is_empty()) {
                         for (i, s) in objects(sh) {
                             if truth.objects.iter().all(|o| s.bbox.iou(&o.bbox) < max_iou) {
-                                let m = segment_mask(labels, i);
-                                jobs.push((m, s.bbox, BACKGROUND.to_string(), i as u32 + 1));
+                                jobs.push((
+                                    JobMask::Label(i as u16 + 1),
+                                    s.bbox,
+                                    BACKGROUND.to_string(),
+                                    i as u32 + 1,
+                                ));
                             }
                         }
                     }
@@ -248,17 +256,27 @@ pub fn collect(
                 (None, None) => {}
             }
             let clean = &out.clean;
+            let seg_labels: &[u16] = out.segments.as_ref().map_or(&[], |(_, l)| l.as_slice());
             let feats: Vec<_> = jobs
                 .par_iter()
                 .map(|(m, bbox, _, _)| {
-                    debug_assert_eq!(m.len(), npix);
+                    let mask = match m {
+                        JobMask::Bytes(m) => {
+                            debug_assert_eq!(m.len(), npix);
+                            Mask::Bytes(m)
+                        }
+                        &JobMask::Label(label) => Mask::Labels {
+                            labels: seg_labels,
+                            label,
+                        },
+                    };
                     untrained.patch_features(&ObjectView {
                         width: h.width,
                         height: h.height,
                         depth: clean,
                         depth_unit_m: h.depth_unit_m,
                         intrinsics: h.intrinsics(),
-                        mask: Mask::Bytes(m),
+                        mask,
                         bbox: *bbox,
                     })
                 })

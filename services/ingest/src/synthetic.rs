@@ -278,7 +278,11 @@ mod tests {
         }
         // `cut=1`: objects cut by the image's edge (at 160x120 their boxes reach it).
         let cut = (0..4)
-            .map(|i| one(&format!("synthetic:{i}?frames=1&width=160&height=120&cut=1")))
+            .map(|i| {
+                one(&format!(
+                    "synthetic:{i}?frames=1&width=160&height=120&cut=1"
+                ))
+            })
             .flat_map(|f| f.truth.map(|t| t.objects).unwrap_or_default())
             .filter(|o| o.bbox.x0 == 0 || o.bbox.y0 == 0 || o.bbox.x1 == 160 || o.bbox.y1 == 120)
             .count();
