@@ -529,6 +529,9 @@ fn scene_eval(
                     best_iou = best.map(|b| b.0).unwrap_or(0.0),
                     best_box = ?best.map(|(_, i)| dets[i].bbox),
                     named = ?hit.map(|i| (dets[i].class_id, dets[i].class_name(), dets[i].score)),
+                    margin = hit.map(|i| dets[i].margin).unwrap_or(0.0),
+                    novelty = hit.map(|i| dets[i].novelty).unwrap_or(0.0),
+                    known = is_known,
                     "scene object"
                 );
                 let row = per_class.entry(o.class_name.clone()).or_insert([0u64; 3]);
@@ -562,6 +565,7 @@ fn scene_eval(
                     unknown += 1;
                     if let Some(i) = hit {
                         unknown_found += 1;
+                        row[1] += 1;
                         if dets[i].class_id < 0 {
                             unknown_rejected += 1;
                         }
