@@ -43,6 +43,22 @@ fn view<'a>(w: usize, h: usize, depth: &'a [u16], mask: &'a [u8]) -> ObjectView<
     }
 }
 
+/// The view of segment `label` of a label image, in its box `bbox`.
+fn label_view<'a>(
+    w: usize,
+    h: usize,
+    depth: &'a [u16],
+    labels: &'a [u16],
+    label: u16,
+    bbox: PixelBox,
+) -> ObjectView<'a> {
+    ObjectView {
+        mask: Mask::Labels { labels, label },
+        bbox,
+        ..view(w, h, depth, &[])
+    }
+}
+
 fn rel_err(a: f64, b: f64) -> f64 {
     (a - b).abs() / a.abs().max(b.abs()).max(1e-12)
 }
@@ -843,23 +859,14 @@ fn describe_segments_keeps_order_and_skips_planes() {
     for (r, v) in &out {
         let idx = r.label as usize - 1;
         let single = ex
-            .describe(&ObjectView {
-                width: w as u32,
-                height: h as u32,
-                depth: &depth,
-                depth_unit_m: 0.001,
-                intrinsics: Intrinsics {
-                    fx: 570.3,
-                    fy: 570.3,
-                    cx: 80.0,
-                    cy: 60.0,
-                },
-                mask: Mask::Labels {
-                    labels: &labels,
-                    label: r.label as u16,
-                },
-                bbox: segs[idx].bbox,
-            })
+            .describe(&label_view(
+                w,
+                h,
+                &depth,
+                &labels,
+                r.label as u16,
+                segs[idx].bbox,
+            ))
             .unwrap();
         assert_eq!(v.as_ref().unwrap(), &single);
     }
@@ -878,23 +885,7 @@ fn box_carried_to_the_frame_edge_gives_the_same_features() {
             labels[r * w + c] = 2;
         }
     }
-    let view = |bbox| ObjectView {
-        width: w as u32,
-        height: h as u32,
-        depth: &depth,
-        depth_unit_m: 0.001,
-        intrinsics: Intrinsics {
-            fx: 570.3,
-            fy: 570.3,
-            cx: 80.0,
-            cy: 60.0,
-        },
-        mask: Mask::Labels {
-            labels: &labels,
-            label: 2,
-        },
-        bbox,
-    };
+    let view = |bbox| label_view(w, h, &depth, &labels, 2, bbox);
     let tight = PixelBox {
         x0: 100,
         y0: 30,
