@@ -333,11 +333,10 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
         let parts = objects::build(class, s);
         // Drawn only when asked for, so that the default renders as before the option.
         let cut = cfg.edge_cut_fraction > 0.0 && uni(rng, 0.0, 1.0) < cfg.edge_cut_fraction;
-        for t in 0..160 {
+        // An edge-cut object's 80 tries come first, then the 80 whole ones.
+        let tries = if cut { 160 } else { 80 };
+        for t in 0..tries {
             let cut_try = cut && t < 80;
-            if !cut && t >= 80 {
-                break;
-            }
             let yaw = uni(rng, 0.0, 2.0 * std::f64::consts::PI);
             let pos = if cut_try {
                 [
