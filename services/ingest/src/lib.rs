@@ -14,7 +14,7 @@
 //! | `washington-scenes` | dir with `<scene>.mat` + `<scene>_<n>_depth.png` (v1) or `NNNNN-depth.png` (v2) | - | 0.001 / 0.0001 | `WASHINGTON` |
 //! | `nyu-raw` | a raw `.pgm` or a dir of them | - | 0.001 | `NYU` |
 //! | `images` | a 16-bit PNG / P5 PGM or a dir of them | `scale fx fy cx cy` | `scale` (0.001) | given, else Kinect 525/319.5/239.5 |
-//! | `synthetic` | seed | `frames classes objects=N/MIN-MAX distance=A-B elevation=A-B cut=F width height noise=0/1` | renderer's | renderer's |
+//! | `synthetic` | seed | `frames classes objects=N/MIN-MAX distance=A-B elevation=A-B cut=F close=G width height noise=0/1` | renderer's | renderer's |
 //!
 //! All file sources are finite, rewindable and ordered naturally (`2` before `10`); unknown
 //! `?options` are rejected. `SourceOptions::depth_scale` overrides the unit of the file formats

@@ -1,9 +1,10 @@
-//! `synthetic:SEED[?frames=N&classes=a,b&objects=N|MIN-MAX&distance=A-B&elevation=A-B&cut=F&width=&height=&noise=0|1|correlated]`:
+//! `synthetic:SEED[?frames=N&classes=a,b&objects=N|MIN-MAX&distance=A-B&elevation=A-B&cut=F&close=G&width=&height=&noise=0|1|correlated]`:
 //! rendered tabletop scenes from `depthflow-synth`, with full ground truth. Finite (`frames` per pass,
 //! default 1000) so that it behaves like a dataset; `--loop` rewinds to index 0, and the same
 //! seed and index always give the same frame. `distance` is the camera's range (m) to the
 //! point it looks at, default 0.6-1.5. `cut` is each object's chance to be placed where
-//! the image's edge cuts it, default 0 (see `SceneConfig::edge_cut_fraction`).
+//! the image's edge cuts it, default 0 (see `SceneConfig::edge_cut_fraction`). `close`
+//! stands each object G to G + 2 cm (m) from one already placed (`SceneConfig::close_gap_m`).
 
 use crate::util::{check_options, class_list, parse_option, spec_err};
 use crate::{
@@ -33,6 +34,7 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
             "distance",
             "elevation",
             "cut",
+            "close",
             "width",
             "height",
             "noise",
@@ -71,6 +73,9 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
     }
     if let Some(f) = parse_option::<f64>(spec, "cut")? {
         cfg.edge_cut_fraction = f;
+    }
+    if let Some(g) = parse_option::<f64>(spec, "close")? {
+        cfg.close_gap_m = Some(g);
     }
     for (key, slot) in [("width", &mut cfg.width), ("height", &mut cfg.height)] {
         if let Some(v) = parse_option::<u32>(spec, key)? {
@@ -303,6 +308,8 @@ mod tests {
             "synthetic:1?elevation=40-30",
             "synthetic:1?cut=1.5",
             "synthetic:1?cut=some",
+            "synthetic:1?close=0.9",
+            "synthetic:1?close=near",
             "synthetic:1?noise=2",
             "synthetic:1?width=0",
             "synthetic:1?colour=1",

@@ -118,21 +118,13 @@ fn synthetic_scenes_planes_and_objects() {
     assert!(iou >= 0.9, "mean object IoU {iou}");
 }
 
-/// One bowl per frame seen from low (8-15 degrees of elevation), where the largest plane
-/// is the wall behind the table: the bowl's best object segment and how many of its
-/// pixels with a reading it covers (IoU).
-fn low_bowls(frames: u64) -> Vec<f64> {
-    let cfg = SceneConfig {
-        classes: vec!["bowl".into()],
-        min_objects: 1,
-        max_objects: 1,
-        elevation_deg: Some((8.0, 15.0)),
-        ..SceneConfig::default()
-    };
+/// Each rendered object's best object segment and how many of its pixels with a reading it
+/// covers (IoU), over `frames` frames of seed `seed`.
+fn object_ious(seed: u64, frames: u64, cfg: &SceneConfig) -> Vec<f64> {
     let mut seg = Segmenter::new(SegmentConfig::default());
     let mut out = Vec::new();
     for i in 0..frames {
-        let s = render(9, i, &cfg);
+        let s = render(seed, i, cfg);
         let f = header(&s);
         let mut labels = vec![0u16; s.depth.len()];
         let segs = seg.segment(&f, &s.depth, &mut labels).unwrap();
@@ -141,6 +133,19 @@ fn low_bowls(frames: u64) -> Vec<f64> {
         }
     }
     out
+}
+
+/// One bowl per frame seen from low (8-15 degrees of elevation), where the largest plane
+/// is the wall behind the table.
+fn low_bowls(frames: u64) -> Vec<f64> {
+    let cfg = SceneConfig {
+        classes: vec!["bowl".into()],
+        min_objects: 1,
+        max_objects: 1,
+        elevation_deg: Some((8.0, 15.0)),
+        ..SceneConfig::default()
+    };
+    object_ious(9, frames, &cfg)
 }
 
 /// Seen from low, a bowl's far wall shows over its front rim as a strip of its own, and
@@ -158,4 +163,32 @@ fn bowls_seen_from_low_stay_whole() {
     );
     assert!(whole >= 20, "{whole} whole");
     assert!(mean >= 0.77, "mean IoU {mean}");
+}
+
+/// Objects standing close (`close_gap_m`): where two sides meet at one depth no depth step
+/// parts them, and the segment stage joins them. The share found (IoU >= 0.5) falls with the
+/// gap: over these 40 frames 145 of 155 objects at 0.5-2.5 cm, 145 of 150 at 2-4 cm, 136
+/// of 137 with the default spacing. The floors guard those shares; they are not a goal.
+#[test]
+fn close_objects_share_found() {
+    let found = |gap: Option<f64>| {
+        let cfg = SceneConfig {
+            close_gap_m: gap,
+            ..SceneConfig::default()
+        };
+        let ious = object_ious(9, 40, &cfg);
+        let n = ious.iter().filter(|&&v| v >= 0.5).count();
+        (n, ious.len())
+    };
+    let (near, n_near) = found(Some(0.005));
+    let (mid, n_mid) = found(Some(0.02));
+    let (apart, n_apart) = found(None);
+    println!(
+        "objects found (IoU >= 0.5): {near} of {n_near} at 0.5-2.5 cm, {mid} of {n_mid} at \
+         2-4 cm, {apart} of {n_apart} with the default spacing"
+    );
+    let share = |a: usize, n: usize| a as f64 / n.max(1) as f64;
+    assert!(share(apart, n_apart) >= 0.97, "{apart} of {n_apart}");
+    assert!(share(mid, n_mid) >= 0.93, "{mid} of {n_mid}");
+    assert!(share(near, n_near) >= 0.9, "{near} of {n_near}");
 }

@@ -197,6 +197,12 @@ pub struct SceneConfig {
     /// named 0.951 on average (0.910-0.966) against 0.941 (0.831-0.978) with the same
     /// extra draw and no cut objects, and 0.969 on the unchanged stream (S = 1-4).
     pub edge_cut_fraction: f64,
+    /// Objects stand close (`synthetic:SEED?close=G`): each object after the first is
+    /// tried first beside one already placed, its footprint (the disc of its largest
+    /// half-extent, not of its corner) G to G + 2 cm (m) from the other's, as on a cluttered
+    /// real table. `None` (the default) draws nothing for it: footprints are the corner
+    /// discs, 1 cm apart at least, and the default renders as before the option.
+    pub close_gap_m: Option<f64>,
 }
 
 impl Default for SceneConfig {
@@ -215,6 +221,7 @@ impl Default for SceneConfig {
             range_m: (0.5, 4.0),
             min_visible_px: 100,
             edge_cut_fraction: 0.0,
+            close_gap_m: None,
         }
     }
 }
@@ -257,6 +264,13 @@ impl SceneConfig {
             return Err(SynthError::Config(format!(
                 "edge cut fraction {} not in 0..=1",
                 self.edge_cut_fraction
+            )));
+        }
+        if let Some(g) = self.close_gap_m
+            && !(0.0..=0.5).contains(&g)
+        {
+            return Err(SynthError::Config(format!(
+                "close gap {g} m not in 0..=0.5"
             )));
         }
         Ok(())

@@ -321,7 +321,7 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
     // cuts it (falling back to the whole placement when no such place is found).
     let n_obj = cfg.min_objects + pick(rng, cfg.max_objects.saturating_sub(cfg.min_objects) + 1);
     let mut objects: Vec<PlacedObject> = Vec::new();
-    let mut discs: Vec<(f64, f64, f64)> = Vec::new();
+    let mut discs: Vec<(f64, f64, f64, f64)> = Vec::new();
     for _ in 0..n_obj {
         let class = classes[pick(rng, classes.len())];
         let var = objects::NOMINAL[class].1;
@@ -333,12 +333,15 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
         let parts = objects::build(class, s);
         // Drawn only when asked for, so that the default renders as before the option.
         let cut = cfg.edge_cut_fraction > 0.0 && uni(rng, 0.0, 1.0) < cfg.edge_cut_fraction;
-        // An edge-cut object's 80 tries come first, then the 80 whole ones.
-        let tries = if cut { 160 } else { 80 };
+        // An edge-cut object's 80 tries come first, then the 80 whole ones; a close
+        // object's 80 tries beside another come first too.
+        let close = cfg.close_gap_m.filter(|_| !objects.is_empty());
+        let tries = if cut || close.is_some() { 160 } else { 80 };
         for t in 0..tries {
             let cut_try = cut && t < 80;
+            let close_try = !cut && close.is_some() && t < 80;
             let yaw = uni(rng, 0.0, 2.0 * std::f64::consts::PI);
-            let pos = if cut_try {
+            let mut pos = if cut_try {
                 [
                     uni(rng, -len / 2.0, len / 2.0),
                     uni(rng, -wid / 2.0, wid / 2.0),
@@ -349,17 +352,38 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
                 let ang = uni(rng, 0.0, 2.0 * std::f64::consts::PI);
                 [cxt + rr * ang.cos(), cyt + rr * ang.sin(), 0.0]
             };
+            // Beside object j: its tight disc, this one's, the gap and up to 2 cm more.
+            let beside = if close_try {
+                let j = pick(rng, discs.len());
+                let ang = uni(rng, 0.0, 2.0 * std::f64::consts::PI);
+                let extra = uni(rng, 0.0, 0.02);
+                Some((j, ang, extra))
+            } else {
+                None
+            };
             let rz = rot_z(yaw);
             let rzt = transpose(&rz);
             // d_l = Rz^T R^T r ; o_l = Rz^T (C - pos)
-            let solid = Solid::new(parts.clone(), mm(&rzt, &rct), mv(&rzt, sub(cpos, pos)));
+            let mut solid = Solid::new(parts.clone(), mm(&rzt, &rct), mv(&rzt, sub(cpos, pos)));
             // footprint radius: farthest corner of the local box from the object's origin
             let mx = solid.lo[0].abs().max(solid.hi[0].abs());
             let my = solid.lo[1].abs().max(solid.hi[1].abs());
             let rad = (mx * mx + my * my).sqrt();
+            let tight = mx.max(my);
+            if let (Some((j, ang, extra)), Some(g)) = (beside, close) {
+                let (x, y, _, tj) = discs[j];
+                let d = tj + tight + g + extra;
+                pos = [x + d * ang.cos(), y + d * ang.sin(), 0.0];
+                // The local box does not depend on the position, only the origin moves.
+                solid.origin = mv(&rzt, sub(cpos, pos));
+            }
             let on_table = pos[0].abs() + rad < len / 2.0 && pos[1].abs() + rad < wid / 2.0;
-            let free = discs.iter().all(|&(x, y, r)| {
-                ((x - pos[0]).powi(2) + (y - pos[1]).powi(2)).sqrt() > r + rad + 0.01
+            let free = discs.iter().all(|&(x, y, r, tr)| {
+                let d = ((x - pos[0]).powi(2) + (y - pos[1]).powi(2)).sqrt();
+                match close {
+                    Some(g) => d > tr + tight + g - 1e-9,
+                    None => d > r + rad + 0.01,
+                }
             });
             let min_z = cfg.range_m.0 + 0.05;
             let in_view = if cut_try {
@@ -375,7 +399,7 @@ pub fn sample(rng: &mut ChaCha8Rng, cfg: &SceneConfig, classes: &[usize], cam: &
             }
             let mid = scale(add(solid.lo, solid.hi), 0.5);
             let center = solid.to_camera(mid);
-            discs.push((pos[0], pos[1], rad));
+            discs.push((pos[0], pos[1], rad, tight));
             objects.push(PlacedObject {
                 class,
                 yaw,

@@ -308,3 +308,66 @@ fn class_filter_and_other_sizes() {
     };
     assert!(bad.validate().is_err());
 }
+
+/// `close_gap_m` puts objects beside each other: the nearest neighbour's footprint (the
+/// box's larger half-extent around its centre, in the table plane) lies a few centimetres
+/// away, where the default keeps them apart.
+#[test]
+fn close_objects_stand_close() {
+    let gaps = |close: Option<f64>| {
+        let cfg = SceneConfig {
+            close_gap_m: close,
+            min_objects: 3,
+            max_objects: 5,
+            ..clean(160, 120)
+        };
+        let mut out = Vec::new();
+        for i in 0..40 {
+            let f = render(6, i, &cfg);
+            let Some(table) = f.planes.last() else {
+                continue;
+            };
+            let n = table.coeffs;
+            for (a, oa) in f.objects.iter().enumerate() {
+                let nearest = f
+                    .objects
+                    .iter()
+                    .enumerate()
+                    .filter(|&(b, _)| b != a)
+                    .map(|(_, ob)| {
+                        let d: Vec<f64> = (0..3)
+                            .map(|k| ob.center_f64[k] - oa.center_f64[k])
+                            .collect();
+                        let up: f64 = (0..3).map(|k| d[k] * n[k]).sum();
+                        let flat = ((0..3).map(|k| d[k] * d[k]).sum::<f64>() - up * up)
+                            .max(0.0)
+                            .sqrt();
+                        let r = |o: &SynthObject| f64::from(o.size[0].max(o.size[1])) / 2.0;
+                        flat - r(oa) - r(ob)
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                if nearest.is_finite() {
+                    out.push(nearest);
+                }
+            }
+        }
+        out.sort_by(f64::total_cmp);
+        out
+    };
+    let (near, apart) = (gaps(Some(0.005)), gaps(None));
+    let median = |v: &[f64]| v.get(v.len() / 2).copied().unwrap_or(f64::NAN);
+    println!(
+        "nearest footprint gap, median: {:.3} m close ({} objects), {:.3} m default ({})",
+        median(&near),
+        near.len(),
+        median(&apart),
+        apart.len()
+    );
+    assert!(median(&near) < 0.03, "{}", median(&near));
+    assert!(median(&apart) > 0.06, "{}", median(&apart));
+    let bad = SceneConfig {
+        close_gap_m: Some(0.8),
+        ..SceneConfig::default()
+    };
+    assert!(bad.validate().is_err());
+}
