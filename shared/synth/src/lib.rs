@@ -199,8 +199,8 @@ pub struct SceneConfig {
     pub edge_cut_fraction: f64,
     /// Objects stand close (`synthetic:SEED?close=G`): each object after the first is
     /// tried first beside one already placed, its footprint (the disc of its largest
-    /// half-extent, not of its corner) G to G + 2 cm (m) from the other's, as on a cluttered
-    /// real table. `None` (the default) draws nothing for it: footprints are the corner
+    /// half-extent, not of its corner: exact for the round objects, a box's corners can reach
+    /// past it) G to G + 2 cm (m) from the other's, as on a cluttered real table. `None` (the default) draws nothing for it: footprints are the corner
     /// discs, 1 cm apart at least, and the default renders as before the option.
     pub close_gap_m: Option<f64>,
 }
