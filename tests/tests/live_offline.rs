@@ -242,4 +242,34 @@ fn scenes_layout_eval_equals_synthetic_eval() {
         err.contains("synthetic_3_1") && err.contains("none of its 8 frames has a labelled object"),
         "{err}"
     );
+
+    // A spec's scenes (here objects standing close) are written as the source renders them.
+    let close = tmp.path().join("close");
+    let spec = "synthetic:4?frames=6&close=0.01";
+    run_ok(depthflow(&[
+        "dataset",
+        "synth",
+        "--source",
+        spec,
+        "--layout",
+        "washington-scenes",
+        "--out",
+        close.to_str().unwrap(),
+    ]));
+    let d = eval(
+        &format!(
+            "washington-scenes:{}",
+            close.join("synthetic_4_1").display()
+        ),
+        "d",
+    );
+    assert!(d.status.success(), "{}", String::from_utf8_lossy(&d.stderr));
+    let e = eval(spec, "e");
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    let (rd, re) = (
+        read_json(&tmp.path().join("d/report.json")),
+        read_json(&tmp.path().join("e/report.json")),
+    );
+    assert_eq!(objects(&rd), objects(&re));
+    assert!(rd["scene_objects"]["known"].as_u64().unwrap() > 10);
 }

@@ -653,18 +653,36 @@ fn scene_eval(
     Ok(m)
 }
 
-pub fn dataset_synth(seed: u64, frames: usize, out: &Path, layout: &str) -> anyhow::Result<()> {
+/// Writes `frames` frames of stream `seed` with the default scenes, or those of a
+/// `synthetic:` spec (`source`; `frames` then overrides its own count).
+pub fn dataset_synth(
+    seed: Option<u64>,
+    frames: Option<usize>,
+    source: Option<&str>,
+    out: &Path,
+    layout: &str,
+) -> anyhow::Result<()> {
     let layout = match layout {
         "washington-object" => depthflow_synth::Layout::WashingtonObject,
         _ => depthflow_synth::Layout::WashingtonScenes,
     };
-    let s = depthflow_synth::write_dataset(
-        seed,
-        frames,
-        out,
-        layout,
-        &depthflow_synth::SceneConfig::default(),
-    )?;
+    let (seed, frames, cfg) = match source {
+        Some(spec) => {
+            let parsed = depthflow_ingest::SourceSpec::parse(spec)?;
+            if parsed.format != "synthetic" {
+                bail!("--source {spec}: dataset synth writes `synthetic:` scenes only");
+            }
+            let (seed, n, cfg) = depthflow_ingest::synthetic::parse(&parsed)?;
+            let n = usize::try_from(n).context("frames")?;
+            (seed, frames.unwrap_or(n), cfg)
+        }
+        None => (
+            seed.context("--seed is required without --source")?,
+            frames.context("--frames is required without --source")?,
+            depthflow_synth::SceneConfig::default(),
+        ),
+    };
+    let s = depthflow_synth::write_dataset(seed, frames, out, layout, &cfg)?;
     eprintln!(
         "{} frames, {} objects, {} files in {}",
         s.frames,

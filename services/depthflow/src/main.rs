@@ -254,10 +254,15 @@ enum Cmd {
 enum DatasetCmd {
     /// Render synthetic scenes into the Washington layouts.
     Synth {
+        #[arg(long, required_unless_present = "source", conflicts_with = "source")]
+        seed: Option<u64>,
+        /// Frames to write (with `--source`, instead of the spec's `frames`).
+        #[arg(long, required_unless_present = "source")]
+        frames: Option<usize>,
+        /// The scenes of a `synthetic:SEED?...` spec (close, cut, elevation, classes, ...),
+        /// as `train`, `eval` and `up` read them.
         #[arg(long)]
-        seed: u64,
-        #[arg(long)]
-        frames: usize,
+        source: Option<String>,
         #[arg(long)]
         out: PathBuf,
         #[arg(long, value_parser = ["washington-object", "washington-scenes"])]
@@ -380,10 +385,11 @@ fn main() -> anyhow::Result<()> {
                 DatasetCmd::Synth {
                     seed,
                     frames,
+                    source,
                     out,
                     layout,
                 },
-        } => commands::dataset_synth(seed, frames, &out, &layout)?,
+        } => commands::dataset_synth(seed, frames, source.as_deref(), &out, &layout)?,
         Cmd::Record {
             out,
             prefix,

@@ -25,6 +25,21 @@ pub struct SyntheticSource {
 }
 
 pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceError> {
+    if opts.depth_scale.is_some() {
+        tracing::warn!("synthetic: --depth-scale ignored (the renderer sets its unit)");
+    }
+    let (seed, frames, cfg) = parse(spec)?;
+    Ok(Box::new(SyntheticSource {
+        seed,
+        cfg,
+        frames,
+        index: 0,
+    }))
+}
+
+/// A `synthetic:` spec's seed, frames per pass and scene configuration (validated), as
+/// [`open`] reads them; `depthflow dataset synth --source` writes the same scenes to disk.
+pub fn parse(spec: &SourceSpec) -> Result<(u64, u64, SceneConfig), SourceError> {
     check_options(
         spec,
         &[
@@ -40,9 +55,6 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
             "noise",
         ],
     )?;
-    if opts.depth_scale.is_some() {
-        tracing::warn!("synthetic: --depth-scale ignored (the renderer sets its unit)");
-    }
     let seed: u64 = spec
         .path
         .trim()
@@ -104,12 +116,7 @@ pub fn open(spec: &SourceSpec, opts: &SourceOptions) -> Result<Box<dyn Source>, 
         }
     }
     cfg.validate().map_err(|e| spec_err(spec, e.to_string()))?;
-    Ok(Box::new(SyntheticSource {
-        seed,
-        cfg,
-        frames,
-        index: 0,
-    }))
+    Ok((seed, frames, cfg))
 }
 
 /// `key=MIN-MAX` or `key=N` (N to N), if given.
