@@ -1,5 +1,5 @@
 //! ingest + preprocess as separate processes over iceoryx2: counts, bit-exact outputs,
-//! replicas, bad samples, SIGTERM, SIGKILL and restart.
+//! replicas, bad samples, SIGTERM, Ctrl-C drain, SIGKILL and restart.
 
 mod common;
 
@@ -279,6 +279,100 @@ fn sigterm_stops_every_stage_cleanly_and_leaves_no_service() {
     }
     let left = services_with_prefix(&prefix);
     assert!(left.is_empty(), "services left behind: {left:?}");
+}
+
+/// Ctrl-C to the launcher drains: the source ends its stream, every frame it sent runs
+/// through the stages, then they stop. At `--rate max` there are always frames in flight
+/// (before the drain, stopping every stage at once lost them: downstream counted fewer than
+/// the source sent).
+#[test]
+fn interrupt_drains_the_frames_in_flight() {
+    let tmp = tempfile::tempdir().unwrap();
+    let summary = tmp.path().join("s.json");
+    let prefix = unique_prefix("drain");
+    let mut up = depthflow(&[
+        "up",
+        "--source",
+        "synthetic:5",
+        "--loop",
+        "--rate",
+        "max",
+        "--until",
+        "segment",
+        "--prefix",
+        &prefix,
+        "--summary-json",
+        summary.to_str().unwrap(),
+    ])
+    .spawn()
+    .unwrap();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(30)
+        && children_named(up.id(), "depthflow-segment").is_empty()
+    {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(4));
+    // SAFETY: signalling our own child. SIGINT to the launcher alone, as a terminal's Ctrl-C
+    // is now that the stages have process groups of their own.
+    unsafe { libc::kill(up.id() as i32, libc::SIGINT) };
+    let status = wait_timeout(&mut up, Duration::from_secs(30)).expect("up stops");
+    assert!(status.success(), "depthflow up exit {status}");
+    let s = read_json(&summary);
+    let sent = stage(&s, "ingest")[0]["frames_out"].as_u64().unwrap();
+    assert!(sent > 20, "the graph ran before the interrupt: {s:#}");
+    assert_eq!(s["frames"], sent, "every frame sent arrived: {s:#}");
+    for name in ["preprocess", "segment"] {
+        let st = stage(&s, name);
+        assert_eq!(st.len(), 1, "{s:#}");
+        assert_eq!(st[0]["frames_in"], sent, "{name}: {s:#}");
+        assert_eq!(st[0]["frames_out"], sent, "{name}: {s:#}");
+        assert_eq!(st[0]["dropped"], 0, "{name}: {s:#}");
+    }
+}
+
+/// A launcher killed with SIGKILL cannot stop its stages; the kernel does (they are out of
+/// the terminal's process group, so nothing else would).
+#[test]
+fn killed_launcher_takes_its_stages_down() {
+    let prefix = unique_prefix("orphan");
+    let mut up = depthflow(&[
+        "up",
+        "--source",
+        "synthetic:5",
+        "--loop",
+        "--rate",
+        "20",
+        "--until",
+        "preprocess",
+        "--prefix",
+        &prefix,
+    ])
+    .spawn()
+    .unwrap();
+    let start = Instant::now();
+    let mut kids = vec![];
+    while start.elapsed() < Duration::from_secs(30) {
+        kids = children_named(up.id(), "depthflow-ingest");
+        kids.extend(children_named(up.id(), "depthflow-preprocess"));
+        if kids.len() == 2 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(kids.len(), 2, "both stages started");
+    std::thread::sleep(Duration::from_secs(1));
+    up.kill().unwrap();
+    up.wait().unwrap();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(15) && kids.iter().any(|&k| pid_alive(k)) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let alive: Vec<u32> = kids.into_iter().filter(|&k| pid_alive(k)).collect();
+    assert!(
+        alive.is_empty(),
+        "stages outlived their launcher: {alive:?}"
+    );
 }
 
 #[test]

@@ -10,6 +10,7 @@ use depthflow_contract::{
 use depthflow_runtime::manifest::{Manifest, RestartMode};
 use depthflow_runtime::{LatencyHistogram, mono_ns, open_stats_subscriber, termination_requested};
 use std::collections::BTreeMap;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -60,10 +61,31 @@ impl Proc {
             .program
             .split_first()
             .ok_or_else(|| anyhow!("empty command for {}", self.stage.name()))?;
-        let child = Command::new(prog)
-            .args(pre)
+        let mut cmd = Command::new(prog);
+        cmd.args(pre)
             .args(&self.args)
-            .stdin(std::process::Stdio::null())
+            .stdin(std::process::Stdio::null());
+        // A process group of its own: the terminal's Ctrl-C reaches the launcher alone, which
+        // then drains the graph (source first) instead of every stage stopping at once.
+        cmd.process_group(0);
+        #[cfg(target_os = "linux")]
+        {
+            let launcher = std::process::id() as libc::pid_t;
+            // SAFETY: prctl and getppid are async-signal-safe, as pre_exec requires. Out of
+            // the terminal's group, the stages must still end with the launcher, even one
+            // killed with SIGKILL: the kernel sends them SIGTERM when it dies.
+            unsafe {
+                cmd.pre_exec(move || {
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                    if libc::getppid() != launcher {
+                        // The launcher died before prctl took hold.
+                        libc::raise(libc::SIGTERM);
+                    }
+                    Ok(())
+                });
+            }
+        }
+        let child = cmd
             .spawn()
             .with_context(|| format!("start {} ({prog})", self.stage.name()))?;
         self.pid = child.id();
@@ -280,81 +302,116 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
     let policy = manifest.restart.clone();
     let ingest_key = (StageId::Ingest as u16, 0u16);
 
-    let run = waitset.wait_and_process(|id| {
-        let mut step = || -> anyhow::Result<bool> {
-            if id.has_event_from(&sink_guard) || id.has_event_from(&tick) {
-                while let Some(ev) = sink.poll()? {
-                    if let SinkEvent::Frame { capture_mono_ns } = ev
-                        && capture_mono_ns > 0
-                    {
-                        e2e.record(mono_ns().saturating_sub(capture_mono_ns));
+    // Ctrl-C (or SIGTERM) drains: the source ends its stream, the frames already sent run
+    // through, then the stages stop. A second one stops at once.
+    let mut draining: Option<Instant> = None;
+    let mut signals = depthflow_runtime::termination_count();
+    let run = loop {
+        let run = waitset.wait_and_process(|id| {
+            let mut step = || -> anyhow::Result<bool> {
+                if id.has_event_from(&sink_guard) || id.has_event_from(&tick) {
+                    while let Some(ev) = sink.poll()? {
+                        if let SinkEvent::Frame { capture_mono_ns } = ev
+                            && capture_mono_ns > 0
+                        {
+                            e2e.record(mono_ns().saturating_sub(capture_mono_ns));
+                        }
                     }
                 }
-            }
-            if !id.has_event_from(&tick) {
-                return Ok(true);
-            }
-            drain_stats(&stats_sub, &mut latest);
-            if let Some(m) = metrics.as_mut() {
-                m.update(latest.values().copied().collect(), &e2e);
-            }
-            supervise(&mut procs, &policy)?;
-            let done = sink.frames();
-            if done != last_count {
-                last_count = done;
-                last_progress = Instant::now();
-            }
-            if let Some(n) = opts.frames
-                && done >= n
-            {
-                return Ok(false);
-            }
-            if let Some(ing) = latest.get(&ingest_key)
-                && ing.state == STATE_FINISHED
-            {
-                let lost: u64 = latest
-                    .iter()
-                    .filter(|(k, _)| **k != ingest_key)
-                    .map(|(_, s)| s.rejected + s.dropped)
-                    .sum::<u64>()
-                    + sink.dropped()
-                    + sink.rejected();
-                if done + lost >= ing.frames_out {
+                if !id.has_event_from(&tick) {
+                    return Ok(true);
+                }
+                drain_stats(&stats_sub, &mut latest);
+                if let Some(m) = metrics.as_mut() {
+                    m.update(latest.values().copied().collect(), &e2e);
+                }
+                supervise(&mut procs, &policy)?;
+                let done = sink.frames();
+                if done != last_count {
+                    last_count = done;
+                    last_progress = Instant::now();
+                }
+                if let Some(n) = opts.frames
+                    && done >= n
+                {
                     return Ok(false);
                 }
-                // Frames inside a killed process are lost without a count; after a restart
-                // the graph cannot drain to the last frame, so give up waiting sooner.
-                let patience = if procs.iter().any(|p| p.restarts > 0) {
-                    Duration::from_secs(3)
-                } else {
-                    Duration::from_secs(30)
-                };
-                if last_progress.elapsed() > patience {
+                let ingest = latest.get(&ingest_key);
+                if let Some(since) = draining
+                    && ingest.is_none_or(|s| s.state != STATE_FINISHED)
+                    && since.elapsed() > Duration::from_secs(3)
+                {
                     tracing::warn!(
-                        "source finished but the graph made no progress for {patience:?}; \
-                         stopping ({done} of {} frames arrived)",
-                        ing.frames_out
+                        "the source did not end its stream within 3 s of the request (does it \
+                         listen to the control service?); stopping without draining"
                     );
                     return Ok(false);
                 }
+                if let Some(ing) = ingest
+                    && ing.state == STATE_FINISHED
+                {
+                    let lost: u64 = latest
+                        .iter()
+                        .filter(|(k, _)| **k != ingest_key)
+                        .map(|(_, s)| s.rejected + s.dropped)
+                        .sum::<u64>()
+                        + sink.dropped()
+                        + sink.rejected();
+                    if done + lost >= ing.frames_out {
+                        return Ok(false);
+                    }
+                    // Frames inside a killed process are lost without a count; after a restart
+                    // the graph cannot drain to the last frame, so give up waiting sooner.
+                    let patience = if draining.is_some() || procs.iter().any(|p| p.restarts > 0) {
+                        Duration::from_secs(3)
+                    } else {
+                        Duration::from_secs(30)
+                    };
+                    if last_progress.elapsed() > patience {
+                        tracing::warn!(
+                            "source finished but the graph made no progress for {patience:?}; \
+                             stopping ({done} of {} frames arrived)",
+                            ing.frames_out
+                        );
+                        return Ok(false);
+                    }
+                }
+                Ok(true)
+            };
+            match step() {
+                Ok(true) if depthflow_runtime::termination_count() > signals => {
+                    iceoryx2::prelude::CallbackProgression::Stop
+                }
+                Ok(true) => iceoryx2::prelude::CallbackProgression::Continue,
+                Ok(false) => iceoryx2::prelude::CallbackProgression::Stop,
+                Err(e) => {
+                    failure = Some(e);
+                    iceoryx2::prelude::CallbackProgression::Stop
+                }
             }
-            Ok(true)
-        };
-        match step() {
-            Ok(true) if termination_requested() => iceoryx2::prelude::CallbackProgression::Stop,
-            Ok(true) => iceoryx2::prelude::CallbackProgression::Continue,
-            Ok(false) => iceoryx2::prelude::CallbackProgression::Stop,
-            Err(e) => {
-                failure = Some(e);
-                iceoryx2::prelude::CallbackProgression::Stop
-            }
+        });
+        depthflow_runtime::note_waitset_result(&run);
+        let now = depthflow_runtime::termination_count();
+        if now == signals || failure.is_some() || run.is_err() {
+            break run;
         }
-    });
-    depthflow_runtime::note_waitset_result(&run);
+        signals = now;
+        if draining.is_some() {
+            tracing::info!("interrupted again: stopping without draining");
+            break run;
+        }
+        if let Err(e) = depthflow_runtime::send_end_of_stream(&node, &prefix) {
+            tracing::warn!("could not ask the source to end its stream ({e:#}); stopping");
+            break run;
+        }
+        tracing::info!(
+            "interrupted: draining the frames in flight ({} so far; interrupt again to stop at once)",
+            sink.frames()
+        );
+        draining = Some(Instant::now());
+        last_progress = Instant::now();
+    };
     let wall_s = wall_start.elapsed().as_secs_f64();
-    if termination_requested() {
-        tracing::info!("interrupted: stopping the graph");
-    }
     // Fresh stats before stopping, then stop upstream first.
     std::thread::sleep(Duration::from_millis(50));
     drain_stats(&stats_sub, &mut latest);
@@ -466,7 +523,8 @@ fn supervise(
     policy: &depthflow_runtime::manifest::RestartPolicy,
 ) -> anyhow::Result<()> {
     if termination_requested() {
-        // Ctrl-C reaches the stages too (same process group); their exits are expected.
+        // Stopping: an exit now is not restarted (a signal sent to every process, e.g.
+        // systemd's KillMode=control-group, ends the stages too, and that is expected).
         return Ok(());
     }
     for p in procs.iter_mut() {

@@ -139,11 +139,15 @@ pub const EVENT_PUBLISHER_CREATED: usize = 1;
 
 /// The launcher's control event service, `<prefix>/control`: a source started with
 /// `--wait-start` publishes nothing until it sees [`EVENT_START`] there, so every stage and
-/// the launcher's own tap are connected before the first frame.
+/// the launcher's own tap are connected before the first frame. On
+/// [`EVENT_END_OF_STREAM`] a source stops publishing after the frame in hand and behaves as
+/// if its input had ended: it reports `finished` and stays up, so the frames it has sent stay
+/// readable while the stages downstream drain them (the launcher's Ctrl-C).
 pub fn control_service_name(prefix: &str) -> String {
     format!("{prefix}/control")
 }
 pub const EVENT_START: usize = 1;
+pub const EVENT_END_OF_STREAM: usize = 2;
 
 /// Delivery policy of one edge. Both ends of an edge must agree (it is a property of the
 /// iceoryx2 service), so the launcher hands the same value to publisher and subscribers.

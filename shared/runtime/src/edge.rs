@@ -2,8 +2,8 @@ use crate::clock::mono_ns;
 use crate::stage::{Stage, termination_requested};
 use anyhow::{Context, anyhow};
 use depthflow_contract::{
-    EVENT_PUBLISHER_CREATED, EVENT_START, Edge, EdgeHeader, FrameHeader, HopStamp, Qos, StageStats,
-    control_service_name,
+    EVENT_END_OF_STREAM, EVENT_PUBLISHER_CREATED, EVENT_START, Edge, EdgeHeader, FrameHeader,
+    HopStamp, Qos, StageStats, control_service_name,
 };
 use iceoryx2::port::BackpressureAction;
 use iceoryx2::port::listener::Listener;
@@ -620,14 +620,17 @@ fn open_control(node: &Node<Ipc>, prefix: &str) -> anyhow::Result<ControlService
     })
 }
 
-/// The listening end of the start gate: created before a source reports ready, so the
-/// launcher's start event (sent after it has seen every stage ready) cannot be missed.
-pub struct StartGate {
+/// A source's end of the control service: created before the source reports ready, so the
+/// launcher's start event (sent after it has seen every stage ready) cannot be missed, and
+/// kept for the whole run to hear the end of the stream.
+pub struct SourceControl {
     _service: ControlService,
     listener: Listener<Ipc>,
+    started: bool,
+    ended: bool,
 }
 
-impl StartGate {
+impl SourceControl {
     pub fn open(node: &Node<Ipc>, prefix: &str) -> anyhow::Result<Self> {
         let service = open_control(node, prefix)?;
         let listener = retry("create control listener", node, || {
@@ -636,38 +639,65 @@ impl StartGate {
         Ok(Self {
             _service: service,
             listener,
+            started: false,
+            ended: false,
         })
     }
 
-    /// Blocks until the start event; false on SIGINT/SIGTERM.
-    pub fn wait(&self) -> anyhow::Result<bool> {
+    /// Blocks until the start event; false on SIGINT/SIGTERM or the end of the stream.
+    pub fn wait_start(&mut self) -> anyhow::Result<bool> {
         loop {
-            if termination_requested() {
+            if termination_requested() || self.ended {
                 return Ok(false);
             }
-            let mut started = false;
+            if self.started {
+                return Ok(true);
+            }
+            let (started, ended) = (&mut self.started, &mut self.ended);
             self.listener
                 .timed_wait(
-                    |a| started |= a.id.as_value() == EVENT_START,
+                    |a| {
+                        *started |= a.id.as_value() == EVENT_START;
+                        *ended |= a.id.as_value() == EVENT_END_OF_STREAM;
+                    },
                     Duration::from_millis(100),
                 )
                 .map_err(|e| anyhow!("wait for the start event: {e:?}"))?;
-            if started {
-                return Ok(true);
-            }
         }
+    }
+
+    /// True once the launcher has asked the source to end its stream (does not block).
+    pub fn end_requested(&mut self) -> bool {
+        if !self.ended {
+            let ended = &mut self.ended;
+            // A failed look is not an end: the source goes on, and the launcher falls back to
+            // stopping the stages without draining.
+            let _ = self
+                .listener
+                .try_wait(|a| *ended |= a.id.as_value() == EVENT_END_OF_STREAM);
+        }
+        self.ended
     }
 }
 
 /// Opens the start gate of every source waiting on `prefix` (the launcher calls this once
 /// all stages and its own tap are up).
 pub fn open_start_gate(node: &Node<Ipc>, prefix: &str) -> anyhow::Result<()> {
+    notify_control(node, prefix, EVENT_START)
+}
+
+fn notify_control(node: &Node<Ipc>, prefix: &str, event: usize) -> anyhow::Result<()> {
     let service = open_control(node, prefix)?;
     let notifier = retry("create control notifier", node, || {
         service.notifier_builder().create()
     })?;
     notifier
-        .notify_with_custom_event_id(EventId::new(EVENT_START))
-        .map_err(|e| anyhow!("send the start event: {e:?}"))?;
+        .notify_with_custom_event_id(EventId::new(event))
+        .map_err(|e| anyhow!("send control event {event}: {e:?}"))?;
     Ok(())
+}
+
+/// Asks every source on `prefix` to end its stream (see [`EVENT_END_OF_STREAM`]).
+pub fn send_end_of_stream(node: &Node<Ipc>, prefix: &str) -> anyhow::Result<()> {
+    notify_control(node, prefix, EVENT_END_OF_STREAM)
 }

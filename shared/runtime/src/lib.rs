@@ -28,6 +28,8 @@
 //!   `(stage, replica, received, sent)` stamp; processing, queueing and end-to-end latency go
 //!   into HDR histograms published with the counters, CPU time and RSS once a second.
 //! * **Shutdown and recovery**: SIGINT/SIGTERM end the loop after the frame in hand (exit 0);
+//!   a source also ends its stream on the launcher's end-of-stream event, so the launcher can
+//!   drain the graph before it stops the stages;
 //!   at start the stage removes the resources of dead nodes (a peer killed with SIGKILL) and
 //!   retries opening services while a dead peer still holds their slots.
 
@@ -43,11 +45,14 @@ mod stats;
 pub use args::StageArgs;
 pub use clock::{mono_ns, wall_ns};
 pub use edge::{
-    EdgeSizing, Input, Output, Received, StartGate, Tap, open_start_gate, open_stats_subscriber,
-    tool_node,
+    EdgeSizing, Input, Output, Received, SourceControl, Tap, open_start_gate,
+    open_stats_subscriber, send_end_of_stream, tool_node,
 };
 pub use pacing::Pacer;
-pub use stage::{Stage, node_wait, note_termination, note_waitset_result, termination_requested};
+pub use stage::{
+    Stage, node_wait, note_termination, note_waitset_result, termination_count,
+    termination_requested,
+};
 pub use stats::{LatencyHistogram, process_cpu_ns, process_rss_bytes};
 
 /// Starts `tracing` output on stderr, filtered by `DEPTHFLOW_LOG` (default `info`).

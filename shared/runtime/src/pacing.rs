@@ -43,8 +43,9 @@ impl Pacer {
         self.count = 0;
     }
 
-    /// Sleeps until the next frame is due; false if SIGINT/SIGTERM came meanwhile.
-    pub fn wait(&mut self, stage: &Stage, timestamp_ns: Option<u64>) -> bool {
+    /// Sleeps until the next frame is due; false if SIGINT/SIGTERM or the end of the stream
+    /// came meanwhile.
+    pub fn wait(&mut self, stage: &mut Stage, timestamp_ns: Option<u64>) -> bool {
         let start = *self.start.get_or_insert_with(Instant::now);
         let due = if self.realtime {
             match timestamp_ns {

@@ -1,6 +1,6 @@
 use crate::args::StageArgs;
 use crate::clock::mono_ns;
-use crate::edge::{Input, Output, open_stats_publisher};
+use crate::edge::{Input, Output, SourceControl, open_stats_publisher};
 use crate::stats::{LatencyHistogram, process_cpu_ns, process_rss_bytes};
 use anyhow::{Context, anyhow};
 use depthflow_contract::{
@@ -16,26 +16,29 @@ use std::time::Duration;
 
 type Ipc = ipc::Service;
 
-static TERMINATION: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+/// How many SIGINT/SIGTERM have arrived (iceoryx2's node installs the handler). iceoryx2's
+/// flag is consumed by whoever reads it first (`Node::wait`, a WaitSet, these functions), so
+/// every sighting is counted here and every later caller sees it too. The launcher counts: a
+/// second Ctrl-C stops at once what the first asked to drain.
+static TERMINATIONS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
 
-/// SIGINT or SIGTERM has arrived (iceoryx2's node installs the handler). iceoryx2's flag is
-/// consumed by whoever reads it first (`Node::wait`, a WaitSet, this function), so the answer
-/// is kept here and every later caller sees it too.
-pub fn termination_requested() -> bool {
+/// Number of termination requests seen so far.
+pub fn termination_count() -> u32 {
     use std::sync::atomic::Ordering::Relaxed;
-    if TERMINATION.load(Relaxed) {
-        return true;
-    }
     if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
-        TERMINATION.store(true, Relaxed);
-        return true;
+        TERMINATIONS.fetch_add(1, Relaxed);
     }
-    false
+    TERMINATIONS.load(Relaxed)
+}
+
+/// SIGINT or SIGTERM has arrived.
+pub fn termination_requested() -> bool {
+    termination_count() > 0
 }
 
 /// Records a termination that iceoryx2 reported (and consumed) itself.
 pub fn note_termination() {
-    TERMINATION.store(true, std::sync::atomic::Ordering::Relaxed);
+    TERMINATIONS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
 }
 
 /// Notes a WaitSet run that ended on SIGINT/SIGTERM.
@@ -75,6 +78,8 @@ pub struct Stage {
     pub(crate) queueing: LatencyHistogram,
     end_to_end: LatencyHistogram,
     state: u32,
+    /// A source's control listener (start, end of stream); None for other stages.
+    control: Option<SourceControl>,
 }
 
 impl Stage {
@@ -121,6 +126,7 @@ impl Stage {
             queueing: LatencyHistogram::new(),
             end_to_end: LatencyHistogram::new(),
             state: STATE_READY,
+            control: None,
         })
     }
 
@@ -278,28 +284,29 @@ impl Stage {
     /// The loop of a source stage (ingest): `produce` publishes one frame per call and
     /// returns false when the source is exhausted. Stats go out once per interval. After the
     /// end the process stays up (reporting `finished`) until SIGINT/SIGTERM, so the frames it
-    /// published stay readable and the launcher sees its final counts.
+    /// published stay readable and the launcher sees its final counts. The launcher's end of
+    /// stream event ends the stream the same way (it drains the graph on Ctrl-C).
     pub fn run_source(
         &mut self,
         mut produce: impl FnMut(&mut Stage) -> anyhow::Result<bool>,
     ) -> anyhow::Result<()> {
-        let gate = if self.args.wait_start {
-            Some(crate::StartGate::open(&self.node, &self.args.prefix)?)
-        } else {
-            None
-        };
+        // Always listened to, not only with --wait-start: a restarted source must hear the
+        // end of the stream too.
+        let mut control = SourceControl::open(&self.node, &self.args.prefix)?;
         self.state = STATE_RUNNING;
         self.publish_stats();
         tracing::info!(stage = %self.name, "ready");
+        let started = if self.args.wait_start {
+            control.wait_start()?
+        } else {
+            true
+        };
+        self.control = Some(control);
         let interval = self.stats_interval();
         let mut last = std::time::Instant::now();
         let mut more = true;
-        let started = match gate {
-            Some(gate) => gate.wait()?,
-            None => true,
-        };
         while more && started {
-            if !node_wait(&self.node, Duration::ZERO) {
+            if !node_wait(&self.node, Duration::ZERO) || self.end_requested() {
                 break;
             }
             more = produce(self)?;
@@ -308,12 +315,14 @@ impl Stage {
                 last = std::time::Instant::now();
             }
         }
-        if !more && started && !termination_requested() {
+        let ended = self.end_requested();
+        if (!more || ended) && !termination_requested() {
             tracing::info!(
                 stage = %self.name,
                 frames = self.stats.frames_out,
                 rejected = self.stats.rejected,
-                "source exhausted"
+                "{}",
+                if ended { "end of stream requested" } else { "source exhausted" }
             );
             self.set_finished();
             while node_wait(&self.node, interval) {
@@ -325,9 +334,30 @@ impl Stage {
         Ok(())
     }
 
-    /// Sleeps up to `d`, waking early on SIGINT/SIGTERM (returns false then).
-    pub fn sleep(&self, d: Duration) -> bool {
-        node_wait(&self.node, d)
+    fn end_requested(&mut self) -> bool {
+        self.control.as_mut().is_some_and(|c| c.end_requested())
+    }
+
+    /// Sleeps up to `d`, waking early on SIGINT/SIGTERM or a source's end of stream (returns
+    /// false then).
+    pub fn sleep(&mut self, d: Duration) -> bool {
+        if self.control.is_none() {
+            return node_wait(&self.node, d);
+        }
+        // Slices keep a slow pace (or a recording's long gap) from holding up the end.
+        let until = std::time::Instant::now() + d;
+        loop {
+            if self.end_requested() {
+                return false;
+            }
+            let left = until.saturating_duration_since(std::time::Instant::now());
+            if left.is_zero() {
+                return true;
+            }
+            if !node_wait(&self.node, left.min(Duration::from_millis(50))) {
+                return false;
+            }
+        }
     }
 }
 
