@@ -273,3 +273,58 @@ fn scenes_layout_eval_equals_synthetic_eval() {
     assert_eq!(objects(&rd), objects(&re));
     assert!(rd["scene_objects"]["known"].as_u64().unwrap() > 10);
 }
+
+type FileModel = depthflow_classify::Model<
+    depthflow_descriptor::DescriptorModel,
+    depthflow_reduce::LandmarkIsomap,
+    depthflow_classify::Classifier,
+>;
+
+fn size_gate(path: &Path) -> depthflow_classify::SizeGate {
+    let m = FileModel::load(path).unwrap();
+    match m.classifier {
+        depthflow_classify::Classifier::Gated(g) => g.sizes.expect("size ranges"),
+        other => panic!("not gated: {:?}", other.kind()),
+    }
+}
+
+/// Trained on synthetic scenes, every class has a size range; trained on the same renderer's
+/// objects read as a real dataset (the Washington crop layout: one or two physical objects per
+/// class, as far as `train` knows), every range is open.
+#[test]
+fn size_ranges_only_for_classes_with_synthetic_objects() {
+    let g = size_gate(model());
+    assert_eq!(g.dims.len(), 4, "three extents and the area's root");
+    let open = |r: &[f32; 2]| *r == [0.0, f32::MAX];
+    assert!(
+        g.ranges
+            .iter()
+            .all(|r| !open(r) && r[0] > 0.0 && r[0] < r[1]),
+        "{:?}",
+        g.ranges
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let crops = tmp.path().join("crops");
+    run_ok(depthflow(&[
+        "dataset",
+        "synth",
+        "--seed",
+        "5",
+        "--frames",
+        "30",
+        "--layout",
+        "washington-object",
+        "--out",
+        crops.to_str().unwrap(),
+    ]));
+    let m = tmp.path().join("crops.dfm");
+    run_ok(depthflow(&[
+        "train",
+        "--dataset",
+        &format!("washington-object:{}", crops.display()),
+        "--out",
+        m.to_str().unwrap(),
+    ]));
+    let g = size_gate(&m);
+    assert!(g.ranges.iter().all(open), "{:?}", g.ranges);
+}

@@ -194,7 +194,9 @@ pub enum Classifier {
     Gated(Box<Gated>),
 }
 
-/// An object classifier and a two-class gate (0 object, 1 background) on the same inputs.
+/// An object classifier behind gates that can only take a class away (class -1, unknown):
+/// a two-class background gate (0 object, 1 background) on the same inputs, and the known
+/// classes' sizes ([`SizeGate`]).
 ///
 /// Every segment gets a class, and clutter (cables, papers, a laptop's screen, table legs)
 /// would be named whatever object it is least unlike. The gate is learnt from the training
@@ -206,13 +208,150 @@ pub struct Gated {
     /// The object classifier.
     #[serde(deserialize_with = "not_gated")]
     pub main: Classifier,
-    /// Object (0) or background (1).
-    #[serde(deserialize_with = "not_gated")]
-    pub gate: Classifier,
+    /// Object (0) or background (1); none when the training had no background segments.
+    #[serde(deserialize_with = "not_gated_opt")]
+    pub gate: Option<Classifier>,
     /// A segment is background only when the gate's background score beats its object
     /// score by at least this. Near 1 keeps every found object: at 0 the gate took 9-10
     /// found objects of 41-51 on the desk_1 halves, at 0.99 none.
     pub margin: f32,
+    /// The range of sizes each class was trained on.
+    pub sizes: Option<SizeGate>,
+}
+
+/// The sizes each class was trained on: per class, the least and greatest value of chosen
+/// inputs (the descriptor's metric extents and area, which the reduction passes through
+/// unchanged). A segment named `c` whose value lies below `lo / below` or above `hi * above`
+/// of class `c` is called unknown instead. The lower bound is the looser one: a view can hide
+/// part of an object (the image's edge, an occluder), so a real object comes out smaller than
+/// every whole one of its class, never larger.
+///
+/// Why: the classifier weighs size with everything else, so a 2 cm piece of clutter with a
+/// ball's curvature is named `ball` at full score; the novelty radius looks at the nearest
+/// training descriptor of any class, and a fragment lies near some small class. The range
+/// is the training's whole range, not a quantile: metric sizes are what the segment stage
+/// measures on that class's views, and with quantiles (1 % / 99 %) real objects of desk_1
+/// fell outside and lost their names.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SizeGate {
+    /// Input indices checked.
+    pub dims: Vec<u32>,
+    /// `[lo, hi]` per class and dim, class-major (`class * dims.len() + j`).
+    pub ranges: Vec<[f32; 2]>,
+    /// Factor (>= 1) that widens each range downwards.
+    pub below: f32,
+    /// Factor (>= 1) that widens each range upwards.
+    pub above: f32,
+}
+
+/// Most inputs a [`SizeGate`] may check (a model file is outside data).
+pub const MAX_SIZE_DIMS: usize = 64;
+
+impl SizeGate {
+    /// Learns the ranges from row-major training inputs `x` (`y.len() x dim`), labels `y`.
+    /// A class without samples gets an open range (nothing is taken from it).
+    pub fn fit(
+        x: &[f32],
+        dim: usize,
+        y: &[usize],
+        n_classes: usize,
+        dims: Vec<u32>,
+        [below, above]: [f32; 2],
+    ) -> Result<Self, ClassifyError> {
+        let bad = |m: String| Err(ClassifyError::InvalidInput(m));
+        if dims.is_empty() || dims.len() > MAX_SIZE_DIMS {
+            return bad(format!("size gate on {} inputs", dims.len()));
+        }
+        if let Some(d) = dims.iter().find(|&&d| d as usize >= dim) {
+            return bad(format!("size gate input {d} >= dim {dim}"));
+        }
+        if x.len() != y.len() * dim {
+            return bad(format!(
+                "{} values for {} samples of dim {dim}",
+                x.len(),
+                y.len()
+            ));
+        }
+        if ![below, above].iter().all(|f| f.is_finite() && *f >= 1.0) {
+            return Err(ClassifyError::InvalidConfig(format!(
+                "size gate factors {below}, {above} must be >= 1"
+            )));
+        }
+        let k = dims.len();
+        let mut ranges = vec![[f32::INFINITY, f32::NEG_INFINITY]; n_classes * k];
+        for (row, &c) in x.chunks_exact(dim).zip(y) {
+            if c >= n_classes {
+                return bad(format!("label {c} >= n_classes {n_classes}"));
+            }
+            for (j, &d) in dims.iter().enumerate() {
+                let v = row[d as usize];
+                let r = &mut ranges[c * k + j];
+                r[0] = r[0].min(v);
+                r[1] = r[1].max(v);
+            }
+        }
+        let mut gate = SizeGate {
+            dims,
+            ranges,
+            below,
+            above,
+        };
+        for c in 0..n_classes {
+            if gate.ranges[c * k][0] > gate.ranges[c * k][1] {
+                gate.open_class(c);
+            }
+        }
+        Ok(gate)
+    }
+
+    /// Leaves class `class`'s range open: nothing is taken from it.
+    pub fn open_class(&mut self, class: usize) {
+        let k = self.dims.len();
+        if let Some(r) = self.ranges.get_mut(class * k..(class + 1) * k) {
+            r.fill([0.0, f32::MAX]);
+        }
+    }
+
+    /// Whether input `x` lies within class `class`'s widened ranges.
+    pub fn admits(&self, class: usize, x: &[f32]) -> bool {
+        let k = self.dims.len();
+        self.dims.iter().enumerate().all(|(j, &d)| {
+            match (self.ranges.get(class * k + j), x.get(d as usize)) {
+                (Some(r), Some(&v)) => v >= r[0] / self.below && v <= r[1] * self.above,
+                _ => true,
+            }
+        })
+    }
+
+    fn validate(&self, dim: usize, n_classes: usize) -> Result<(), String> {
+        if self.dims.is_empty() || self.dims.len() > MAX_SIZE_DIMS {
+            return Err(format!("size gate on {} inputs", self.dims.len()));
+        }
+        if let Some(d) = self.dims.iter().find(|&&d| d as usize >= dim) {
+            return Err(format!("size gate input {d} >= classifier dim {dim}"));
+        }
+        if self.ranges.len() != n_classes * self.dims.len() {
+            return Err(format!(
+                "size gate has {} ranges for {n_classes} classes of {} inputs",
+                self.ranges.len(),
+                self.dims.len()
+            ));
+        }
+        if let Some(r) = self
+            .ranges
+            .iter()
+            .find(|r| !(r[0].is_finite() && r[1].is_finite() && r[0] <= r[1]))
+        {
+            return Err(format!("size gate range {r:?}"));
+        }
+        if ![self.below, self.above]
+            .iter()
+            .all(|f| f.is_finite() && *f >= 1.0)
+        {
+            return Err(format!("size gate factors {}, {}", self.below, self.above));
+        }
+        Ok(())
+    }
 }
 
 thread_local! {
@@ -241,12 +380,26 @@ fn not_gated<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Classifier, D::Er
     Classifier::deserialize(d)
 }
 
+fn not_gated_opt<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<Classifier>, D::Error> {
+    #[derive(Deserialize)]
+    struct Inner(#[serde(deserialize_with = "not_gated")] Classifier);
+    Ok(Option::<Inner>::deserialize(d)?.map(|i| i.0))
+}
+
 impl Gated {
-    /// The object classifier's prediction, class -1 when the gate calls it background.
+    /// The object classifier's prediction, class -1 when the gate calls it background or
+    /// its size is not its class's.
     pub fn predict(&self, x: &[f32]) -> Result<Prediction, ClassifyError> {
         let mut p = self.main.predict(x)?;
-        let q = self.gate.predict(x)?;
-        if q.best == 1 && q.margin >= self.margin {
+        if let Some(gate) = &self.gate {
+            let q = gate.predict(x)?;
+            if q.best == 1 && q.margin >= self.margin {
+                p.class = -1;
+            }
+        }
+        if let (Ok(c), Some(sizes)) = (usize::try_from(p.class), &self.sizes)
+            && !sizes.admits(c, x)
+        {
             p.class = -1;
         }
         Ok(p)
@@ -412,18 +565,28 @@ impl Classifier {
         }
         each!(self, m => m.validate(), g => {
             g.main.validate()?;
-            g.gate.validate()?;
-            if matches!(g.main, Classifier::Gated(_)) || matches!(g.gate, Classifier::Gated(_)) {
+            if matches!(g.main, Classifier::Gated(_)) {
                 return Err(ClassifyError::InvalidModel("nested gated classifier".into()));
             }
-            if g.gate.n_classes() != 2 || g.gate.dim() != g.main.dim() || !g.margin.is_finite() {
-                return Err(ClassifyError::InvalidModel(format!(
-                    "background gate has {} classes and dim {} (expected 2 and {}), margin {}",
-                    g.gate.n_classes(),
-                    g.gate.dim(),
-                    g.main.dim(),
-                    g.margin
-                )));
+            if let Some(gate) = &g.gate {
+                gate.validate()?;
+                if matches!(gate, Classifier::Gated(_)) {
+                    return Err(ClassifyError::InvalidModel("nested gated classifier".into()));
+                }
+                if gate.n_classes() != 2 || gate.dim() != g.main.dim() || !g.margin.is_finite() {
+                    return Err(ClassifyError::InvalidModel(format!(
+                        "background gate has {} classes and dim {} (expected 2 and {}), margin {}",
+                        gate.n_classes(),
+                        gate.dim(),
+                        g.main.dim(),
+                        g.margin
+                    )));
+                }
+            }
+            if let Some(sizes) = &g.sizes {
+                sizes
+                    .validate(g.main.dim(), g.main.n_classes())
+                    .map_err(ClassifyError::InvalidModel)?;
             }
             Ok(())
         })

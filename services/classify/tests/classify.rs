@@ -606,8 +606,9 @@ fn background_gate_rejects_background_and_keeps_objects() {
     let gated = |margin: f32| {
         Classifier::Gated(Box::new(Gated {
             main: main.clone(),
-            gate: gate.clone(),
+            gate: Some(gate.clone()),
             margin,
+            sizes: None,
         }))
     };
     let g = gated(0.0);
@@ -638,8 +639,9 @@ fn background_gate_rejects_background_and_keeps_objects() {
     // A gate of the wrong shape is an invalid model.
     let bad = Classifier::Gated(Box::new(Gated {
         main: main.clone(),
-        gate: main.clone(),
+        gate: Some(main.clone()),
         margin: 0.5,
+        sizes: None,
     }));
     assert!(
         bad.validate()
@@ -659,8 +661,9 @@ fn background_gate_rejects_background_and_keeps_objects() {
     );
     m.classifier = Classifier::Gated(Box::new(Gated {
         main: m.classifier.clone(),
-        gate: g3,
+        gate: Some(g3),
         margin: 0.5,
+        sizes: None,
     }));
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("gated.dfmodel");
@@ -670,8 +673,9 @@ fn background_gate_rejects_background_and_keeps_objects() {
     // A gated classifier inside a gated one is refused while decoding (the type nests).
     m.classifier = Classifier::Gated(Box::new(Gated {
         main: m.classifier.clone(),
-        gate: m.classifier.clone(),
+        gate: Some(m.classifier.clone()),
         margin: 0.5,
+        sizes: None,
     }));
     let err =
         Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(&m.to_bytes().unwrap())
@@ -679,4 +683,104 @@ fn background_gate_rejects_background_and_keeps_objects() {
             .to_string();
     println!("nested gate: {err}");
     assert!(err.contains("nested gated classifier"), "{err}");
+}
+
+/// The size gate: a segment named `c` whose size lies outside class `c`'s trained range
+/// (widened by its factors) is called unknown; within it, the class stays. Without a
+/// background gate, through the model file, and a bad range is an invalid model.
+#[test]
+fn size_gate_calls_sizes_outside_the_class_range_unknown() {
+    // Two classes told apart by input 0; input 1 is the size: class 0 from 1 to 2, class 1
+    // from 4 to 6.
+    let mut x = Vec::new();
+    let mut y = Vec::new();
+    for i in 0..40 {
+        let c = i % 2;
+        let t = (i / 2) as f32 / 19.0;
+        x.extend([
+            if c == 0 { -1.0 } else { 1.0 },
+            if c == 0 { 1.0 + t } else { 4.0 + 2.0 * t },
+        ]);
+        y.push(c);
+    }
+    let cfg = ksp_cfg(KspConfig::default());
+    let main = train(&x, 2, &y, 2, &cfg);
+    let sizes = SizeGate::fit(&x, 2, &y, 2, vec![1], [1.25, 1.25]).unwrap();
+    assert_eq!(sizes.ranges, vec![[1.0, 2.0], [4.0, 6.0]]);
+    let g = Classifier::Gated(Box::new(Gated {
+        main: main.clone(),
+        gate: None,
+        margin: 0.99,
+        sizes: Some(sizes.clone()),
+    }));
+    g.validate().unwrap();
+    let class = |s: f32, side: f32| g.predict(&[side, s]).unwrap().class;
+    // Within the widened range [0.8, 2.5] of class 0 and [3.2, 7.5] of class 1.
+    assert_eq!((class(0.85, -1.0), class(2.4, -1.0)), (0, 0));
+    assert_eq!((class(3.3, 1.0), class(7.4, 1.0)), (1, 1));
+    // Outside: a fragment named class 0, a block named class 1.
+    assert_eq!((class(0.7, -1.0), class(2.6, -1.0)), (-1, -1));
+    assert_eq!((class(3.1, 1.0), class(7.6, 1.0)), (-1, -1));
+    // The best class and its score stay (only the name is taken).
+    let p = g.predict(&[-1.0, 0.5]).unwrap();
+    assert_eq!((p.class, p.best), (-1, 0));
+    assert_eq!(p.score, main.predict(&[-1.0, 0.5]).unwrap().score);
+    // The factors apply apart: with `below` 2 class 0 reaches down to 0.5, still up to 2.5.
+    let loose = Classifier::Gated(Box::new(Gated {
+        main: main.clone(),
+        gate: None,
+        margin: 0.99,
+        sizes: Some(SizeGate::fit(&x, 2, &y, 2, vec![1], [2.0, 1.25]).unwrap()),
+    }));
+    let lc = |s: f32| loose.predict(&[-1.0, s]).unwrap().class;
+    assert_eq!((lc(0.55), lc(0.45), lc(2.6)), (0, -1, -1));
+    // Bad configurations and models.
+    assert!(SizeGate::fit(&x, 2, &y, 2, vec![2], [1.25, 1.25]).is_err());
+    assert!(SizeGate::fit(&x, 2, &y, 2, vec![1], [0.5, 1.25]).is_err());
+    let mut bad = sizes.clone();
+    bad.ranges[1] = [6.0, 4.0];
+    let g_bad = Classifier::Gated(Box::new(Gated {
+        main: main.clone(),
+        gate: None,
+        margin: 0.99,
+        sizes: Some(bad),
+    }));
+    assert!(
+        g_bad
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("size gate")
+    );
+    // Through the model file, with the gate on the model's 3-dim embedding.
+    let (mut m, _) = make_model(ClassifierKind::Ksp);
+    let n = m.class_names.len();
+    m.classifier = Classifier::Gated(Box::new(Gated {
+        main: m.classifier.clone(),
+        gate: None,
+        margin: 0.99,
+        sizes: Some(SizeGate {
+            dims: vec![2],
+            ranges: vec![[0.0, 1.0]; n],
+            below: 1.5,
+            above: 1.25,
+        }),
+    }));
+    let bytes = m.to_bytes().unwrap();
+    let l = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(&bytes).unwrap();
+    assert_eq!(l.classifier, m.classifier);
+    // A range for a class too few is refused on load.
+    if let Classifier::Gated(g) = &mut m.classifier
+        && let Some(s) = g.sizes.as_mut()
+    {
+        s.ranges.pop();
+    }
+    let err = Model::<FakeDescriptor, LandmarkIsomap, Classifier>::from_bytes(
+        &m.to_bytes().unwrap_or(bytes),
+    )
+    .map(|_| ())
+    .unwrap_err()
+    .to_string();
+    println!("short size gate: {err}");
+    assert!(err.contains("size gate"), "{err}");
 }

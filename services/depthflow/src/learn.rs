@@ -5,11 +5,12 @@ use crate::pipeline::DepthflowModel;
 use crate::pipeline::{Offline, frame_header, objects};
 use anyhow::{Context, anyhow, bail};
 use depthflow_classify::{
-    Classifier, ClassifierConfig, Gated, Model, TrainingInfo, confusion_matrix,
+    Classifier, ClassifierConfig, Gated, Model, SizeGate, TrainingInfo, confusion_matrix,
 };
 use depthflow_contract::{PixelBox, StageId};
 use depthflow_descriptor::{
-    DescriptorConfig, DescriptorModel, Extractor, Mask, ObjectView, PatchFeatures, learn,
+    DescriptorConfig, DescriptorModel, Extractor, Mask, ObjectView, PatchFeatures, SIZE_EXTRA,
+    learn,
 };
 use depthflow_reduce::{IsomapConfig, LandmarkIsomap};
 use depthflow_runtime::manifest::Manifest;
@@ -57,6 +58,8 @@ pub struct Sample {
     pub frame: String,
     pub segment: u32,
     pub pf: PatchFeatures,
+    /// From a `synthetic:` dataset (whose objects vary in size).
+    pub synthetic: bool,
 }
 
 /// Settings of a training run (stored in the model).
@@ -70,6 +73,37 @@ pub struct TrainConfig {
     pub codebook_samples: Option<usize>,
     pub seed: u64,
     pub background: BackgroundConfig,
+    pub sizes: SizesConfig,
+}
+
+/// The classes' size ranges ([`depthflow_classify::SizeGate`]) on the descriptor's metric
+/// extents and area. Only for classes with synthetic training objects, whose sizes vary
+/// (the renderer's per-class variation): a class learnt from real crops alone has seen one
+/// or two physical objects, and other instances of it (other apples, other balls) are of
+/// other sizes, so its range stays open. Factors chosen on desk_1 with models trained
+/// without desk_1 (`washington-object` + `synthetic:S`, S = 1-4) and on synthetic scenes
+/// (objects cut by the image's edge, close together, seen from low): 1.25 both ways took
+/// 21-28 % of desk_1's named detections matching no box and, with S = 3, the name of a can
+/// the image's edge cuts; `below` 1.5 keeps it (16-23 % taken, no found object's name).
+/// 1.1 both ways cost names on synthetic views from low.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SizesConfig {
+    pub enabled: bool,
+    /// [`SizeGate::below`].
+    pub below: f32,
+    /// [`SizeGate::above`].
+    pub above: f32,
+}
+
+impl Default for SizesConfig {
+    fn default() -> Self {
+        SizesConfig {
+            enabled: true,
+            below: 1.5,
+            above: 1.25,
+        }
+    }
 }
 
 /// What to check when a scene dataset gives no labelled object.
@@ -294,6 +328,7 @@ pub fn collect(
                             .unwrap_or_else(|| h.stem()),
                         segment: seg,
                         pf,
+                        synthetic: spec.starts_with("synthetic:"),
                     }),
                     Err(e) => tracing::debug!("{}: object left out: {e}", h.stem()),
                 }
@@ -401,18 +436,51 @@ pub fn fit(
         c
     };
     let classifier = train_shown(&emb, &y, class_names.len(), "classifier")?;
-    let classifier = if cfg.background.enabled && !background.is_empty() {
+    let gate = if cfg.background.enabled && !background.is_empty() {
         // Embedded as the live reduce stage embeds (out of sample), objects and background
         // alike.
         let mut e = isomap.transform_batch(&x)?;
         e.extend(isomap.transform_batch(&pool_all(&ex, background)?)?);
         let mut y = vec![0usize; train.len()];
         y.resize(train.len() + background.len(), 1);
-        let gate = train_shown(&e, &y, 2, "background")?;
+        Some(train_shown(&e, &y, 2, "background")?)
+    } else {
+        None
+    };
+    // The size family's global values (extents, sqrt(area)) as the reduction passes them
+    // through: the same in the fitted and the out-of-sample embedding.
+    let size_dims: Vec<u32> = dm
+        .layout()
+        .iter()
+        .filter(|f| f.family == depthflow_contract::FAMILY_SIZE)
+        .flat_map(|f| f.start + f.len - SIZE_EXTRA as u32..f.start + f.len)
+        .filter_map(|i| isomap.passthrough().iter().position(|&p| p == i))
+        .map(|p| (isomap.components() + p) as u32)
+        .collect();
+    let sizes = if cfg.sizes.enabled && !size_dims.is_empty() {
+        let mut g = SizeGate::fit(
+            &emb,
+            isomap.out_dim(),
+            &y,
+            class_names.len(),
+            size_dims,
+            [cfg.sizes.below, cfg.sizes.above],
+        )?;
+        for c in 0..class_names.len() {
+            if !train.iter().zip(&y).any(|(s, &yc)| yc == c && s.synthetic) {
+                g.open_class(c);
+            }
+        }
+        Some(g)
+    } else {
+        None
+    };
+    let classifier = if gate.is_some() || sizes.is_some() {
         Classifier::Gated(Box::new(Gated {
             main: classifier,
             gate,
             margin: cfg.background.margin,
+            sizes,
         }))
     } else {
         classifier

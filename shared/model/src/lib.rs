@@ -46,7 +46,9 @@ pub const MAGIC: [u8; 8] = *b"DFMODEL\0";
 /// (every patch descriptor changes, so codebooks learned before do not fit). 4: the Isomap
 /// part has a novelty radius. 5: the descriptor configuration has `border_px`. 6: the
 /// descriptor configuration has `curvature` (two more global values in the shape block).
-pub const FORMAT_VERSION: u32 = 6;
+/// 7: the gated classifier's background gate is optional and it has the classes' size
+/// ranges.
+pub const FORMAT_VERSION: u32 = 7;
 /// Largest model file accepted (also the bincode decode limit).
 pub const MAX_MODEL_BYTES: usize = 512 * 1024 * 1024;
 const HEADER_LEN: usize = 24;
