@@ -233,24 +233,20 @@ fn depthflow_runtime_subscribers(
         .unwrap_or(0)
 }
 
-#[test]
-fn sigterm_stops_every_stage_cleanly_and_leaves_no_service() {
-    let tmp = tempfile::tempdir().unwrap();
-    let frames = tmp.path().join("frames");
-    generated_frames_sized(&frames, 5, 160, 120);
-    let spec = format!("images:{}", frames.display());
-    let prefix = unique_prefix("term");
-    let mut up = depthflow(&[
+/// `depthflow up` of ingest and preprocess on a looped `source` at `rate`, once both stage
+/// processes are there; returns the launcher and the stages' pids.
+fn up_until_preprocess(source: &str, rate: &str, prefix: &str) -> (std::process::Child, Vec<u32>) {
+    let up = depthflow(&[
         "up",
         "--source",
-        &spec,
+        source,
         "--loop",
         "--rate",
-        "50",
+        rate,
         "--until",
         "preprocess",
         "--prefix",
-        &prefix,
+        prefix,
     ])
     .spawn()
     .unwrap();
@@ -265,6 +261,17 @@ fn sigterm_stops_every_stage_cleanly_and_leaves_no_service() {
         std::thread::sleep(Duration::from_millis(50));
     }
     assert_eq!(kids.len(), 2, "both stages started");
+    (up, kids)
+}
+
+#[test]
+fn sigterm_stops_every_stage_cleanly_and_leaves_no_service() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = tmp.path().join("frames");
+    generated_frames_sized(&frames, 5, 160, 120);
+    let spec = format!("images:{}", frames.display());
+    let prefix = unique_prefix("term");
+    let (mut up, kids) = up_until_preprocess(&spec, "50", &prefix);
     std::thread::sleep(Duration::from_secs(2));
     assert!(
         !services_with_prefix(&prefix).is_empty(),
@@ -336,31 +343,7 @@ fn interrupt_drains_the_frames_in_flight() {
 #[test]
 fn killed_launcher_takes_its_stages_down() {
     let prefix = unique_prefix("orphan");
-    let mut up = depthflow(&[
-        "up",
-        "--source",
-        "synthetic:5",
-        "--loop",
-        "--rate",
-        "20",
-        "--until",
-        "preprocess",
-        "--prefix",
-        &prefix,
-    ])
-    .spawn()
-    .unwrap();
-    let start = Instant::now();
-    let mut kids = vec![];
-    while start.elapsed() < Duration::from_secs(30) {
-        kids = children_named(up.id(), "depthflow-ingest");
-        kids.extend(children_named(up.id(), "depthflow-preprocess"));
-        if kids.len() == 2 {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    assert_eq!(kids.len(), 2, "both stages started");
+    let (mut up, kids) = up_until_preprocess("synthetic:5", "20", &prefix);
     std::thread::sleep(Duration::from_secs(1));
     up.kill().unwrap();
     up.wait().unwrap();
