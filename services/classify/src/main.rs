@@ -5,19 +5,19 @@ use clap::Parser;
 use depthflow_classify::Classifier;
 use depthflow_contract::{Detection, DetectionsHeader, Edge, StageId, VectorsHeader};
 use depthflow_model::{Part, StageModelConfig};
-use depthflow_runtime::{Stage, StageArgs, init_tracing};
+use depthflow_runtime::{Stage, StageCli, init_tracing};
 
 #[derive(Parser)]
 #[command(name = "depthflow-classify", about = "depthflow classify stage")]
 struct Args {
     #[command(flatten)]
-    stage: StageArgs,
+    stage: StageCli,
 }
 
 fn main() -> anyhow::Result<()> {
     init_tracing();
     let args = Args::parse();
-    let mut stage = Stage::new(StageId::Classify, &args.stage)?;
+    let mut stage = Stage::new(StageId::Classify, &args.stage.resolve()?)?;
     let cfg: StageModelConfig = stage.config()?;
     let (meta, classifier): (_, Classifier) =
         cfg.load_part(Part::Classifier).context("classify stage")?;

@@ -5,14 +5,14 @@
 use anyhow::Context;
 use clap::Parser;
 use depthflow_contract::{Edge, FrameHeader, SegmentsHeader, StageId, VectorsHeader};
-use depthflow_runtime::{Received, Stage, StageArgs, init_tracing};
+use depthflow_runtime::{Received, Stage, StageCli, init_tracing};
 use std::collections::BTreeMap;
 
 #[derive(Parser)]
 #[command(name = "depthflow-descriptor", about = "depthflow descriptor stage")]
 struct Args {
     #[command(flatten)]
-    stage: StageArgs,
+    stage: StageCli,
 }
 
 /// Clean-depth samples held while their segments are on the way. Must stay below the edge's
@@ -22,7 +22,7 @@ const MAX_HELD: usize = 3;
 fn main() -> anyhow::Result<()> {
     init_tracing();
     let args = Args::parse();
-    let mut stage = Stage::new(StageId::Descriptor, &args.stage)?;
+    let mut stage = Stage::new(StageId::Descriptor, &args.stage.resolve()?)?;
     let cfg: depthflow_model::StageModelConfig = stage.config()?;
     let (_, dm): (_, depthflow_descriptor::DescriptorModel) = cfg
         .load_part(depthflow_model::Part::Descriptor)
@@ -36,7 +36,7 @@ fn main() -> anyhow::Result<()> {
     let mut held_depth: BTreeMap<u64, Received<u16, FrameHeader>> = BTreeMap::new();
     let mut held_segments: BTreeMap<u64, Received<u16, SegmentsHeader>> = BTreeMap::new();
     let mut newest_done: Option<u64> = None;
-    let latest = args.stage.qos_in == depthflow_contract::Qos::Latest;
+    let latest = stage.args().qos_in == depthflow_contract::Qos::Latest;
     stage.run(&[segments.listener(), depth.listener()], |stage| {
         loop {
             let mut progressed = false;

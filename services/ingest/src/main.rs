@@ -6,13 +6,13 @@ use clap::Parser;
 use depthflow_contract::{Edge, FrameHeader, GroundTruthHeader, StageId};
 use depthflow_contract::{GroundTruthObject, MAX_GT_PLANES, MAX_SEGMENTS};
 use depthflow_ingest::{GroundTruth, SourceOptions};
-use depthflow_runtime::{Pacer, Stage, StageArgs, init_tracing, mono_ns, wall_ns};
+use depthflow_runtime::{Pacer, Stage, StageCli, init_tracing, mono_ns, wall_ns};
 
 #[derive(Parser)]
 #[command(name = "depthflow-ingest", about = "depthflow ingest stage")]
 struct Args {
     #[command(flatten)]
-    stage: StageArgs,
+    stage: StageCli,
     /// Source spec FORMAT:PATH[?k=v&...]
     #[arg(long)]
     source: String,
@@ -36,7 +36,7 @@ struct Args {
 fn main() -> anyhow::Result<()> {
     init_tracing();
     let args = Args::parse();
-    let mut stage = Stage::new(StageId::Ingest, &args.stage)?;
+    let mut stage = Stage::new(StageId::Ingest, &args.stage.resolve()?)?;
     let opts = SourceOptions {
         depth_scale: args.depth_scale,
     };

@@ -3,19 +3,19 @@
 use clap::Parser;
 use depthflow_contract::{Edge, FrameHeader, StageId};
 use depthflow_preprocess::{PreprocessConfig, Preprocessor};
-use depthflow_runtime::{Stage, StageArgs, init_tracing};
+use depthflow_runtime::{Stage, StageCli, init_tracing};
 
 #[derive(Parser)]
 #[command(name = "depthflow-preprocess", about = "depthflow preprocess stage")]
 struct Args {
     #[command(flatten)]
-    stage: StageArgs,
+    stage: StageCli,
 }
 
 fn main() -> anyhow::Result<()> {
     init_tracing();
     let args = Args::parse();
-    let mut stage = Stage::new(StageId::Preprocess, &args.stage)?;
+    let mut stage = Stage::new(StageId::Preprocess, &args.stage.resolve()?)?;
     let mut pre = Preprocessor::new(stage.config::<PreprocessConfig>()?);
     let input = stage.input::<u16, FrameHeader>(Edge::RawDepth)?;
     let output = stage.output::<u16, FrameHeader>(Edge::CleanDepth, 640 * 480)?;

@@ -5,19 +5,19 @@ use clap::Parser;
 use depthflow_contract::{Edge, StageId, VectorsHeader};
 use depthflow_model::{Part, StageModelConfig};
 use depthflow_reduce::LandmarkIsomap;
-use depthflow_runtime::{Stage, StageArgs, init_tracing};
+use depthflow_runtime::{Stage, StageCli, init_tracing};
 
 #[derive(Parser)]
 #[command(name = "depthflow-reduce", about = "depthflow reduce stage")]
 struct Args {
     #[command(flatten)]
-    stage: StageArgs,
+    stage: StageCli,
 }
 
 fn main() -> anyhow::Result<()> {
     init_tracing();
     let args = Args::parse();
-    let mut stage = Stage::new(StageId::Reduce, &args.stage)?;
+    let mut stage = Stage::new(StageId::Reduce, &args.stage.resolve()?)?;
     let cfg: StageModelConfig = stage.config()?;
     let (_, isomap): (_, LandmarkIsomap) = cfg.load_part(Part::Isomap).context("reduce stage")?;
     isomap

@@ -2,20 +2,20 @@
 
 use clap::Parser;
 use depthflow_contract::{Edge, FrameHeader, SegmentsHeader, StageId};
-use depthflow_runtime::{Stage, StageArgs, init_tracing};
+use depthflow_runtime::{Stage, StageCli, init_tracing};
 use depthflow_segment::{SegmentConfig, Segmenter};
 
 #[derive(Parser)]
 #[command(name = "depthflow-segment", about = "depthflow segment stage")]
 struct Args {
     #[command(flatten)]
-    stage: StageArgs,
+    stage: StageCli,
 }
 
 fn main() -> anyhow::Result<()> {
     init_tracing();
     let args = Args::parse();
-    let mut stage = Stage::new(StageId::Segment, &args.stage)?;
+    let mut stage = Stage::new(StageId::Segment, &args.stage.resolve()?)?;
     let mut segmenter = Segmenter::new(stage.config::<SegmentConfig>()?);
     let input = stage.input::<u16, FrameHeader>(Edge::CleanDepth)?;
     let output = stage.output::<u16, SegmentsHeader>(Edge::Segments, 640 * 480)?;

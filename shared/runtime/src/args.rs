@@ -1,10 +1,16 @@
 use depthflow_contract::Qos;
 use std::path::PathBuf;
 
-/// Arguments every stage process takes. The launcher fills them from the manifest; a user can
-/// start a stage by hand with the same flags.
-#[derive(Debug, Clone, clap::Args)]
+/// Arguments every stage process takes. A user can start a stage by hand with these flags; the
+/// launcher hands each process the whole struct as one JSON object (`--stage-args` for the
+/// programs built on this runtime, `DEPTHFLOW_STAGE_ARGS` for every process), so a program in
+/// any language reads the same fields.
+#[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct StageArgs {
+    /// Name in the stats (default: the stage's): a node's or a swapped-in stage's name.
+    #[arg(long)]
+    pub name: Option<String>,
     /// Service name prefix: two pipelines with different prefixes share nothing.
     #[arg(long, env = "DEPTHFLOW_PREFIX", default_value = "depthflow")]
     pub prefix: String,
@@ -45,6 +51,7 @@ pub struct StageArgs {
 impl Default for StageArgs {
     fn default() -> Self {
         Self {
+            name: None,
             prefix: "depthflow".into(),
             replica: 0,
             replicas: 1,
@@ -60,7 +67,20 @@ impl Default for StageArgs {
     }
 }
 
+/// The environment variable every process the launcher starts finds its [`StageArgs`] in.
+pub const STAGE_ARGS_ENV: &str = "DEPTHFLOW_STAGE_ARGS";
+
 impl StageArgs {
+    /// The JSON form the launcher hands over.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("stage arguments serialise")
+    }
+
+    /// Reads the JSON form; unknown fields are errors.
+    pub fn from_json(text: &str) -> anyhow::Result<StageArgs> {
+        serde_json::from_str(text).map_err(|e| anyhow::anyhow!("stage arguments: {e}"))
+    }
+
     /// The stage's typed configuration: file first, inline TOML on top, serde defaults for the
     /// rest. Unknown keys are an error, so a typo in a manifest does not pass silently.
     pub fn stage_config<T: serde::de::DeserializeOwned>(&self) -> anyhow::Result<T> {
@@ -80,5 +100,34 @@ impl StageArgs {
         toml::Value::Table(table)
             .try_into()
             .map_err(|e| anyhow::anyhow!("stage configuration: {e}"))
+    }
+}
+
+/// A stage program's command line: the stage flags, or `--stage-args JSON` (what `depthflow
+/// up` passes) standing for all of them.
+#[derive(Debug, Clone, clap::Args)]
+pub struct StageCli {
+    #[command(flatten)]
+    pub flags: StageArgs,
+    /// Every stage argument as one JSON object (the fields of the flags above, snake_case),
+    /// as `depthflow up` passes them; not combined with the other stage flags.
+    #[arg(
+        long,
+        value_name = "JSON",
+        conflicts_with_all = [
+            "name", "replica", "replicas", "qos_in", "qos_out", "config", "config_file",
+            "stats_interval_ms", "max_subscribers", "wait_start",
+        ]
+    )]
+    pub stage_args: Option<String>,
+}
+
+impl StageCli {
+    /// The stage's arguments: `--stage-args` if given, else the flags.
+    pub fn resolve(&self) -> anyhow::Result<StageArgs> {
+        match &self.stage_args {
+            Some(json) => StageArgs::from_json(json),
+            None => Ok(self.flags.clone()),
+        }
     }
 }

@@ -42,7 +42,7 @@ mod pacing;
 mod stage;
 mod stats;
 
-pub use args::StageArgs;
+pub use args::{STAGE_ARGS_ENV, StageArgs, StageCli};
 pub use clock::{mono_ns, wall_ns};
 pub use edge::{
     EdgeSizing, Input, Output, Received, SourceControl, Tap, open_start_gate,

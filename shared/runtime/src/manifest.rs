@@ -1,5 +1,6 @@
 //! Pipeline manifests (`deploy/pipelines/*.toml`): which stages run, how many replicas, their
-//! configuration, the QoS of each edge and the restart policy.
+//! configuration, the QoS of each edge, the restart policy, and the nodes (`[[node]]`: any
+//! other program, in any language, supervised beside the stages).
 
 use anyhow::{Context, anyhow};
 use depthflow_contract::{Edge, Qos, StageId};
@@ -18,6 +19,14 @@ pub struct Manifest {
     pub edges: BTreeMap<String, Qos>,
     #[serde(rename = "stage", default)]
     pub stages: Vec<StageSpec>,
+    /// Programs beside the line of stages (trackers, loggers, bridges, viewers): they read
+    /// any edge, may publish services of their own, and are supervised like the stages.
+    #[serde(rename = "node", default)]
+    pub nodes: Vec<NodeSpec>,
+    /// The manifest's folder (`{manifest_dir}` in commands); the working directory when the
+    /// manifest was not read from a file.
+    #[serde(skip)]
+    pub dir: PathBuf,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -90,15 +99,167 @@ pub struct StageSpec {
     /// One of the six stage names.
     pub name: String,
     /// Program to run; default `depthflow-<name>` beside the `depthflow` binary. Any process
-    /// that speaks the contract can stand here (a Python script, another build).
+    /// that speaks the contract can stand here (a Python script, another build); it gets
+    /// what every process of the graph gets (see [`NodeSpec::command`]).
     #[serde(default)]
     pub command: Option<Vec<String>>,
     #[serde(default = "one")]
     pub replicas: u16,
+    /// When the launcher takes the stage as started: `stats` (default: its first stats
+    /// sample, which a stage publishes once it has opened its edges) or `started`.
+    #[serde(default)]
+    pub ready: Option<Ready>,
     /// Stage configuration, handed to the process as TOML.
     #[serde(default)]
     pub config: toml::Table,
 }
+
+/// When the launcher takes a process as up, before it starts the next one and, once all are
+/// up, opens the source's start gate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Ready {
+    /// Its first stats sample in state running (processes built on `shared/runtime`, and
+    /// any process that publishes the contract's `StageStats` with its pid).
+    Stats,
+    /// Every service it `publishes` exists.
+    Services,
+    /// Still running [`STARTED_GRACE`] after it was started (a program that says nothing).
+    Started,
+}
+
+/// How long a `ready = "started"` process must stay up to count as started.
+pub const STARTED_GRACE: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// A program supervised beside the stages.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeSpec {
+    /// Unique among the nodes, not a stage name; its stats (if it publishes any) carry it.
+    pub name: String,
+    /// Program and arguments. Every process of the graph gets its arguments as one JSON
+    /// object in `DEPTHFLOW_STAGE_ARGS` (the runtime's `StageArgs`: prefix, replica,
+    /// replicas, qos_in, qos_out, config as TOML, stats_interval_ms, iceoryx2_config, ...),
+    /// the common ones also as `DEPTHFLOW_PREFIX`, `DEPTHFLOW_ICEORYX2_CONFIG`,
+    /// `DEPTHFLOW_STATS_INTERVAL_MS`, `DEPTHFLOW_CONFIG` and `DEPTHFLOW_NODE_NAME`. In the
+    /// command, `{prefix}`, `{name}`, `{replica}`, `{replicas}`, `{config}`,
+    /// `{stage_args}`, `{stats_interval_ms}`, `{iceoryx2_config}`, `{manifest_dir}` and
+    /// `{bin_dir}` (the folder of the `depthflow` program) are replaced; `{{` and `}}` are
+    /// braces.
+    pub command: Vec<String>,
+    /// Edges (or other nodes' services) it reads; each must be produced by the graph.
+    #[serde(default)]
+    pub reads: Vec<String>,
+    /// Services of its own, `<prefix>/<name>` (not edge names).
+    #[serde(default)]
+    pub publishes: Vec<String>,
+    /// Default: `services` when it publishes any, else `started`.
+    #[serde(default)]
+    pub ready: Option<Ready>,
+    /// Overrides `[restart] mode` for this node (counts and backoff are the manifest's). A
+    /// node that exits with status 0 under `on-failure` has finished: the graph goes on.
+    #[serde(default)]
+    pub restart: Option<RestartMode>,
+    /// When the restart policy gives up on the node: true (default) stops the graph with an
+    /// error, as for a stage; false logs it and the graph goes on.
+    #[serde(default = "yes")]
+    pub required: bool,
+    /// Extra environment variables.
+    #[serde(default)]
+    pub env: BTreeMap<String, String>,
+    /// Handed to the process as TOML.
+    #[serde(default)]
+    pub config: toml::Table,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl NodeSpec {
+    /// A node run by a program that lies beside `depthflow` (e.g. a bridge), built in code
+    /// by a launcher flag: `{bin_dir}/<program> --stage-args {stage_args}`, ready once it
+    /// publishes stats (programs built on `shared/runtime` do).
+    pub fn builtin(name: &str, program: &str, config: toml::Table) -> NodeSpec {
+        NodeSpec {
+            name: name.into(),
+            command: vec![
+                format!("{{bin_dir}}/{program}"),
+                "--stage-args".into(),
+                "{stage_args}".into(),
+            ],
+            reads: vec![],
+            publishes: vec![],
+            ready: Some(Ready::Stats),
+            restart: None,
+            required: true,
+            env: BTreeMap::new(),
+            config,
+        }
+    }
+
+    pub fn ready(&self) -> Ready {
+        self.ready.unwrap_or(if self.publishes.is_empty() {
+            Ready::Started
+        } else {
+            Ready::Services
+        })
+    }
+}
+
+/// Replaces the `{name}` placeholders of a command argument (see [`NodeSpec::command`]);
+/// an unknown name or an unmatched brace is an error.
+pub fn expand_placeholders(
+    arg: &str,
+    value: impl Fn(&str) -> Option<String>,
+) -> anyhow::Result<String> {
+    let mut out = String::with_capacity(arg.len());
+    let mut rest = arg;
+    while let Some(i) = rest.find(['{', '}']) {
+        out.push_str(&rest[..i]);
+        let tail = &rest[i..];
+        if let Some(t) = tail.strip_prefix("{{") {
+            out.push('{');
+            rest = t;
+        } else if let Some(t) = tail.strip_prefix("}}") {
+            out.push('}');
+            rest = t;
+        } else if tail.starts_with('}') {
+            return Err(anyhow!(
+                "`{arg}`: unmatched `}}` (write `}}}}` for a brace)"
+            ));
+        } else {
+            let end = tail
+                .find('}')
+                .ok_or_else(|| anyhow!("`{arg}`: unmatched `{{` (write `{{{{` for a brace)"))?;
+            let key = &tail[1..end];
+            let v = value(key).ok_or_else(|| {
+                anyhow!(
+                    "`{arg}`: unknown placeholder `{{{key}}}` (known: {})",
+                    PLACEHOLDERS.join(", ")
+                )
+            })?;
+            out.push_str(&v);
+            rest = &tail[end + 1..];
+        }
+    }
+    out.push_str(rest);
+    Ok(out)
+}
+
+/// The placeholders a command may use.
+pub const PLACEHOLDERS: [&str; 10] = [
+    "prefix",
+    "name",
+    "replica",
+    "replicas",
+    "config",
+    "stage_args",
+    "stats_interval_ms",
+    "iceoryx2_config",
+    "manifest_dir",
+    "bin_dir",
+];
 
 fn one() -> u16 {
     1
@@ -111,6 +272,11 @@ impl Manifest {
         let mut m: Manifest =
             toml::from_str(&text).with_context(|| format!("parse {}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
+        m.dir = if base.as_os_str().is_empty() {
+            PathBuf::from(".")
+        } else {
+            base.to_path_buf()
+        };
         if let Some(c) = &m.pipeline.iceoryx2_config {
             m.pipeline.iceoryx2_config = Some(base.join(c));
         }
@@ -123,7 +289,8 @@ impl Manifest {
     }
 
     pub fn parse(text: &str) -> anyhow::Result<Manifest> {
-        let m: Manifest = toml::from_str(text)?;
+        let mut m: Manifest = toml::from_str(text)?;
+        m.dir = PathBuf::from(".");
         m.check()?;
         Ok(m)
     }
@@ -156,6 +323,117 @@ impl Manifest {
         for k in self.edges.keys() {
             if Edge::from_name(k).is_none() {
                 return Err(anyhow!("unknown edge `{k}` in [edges]"));
+            }
+        }
+        for s in &self.stages {
+            if s.ready == Some(Ready::Services) {
+                return Err(anyhow!(
+                    "stage `{}`: ready = \"services\" is for nodes (a stage is ready on \"stats\" or \"started\")",
+                    s.name
+                ));
+            }
+        }
+        self.check_nodes()
+    }
+
+    /// Names unique and unlike the stages', commands present, services well formed.
+    fn check_nodes(&self) -> anyhow::Result<()> {
+        let mut names = std::collections::BTreeSet::new();
+        let mut services = std::collections::BTreeSet::new();
+        for n in &self.nodes {
+            let ok_name = |s: &str| {
+                !s.is_empty()
+                    && s.len() <= depthflow_contract::STAGE_NAME_LEN
+                    && s.chars()
+                        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            };
+            if !ok_name(&n.name) {
+                return Err(anyhow!(
+                    "node `{}`: a name is 1-{} characters of A-Z a-z 0-9 _ -",
+                    n.name,
+                    depthflow_contract::STAGE_NAME_LEN
+                ));
+            }
+            if StageId::from_name(&n.name).is_some() {
+                return Err(anyhow!("node `{}`: the name is a stage's", n.name));
+            }
+            if !names.insert(n.name.as_str()) {
+                return Err(anyhow!("node `{}` is named twice", n.name));
+            }
+            if n.command.is_empty() || n.command[0].trim().is_empty() {
+                return Err(anyhow!("node `{}`: empty command", n.name));
+            }
+            for arg in &n.command {
+                expand_placeholders(arg, |k| PLACEHOLDERS.contains(&k).then(String::new))
+                    .with_context(|| format!("node `{}`: command", n.name))?;
+            }
+            for p in &n.publishes {
+                let fragment = !p.is_empty()
+                    && p.chars()
+                        .all(|c| c.is_ascii_alphanumeric() || "_-./".contains(c));
+                if !fragment || p.starts_with('/') {
+                    return Err(anyhow!(
+                        "node `{}`: publishes `{p}`: a service name under the prefix is A-Z a-z 0-9 _ - . /",
+                        n.name
+                    ));
+                }
+                if Edge::from_name(p).is_some() || p == "control" {
+                    return Err(anyhow!(
+                        "node `{}`: publishes `{p}`, a service of the graph (a node publishes services of its own)",
+                        n.name
+                    ));
+                }
+                if !services.insert(p.as_str()) {
+                    return Err(anyhow!("service `{p}` is published by two nodes"));
+                }
+            }
+            if n.ready == Some(Ready::Services) && n.publishes.is_empty() {
+                return Err(anyhow!(
+                    "node `{}`: ready = \"services\" needs the services it publishes",
+                    n.name
+                ));
+            }
+        }
+        for n in &self.nodes {
+            for r in &n.reads {
+                if Edge::from_name(r).is_none() && !services.contains(r.as_str()) {
+                    return Err(anyhow!(
+                        "node `{}` reads `{r}`: not an edge ({}) nor a service a node publishes",
+                        n.name,
+                        Edge::ALL.map(|e| e.name()).join(", ")
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The edges the graph produces as it stands (after `--until`): the stages' outputs,
+    /// ground truth and stats.
+    pub fn produced_edges(&self) -> Vec<Edge> {
+        let mut v: Vec<Edge> = self
+            .stages
+            .iter()
+            .filter_map(|s| StageId::from_name(&s.name).and_then(|id| id.output()))
+            .collect();
+        v.extend([Edge::GroundTruth, Edge::Stats]);
+        v
+    }
+
+    /// Every node's reads are produced: by the stages kept (after `--until`) or by a node.
+    pub fn check_reads(&self) -> anyhow::Result<()> {
+        let produced = self.produced_edges();
+        for n in &self.nodes {
+            for r in &n.reads {
+                if let Some(e) = Edge::from_name(r)
+                    && !produced.contains(&e)
+                {
+                    return Err(anyhow!(
+                        "node `{}` reads `{r}`, which this graph does not produce (it ends at {})",
+                        n.name,
+                        self.last_stage().name()
+                    ));
+                }
             }
         }
         Ok(())
@@ -232,5 +510,104 @@ cutoff = 0.5
             "[[stage]]\nname = \"ingest\"\nreplicas = 2",
         );
         assert!(Manifest::parse(&bad).is_err());
+    }
+
+    const NODES: &str = r#"
+[pipeline]
+[[stage]]
+name = "ingest"
+[[stage]]
+name = "preprocess"
+command = ["python3", "{manifest_dir}/stage.py", "--prefix", "{prefix}"]
+[[stage]]
+name = "segment"
+[[node]]
+name = "tracker"
+command = ["python3", "track.py"]
+reads = ["segments"]
+publishes = ["tracks"]
+[node.config]
+horizon = 5
+[[node]]
+name = "logger"
+command = ["logger-bin", "--stage-args", "{stage_args}"]
+reads = ["tracks", "raw_depth"]
+ready = "stats"
+restart = "always"
+required = false
+env = { RUST_LOG = "debug" }
+"#;
+
+    #[test]
+    fn parses_nodes() {
+        let m = Manifest::parse(NODES).unwrap();
+        assert_eq!(m.nodes.len(), 2);
+        let (t, l) = (&m.nodes[0], &m.nodes[1]);
+        assert_eq!(
+            t.ready(),
+            Ready::Services,
+            "publishes: ready on its services"
+        );
+        assert_eq!(l.ready(), Ready::Stats);
+        assert_eq!((t.required, l.required), (true, false));
+        assert_eq!(l.restart, Some(RestartMode::Always));
+        assert_eq!(l.env["RUST_LOG"], "debug");
+        assert_eq!(t.config["horizon"].as_integer(), Some(5));
+        assert!(m.stages[1].command.is_some());
+        m.check_reads().unwrap();
+        let mut cut = m.clone();
+        cut.truncate(StageId::Preprocess).unwrap();
+        let e = cut.check_reads().unwrap_err().to_string();
+        assert!(e.contains("tracker") && e.contains("segments"), "{e}");
+    }
+
+    #[test]
+    fn rejects_bad_nodes() {
+        let bad = |from: &str, to: &str| {
+            let text = NODES.replacen(from, to, 1);
+            assert_ne!(text, NODES, "{from}");
+            Manifest::parse(&text).expect_err(to).to_string()
+                + &Manifest::parse(&text)
+                    .err()
+                    .map(|e| format!("{e:#}"))
+                    .unwrap_or_default()
+        };
+        assert!(bad("name = \"tracker\"", "name = \"segment\"").contains("stage's"));
+        assert!(bad("name = \"logger\"", "name = \"tracker\"").contains("twice"));
+        assert!(bad("reads = [\"segments\"]", "reads = [\"segmnts\"]").contains("segmnts"));
+        assert!(bad("publishes = [\"tracks\"]", "publishes = [\"detections\"]").contains("own"));
+        assert!(bad("\"{stage_args}\"", "\"{stage_arg}\"").contains("unknown placeholder"));
+        assert!(bad("ready = \"stats\"", "ready = \"services\"").contains("needs the services"));
+        assert!(bad("required = false", "requred = false").contains("requred"));
+        assert!(
+            bad(
+                "[[stage]]\nname = \"segment\"",
+                "[[stage]]\nname = \"segment\"\nready = \"services\""
+            )
+            .contains("for nodes")
+        );
+    }
+
+    #[test]
+    fn placeholders_expand() {
+        let v = |k: &str| (k == "prefix").then(|| "p".to_string());
+        assert_eq!(expand_placeholders("a{prefix}b", v).unwrap(), "apb");
+        assert_eq!(expand_placeholders("{{x}} {prefix}", v).unwrap(), "{x} p");
+        assert!(expand_placeholders("{nope}", v).is_err());
+        assert!(expand_placeholders("{prefix", v).is_err());
+        assert!(expand_placeholders("prefix}", v).is_err());
+    }
+
+    #[test]
+    fn builtin_nodes_pass_the_checks() {
+        let mut m = Manifest::parse(TEXT).unwrap();
+        m.nodes.push(NodeSpec::builtin(
+            "zenoh",
+            "depthflow-zenoh",
+            toml::Table::new(),
+        ));
+        m.check().unwrap();
+        assert_eq!(m.nodes[0].ready(), Ready::Stats);
+        assert_eq!(m.nodes[0].command[0], "{bin_dir}/depthflow-zenoh");
     }
 }

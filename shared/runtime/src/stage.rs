@@ -85,7 +85,7 @@ pub struct Stage {
 impl Stage {
     /// Creates the node (cleaning up after dead peers first) and the stats publisher.
     pub fn new(id: StageId, args: &StageArgs) -> anyhow::Result<Stage> {
-        Self::named(id, id.name(), args)
+        Self::named(id, args.name.as_deref().unwrap_or(id.name()), args)
     }
 
     /// Like [`Stage::new`] with a custom name in the stats (e.g. a tool or external stage).
