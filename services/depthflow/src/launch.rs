@@ -2,15 +2,20 @@
 //! ready, supervises them, watches the last edge, and stops everything cleanly.
 
 use crate::outputs::{self, SinkEvent};
-use crate::summary::{LatencyMs, StageSummary, Summary};
+use crate::summary::{LatencyMs, NodeSummary, StageSummary, Summary};
 use anyhow::{Context, anyhow, bail};
 use depthflow_contract::{
     Edge, Qos, STATE_FINISHED, STATE_RUNNING, STATE_STOPPED, StageId, StageStats,
 };
-use depthflow_runtime::manifest::{Manifest, RestartMode};
-use depthflow_runtime::{LatencyHistogram, mono_ns, open_stats_subscriber, termination_requested};
+use depthflow_runtime::manifest::{
+    Manifest, NodeSpec, Ready, RestartMode, STARTED_GRACE, expand_placeholders,
+};
+use depthflow_runtime::{
+    LatencyHistogram, STAGE_ARGS_ENV, StageArgs, mono_ns, open_stats_subscriber,
+    termination_requested,
+};
 use std::collections::BTreeMap;
-use std::os::unix::process::CommandExt;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -40,31 +45,131 @@ pub struct UpOptions {
     pub metrics: Option<std::net::SocketAddr>,
     /// Time to wait for a stage to become ready.
     pub ready_timeout: Option<Duration>,
+    /// Nodes added by flags (bridges, viewers: [`NodeSpec::builtin`]), started after the
+    /// manifest's own.
+    pub nodes: Vec<NodeSpec>,
+}
+
+/// Latest stats sample per (stage id, replica, name): external stages and nodes share an id.
+type StatsMap = BTreeMap<(u16, u16, String), StageStats>;
+
+fn stats_key(s: &StageStats) -> (u16, u16, String) {
+    (s.stage, s.replica, s.name())
+}
+
+/// What a supervised process is to the graph.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    Stage(StageId),
+    Node,
 }
 
 struct Proc {
-    stage: StageId,
+    role: Role,
+    /// The stage's name or the node's.
+    name: String,
     replica: u16,
     replicas: u16,
-    args: Vec<String>,
-    program: Vec<String>,
+    /// Everything the process is told, handed over as one JSON object.
+    args: StageArgs,
+    /// Ingest's own flags (source, frames, pacing).
+    extra: Vec<String>,
+    /// The program and its arguments before placeholders are replaced; `None`: the stage's
+    /// own program beside `depthflow` (given `--stage-args`).
+    command: Option<Vec<String>>,
+    env: BTreeMap<String, String>,
+    manifest_dir: PathBuf,
+    ready: Ready,
+    /// Full names of the services a node publishes (`ready = "services"`).
+    publishes: Vec<String>,
+    restart_mode: RestartMode,
+    /// A node the restart policy gives up on stops the graph.
+    required: bool,
     child: Option<Child>,
     pid: u32,
+    spawned_ns: u64,
     restarts: u32,
     restart_at: Option<Instant>,
     backoff: Duration,
+    /// Why a node no longer runs (it finished, or the policy gave up on it).
+    ended: Option<String>,
 }
 
 impl Proc {
+    fn is_node(&self) -> bool {
+        self.role == Role::Node
+    }
+
+    /// The value of a command placeholder (see [`NodeSpec::command`]).
+    fn placeholder(&self, key: &str) -> Option<String> {
+        Some(match key {
+            "prefix" => self.args.prefix.clone(),
+            "name" => self.name.clone(),
+            "replica" => self.replica.to_string(),
+            "replicas" => self.replicas.to_string(),
+            "config" => self.args.config.clone(),
+            "stage_args" => self.args.to_json(),
+            "stats_interval_ms" => self.args.stats_interval_ms.to_string(),
+            "iceoryx2_config" => self
+                .args
+                .iceoryx2_config
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
+            "manifest_dir" => self.manifest_dir.display().to_string(),
+            "bin_dir" => bin_dir().ok()?.display().to_string(),
+            _ => return None,
+        })
+    }
+
+    fn argv(&self) -> anyhow::Result<Vec<String>> {
+        match &self.command {
+            None => {
+                let Role::Stage(stage) = self.role else {
+                    bail!("node {} has no command", self.name);
+                };
+                let mut v = vec![
+                    stage_program(stage)?.display().to_string(),
+                    "--stage-args".into(),
+                    self.args.to_json(),
+                ];
+                v.extend(self.extra.iter().cloned());
+                Ok(v)
+            }
+            Some(c) => c
+                .iter()
+                .map(|a| expand_placeholders(a, |k| self.placeholder(k)))
+                .collect::<anyhow::Result<Vec<_>>>()
+                .map(|mut v| {
+                    v.extend(self.extra.iter().cloned());
+                    v
+                }),
+        }
+    }
+
     fn spawn(&mut self) -> anyhow::Result<()> {
-        let (prog, pre) = self
-            .program
+        let argv = self
+            .argv()
+            .with_context(|| format!("command of {}", self.name))?;
+        let (prog, rest) = argv
             .split_first()
-            .ok_or_else(|| anyhow!("empty command for {}", self.stage.name()))?;
+            .ok_or_else(|| anyhow!("empty command for {}", self.name))?;
         let mut cmd = Command::new(prog);
-        cmd.args(pre)
-            .args(&self.args)
-            .stdin(std::process::Stdio::null());
+        cmd.args(rest).stdin(std::process::Stdio::null());
+        // What every process of the graph is told, whatever its language.
+        cmd.env(STAGE_ARGS_ENV, self.args.to_json())
+            .env("DEPTHFLOW_PREFIX", &self.args.prefix)
+            .env("DEPTHFLOW_NODE_NAME", &self.name)
+            .env("DEPTHFLOW_CONFIG", &self.args.config)
+            .env(
+                "DEPTHFLOW_STATS_INTERVAL_MS",
+                self.args.stats_interval_ms.to_string(),
+            );
+        match &self.args.iceoryx2_config {
+            Some(c) => cmd.env("DEPTHFLOW_ICEORYX2_CONFIG", c),
+            None => cmd.env_remove("DEPTHFLOW_ICEORYX2_CONFIG"),
+        };
+        cmd.envs(&self.env);
         // A process group of its own: the terminal's Ctrl-C reaches the launcher alone, which
         // then drains the graph (source first) instead of every stage stopping at once.
         cmd.process_group(0);
@@ -85,28 +190,43 @@ impl Proc {
                 });
             }
         }
+        self.spawned_ns = mono_ns();
         let child = cmd
             .spawn()
-            .with_context(|| format!("start {} ({prog})", self.stage.name()))?;
+            .with_context(|| format!("start {} ({prog})", self.name))?;
         self.pid = child.id();
         self.child = Some(child);
         tracing::debug!(
-            stage = self.stage.name(),
+            name = %self.name,
             replica = self.replica,
             pid = self.pid,
             "started"
         );
         Ok(())
     }
+
+    /// This process's newest stats sample: its pid's, or (a wrapper such as `sh -c` has
+    /// another pid) one under its name published since it was started.
+    fn stats<'a>(&self, latest: &'a StatsMap) -> Option<&'a StageStats> {
+        latest.values().find(|s| {
+            s.replica == self.replica
+                && (s.pid == self.pid || (s.name() == self.name && s.mono_ns >= self.spawned_ns))
+        })
+    }
+}
+
+/// The folder of this executable, where the stage programs and built-in nodes are.
+fn bin_dir() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("locate the depthflow executable")?;
+    Ok(exe
+        .parent()
+        .ok_or_else(|| anyhow!("executable has no folder"))?
+        .to_path_buf())
 }
 
 /// Where the stage programs are: beside this executable.
 fn stage_program(stage: StageId) -> anyhow::Result<PathBuf> {
-    let exe = std::env::current_exe().context("locate the depthflow executable")?;
-    let dir = exe
-        .parent()
-        .ok_or_else(|| anyhow!("executable has no folder"))?;
-    let p = dir.join(format!("depthflow-{}", stage.name()));
+    let p = bin_dir()?.join(format!("depthflow-{}", stage.name()));
     if !p.exists() {
         bail!(
             "stage program {} not found: build every stage with `cargo build --release --workspace`",
@@ -136,6 +256,11 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
     if let Some(until) = opts.until {
         manifest.truncate(until)?;
     }
+    manifest.nodes.extend(opts.nodes.iter().cloned());
+    manifest
+        .check()
+        .context("manifest with the nodes of the flags")?;
+    manifest.check_reads()?;
     if let Some(q) = opts.qos {
         manifest.pipeline.qos = q;
         manifest.edges.clear();
@@ -167,8 +292,15 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
     // Build the processes upstream first: a subscriber created after its publisher is
     // connected from the start, whereas one created before stays unconnected until it next
     // looks at its queue (and iceoryx2 drops what does not fit meanwhile, even on a lossless
-    // edge). The source waits at the start gate until everything, the launcher's tap
-    // included, is up.
+    // edge). The nodes come after the stages. The source waits at the start gate until
+    // everything, the nodes and the launcher's tap included, is up.
+    let base_args = StageArgs {
+        prefix: prefix.clone(),
+        stats_interval_ms: manifest.pipeline.stats_interval_ms,
+        iceoryx2_config: iox.clone(),
+        ..Default::default()
+    };
+    let backoff = Duration::from_millis(manifest.restart.backoff_ms);
     let mut procs: Vec<Proc> = Vec::new();
     for (i, spec) in manifest.stages.iter().enumerate() {
         let stage = StageId::from_name(&spec.name).ok_or_else(|| anyhow!("stage {}", spec.name))?;
@@ -187,66 +319,107 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         {
             config.insert("model".into(), toml::Value::String(m.display().to_string()));
         }
-        let program = match &spec.command {
-            Some(c) if !c.is_empty() => c.clone(),
-            _ => vec![stage_program(stage)?.display().to_string()],
-        };
-        for replica in 0..spec.replicas {
-            let mut args = vec![
-                "--prefix".into(),
-                prefix.clone(),
-                "--replica".into(),
-                replica.to_string(),
-                "--replicas".into(),
-                spec.replicas.to_string(),
-                "--qos-in".into(),
-                qos_in.to_string(),
-                "--qos-out".into(),
-                qos_out.to_string(),
-                "--stats-interval-ms".into(),
-                manifest.pipeline.stats_interval_ms.to_string(),
-                "--config".into(),
-                toml::to_string(&config).context("stage config")?,
-            ];
-            if let Some(c) = &iox {
-                args.push("--iceoryx2-config".into());
-                args.push(c.display().to_string());
+        let mut extra: Vec<String> = vec![];
+        if stage == StageId::Ingest {
+            extra.extend(["--source".into(), source.clone()]);
+            if let Some(n) = opts.frames {
+                extra.extend(["--frames".into(), n.to_string()]);
             }
+            if opts.looping {
+                extra.push("--loop".into());
+            }
+            if let Some(r) = &opts.rate {
+                extra.extend(["--rate".into(), r.clone()]);
+            }
+            if opts.realtime {
+                extra.push("--realtime".into());
+            }
+            if let Some(s) = opts.depth_scale {
+                extra.extend(["--depth-scale".into(), s.to_string()]);
+            }
+        }
+        let command = spec.command.clone().filter(|c| !c.is_empty());
+        if command.is_some() {
+            // A swapped-in program gets the same options through DEPTHFLOW_STAGE_ARGS and
+            // the placeholders; flags it may not know are not forced on it. A source finds
+            // the source options in its configuration.
+            extra.clear();
             if stage == StageId::Ingest {
-                args.push("--wait-start".into());
-                args.extend(["--source".into(), source.clone()]);
-                if let Some(n) = opts.frames {
-                    args.extend(["--frames".into(), n.to_string()]);
-                }
-                if opts.looping {
-                    args.push("--loop".into());
-                }
-                if let Some(r) = &opts.rate {
-                    args.extend(["--rate".into(), r.clone()]);
-                }
-                if opts.realtime {
-                    args.push("--realtime".into());
-                }
-                if let Some(s) = opts.depth_scale {
-                    args.extend(["--depth-scale".into(), s.to_string()]);
-                }
+                source_options(&mut config, &source, opts);
             }
+        }
+        for replica in 0..spec.replicas {
+            let args = StageArgs {
+                name: command.as_ref().map(|_| stage.name().to_string()),
+                replica,
+                replicas: spec.replicas,
+                qos_in,
+                qos_out,
+                config: toml::to_string(&config).context("stage config")?,
+                wait_start: stage == StageId::Ingest,
+                ..base_args.clone()
+            };
             procs.push(Proc {
-                stage,
+                role: Role::Stage(stage),
+                name: stage.name().to_string(),
                 replica,
                 replicas: spec.replicas,
                 args,
-                program: program.clone(),
+                extra: extra.clone(),
+                command: command.clone(),
+                env: BTreeMap::new(),
+                manifest_dir: manifest.dir.clone(),
+                ready: spec.ready.unwrap_or(Ready::Stats),
+                publishes: vec![],
+                restart_mode: manifest.restart.mode,
+                required: true,
                 child: None,
                 pid: 0,
+                spawned_ns: 0,
                 restarts: 0,
                 restart_at: None,
-                backoff: Duration::from_millis(manifest.restart.backoff_ms),
+                backoff,
+                ended: None,
             });
         }
     }
+    for n in &manifest.nodes {
+        let args = StageArgs {
+            name: Some(n.name.clone()),
+            config: toml::to_string(&n.config)
+                .with_context(|| format!("node {} config", n.name))?,
+            ..base_args.clone()
+        };
+        procs.push(Proc {
+            role: Role::Node,
+            name: n.name.clone(),
+            replica: 0,
+            replicas: 1,
+            args,
+            extra: vec![],
+            command: Some(n.command.clone()),
+            env: n.env.clone(),
+            manifest_dir: manifest.dir.clone(),
+            ready: n.ready(),
+            publishes: n
+                .publishes
+                .iter()
+                .map(|p| format!("{prefix}/{p}"))
+                .collect(),
+            restart_mode: n.restart.unwrap_or(manifest.restart.mode),
+            required: n.required,
+            child: None,
+            pid: 0,
+            spawned_ns: 0,
+            restarts: 0,
+            restart_at: None,
+            backoff,
+            ended: None,
+        });
+    }
+    let stage_names: Vec<String> = manifest.stages.iter().map(|s| s.name.clone()).collect();
 
-    let mut latest: BTreeMap<(u16, u16), StageStats> = BTreeMap::new();
+    let mut latest = StatsMap::new();
     let ready_timeout = opts.ready_timeout.unwrap_or(Duration::from_secs(60));
     let result = (|| -> anyhow::Result<()> {
         for p in procs.iter_mut() {
@@ -267,7 +440,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         depthflow_runtime::open_start_gate(&node, &prefix)?;
         // A restarted source must not wait for a start event that was sent long ago.
         for p in procs.iter_mut() {
-            p.args.retain(|a| a != "--wait-start");
+            p.args.wait_start = false;
         }
         Ok(sink)
     });
@@ -279,8 +452,9 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         }
     };
     tracing::info!(
-        "graph up: {} processes, source {source}, last stage {}",
+        "graph up: {} processes ({} nodes), source {source}, last stage {}",
         procs.len(),
+        procs.iter().filter(|p| p.is_node()).count(),
         last.name()
     );
     let wall_start = Instant::now();
@@ -300,7 +474,13 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
     let mut last_progress = Instant::now();
     let mut last_count = 0u64;
     let policy = manifest.restart.clone();
-    let ingest_key = (StageId::Ingest as u16, 0u16);
+    let is_stage = |s: &StageStats| stage_names.contains(&s.name());
+    let ingest_of = |latest: &StatsMap| {
+        latest
+            .values()
+            .find(|s| s.stage == StageId::Ingest as u16 && s.replica == 0 && is_stage(s))
+            .copied()
+    };
 
     // Ctrl-C (or SIGTERM) drains: the source ends its stream, the frames already sent run
     // through, then the stages stop. A second one stops at once.
@@ -336,7 +516,8 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                 {
                     return Ok(false);
                 }
-                let ingest = latest.get(&ingest_key);
+                let ingest = ingest_of(&latest);
+                let ingest = ingest.as_ref();
                 if let Some(since) = draining
                     && ingest.is_none_or(|s| s.state != STATE_FINISHED)
                     && since.elapsed() > Duration::from_secs(3)
@@ -351,9 +532,9 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                     && ing.state == STATE_FINISHED
                 {
                     let lost: u64 = latest
-                        .iter()
-                        .filter(|(k, _)| **k != ingest_key)
-                        .map(|(_, s)| s.rejected + s.dropped)
+                        .values()
+                        .filter(|s| is_stage(s) && s.stage != StageId::Ingest as u16)
+                        .map(|s| s.rejected + s.dropped)
                         .sum::<u64>()
                         + sink.dropped()
                         + sink.rejected();
@@ -429,18 +610,31 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
 
     let mut stages: Vec<StageSummary> = latest
         .values()
-        .filter(|s| s.state >= STATE_RUNNING || s.state == STATE_STOPPED)
+        .filter(|s| is_stage(s) && (s.state >= STATE_RUNNING || s.state == STATE_STOPPED))
         .map(|s| StageSummary::from_stats(s, opts.with_resources))
         .collect();
     for s in &mut stages {
         if let Some(p) = procs
             .iter()
-            .find(|p| p.stage.name() == s.name && p.replica == s.replica)
+            .find(|p| !p.is_node() && p.name == s.name && p.replica == s.replica)
         {
             s.restarts = p.restarts;
         }
     }
     stages.sort_by_key(|s| s.order_key());
+    let nodes: Vec<NodeSummary> = procs
+        .iter()
+        .filter(|p| p.is_node())
+        .map(|p| NodeSummary {
+            name: p.name.clone(),
+            pid: p.pid,
+            restarts: p.restarts,
+            ended: p.ended.clone(),
+            stats: p
+                .stats(&latest)
+                .map(|s| StageSummary::from_stats(s, opts.with_resources)),
+        })
+        .collect();
     let frames = sink.frames();
     let summary = Summary {
         frames,
@@ -449,6 +643,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
             .with_resources
             .then(|| ((frames as f64 / wall_s.max(1e-9)) * 100.0).round() / 100.0),
         stages,
+        nodes,
         end_to_end_ms: LatencyMs::from(&e2e.summary()),
     };
     if let Some(path) = &opts.summary_json {
@@ -460,14 +655,14 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
 
 fn drain_stats(
     sub: &iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, StageStats, ()>,
-    latest: &mut BTreeMap<(u16, u16), StageStats>,
+    latest: &mut StatsMap,
 ) {
     while let Ok(Some(sample)) = sub.receive() {
         let s = *sample.payload();
         if s.validate().is_err() {
             continue;
         }
-        let key = (s.stage, s.replica);
+        let key = stats_key(&s);
         // A restarted replica starts its counters again; keep the newest process's sample.
         match latest.get(&key) {
             Some(old) if old.pid == s.pid && old.mono_ns > s.mono_ns => {}
@@ -481,43 +676,80 @@ fn drain_stats(
 fn wait_ready(
     p: &mut Proc,
     stats: &iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, StageStats, ()>,
-    latest: &mut BTreeMap<(u16, u16), StageStats>,
+    latest: &mut StatsMap,
     timeout: Duration,
 ) -> anyhow::Result<()> {
     let start = Instant::now();
+    let what = if p.is_node() {
+        format!("node {}", p.name)
+    } else {
+        format!("{} replica {}", p.name, p.replica)
+    };
     loop {
         drain_stats(stats, latest);
-        if let Some(s) = latest.get(&(p.stage as u16, p.replica))
-            && s.pid == p.pid
-            && s.state >= STATE_RUNNING
-        {
-            return Ok(());
-        }
+        let ready = match p.ready {
+            Ready::Stats => p.stats(latest).is_some_and(|s| s.state >= STATE_RUNNING),
+            Ready::Services => {
+                let existing = service_names();
+                p.publishes.iter().all(|s| existing.contains(s))
+            }
+            Ready::Started => start.elapsed() >= STARTED_GRACE,
+        };
         if let Some(child) = p.child.as_mut()
             && let Ok(Some(status)) = child.try_wait()
         {
-            bail!(
-                "{} replica {} exited during start-up ({status})",
-                p.stage.name(),
-                p.replica
-            );
+            bail!("{what} exited during start-up ({status})");
+        }
+        if ready {
+            return Ok(());
         }
         if termination_requested() {
             bail!("interrupted during start-up");
         }
         if start.elapsed() > timeout {
-            bail!(
-                "{} replica {} not ready after {:?}",
-                p.stage.name(),
-                p.replica,
-                timeout
-            );
+            let waited = match p.ready {
+                Ready::Stats => "its first stats sample".to_string(),
+                Ready::Services => format!("its services {}", p.publishes.join(", ")),
+                Ready::Started => "its start".to_string(),
+            };
+            bail!("{what} not ready after {timeout:?} (waited for {waited})");
         }
         std::thread::sleep(Duration::from_millis(10));
     }
 }
 
-/// Restarts stages that exited unexpectedly, with exponential backoff.
+/// The source options of `up` as configuration keys (`source`, `frames`, `loop`, `rate`,
+/// `realtime`, `depth_scale`; those not given are left out).
+fn source_options(config: &mut toml::Table, source: &str, opts: &UpOptions) {
+    use toml::Value;
+    config.insert("source".into(), Value::String(source.into()));
+    if let Some(n) = opts.frames {
+        config.insert("frames".into(), Value::Integer(n as i64));
+    }
+    config.insert("loop".into(), Value::Boolean(opts.looping));
+    if let Some(r) = &opts.rate {
+        config.insert("rate".into(), Value::String(r.clone()));
+    }
+    config.insert("realtime".into(), Value::Boolean(opts.realtime));
+    if let Some(s) = opts.depth_scale {
+        config.insert("depth_scale".into(), Value::Float(s));
+    }
+}
+
+/// Names of every iceoryx2 service there is.
+fn service_names() -> std::collections::BTreeSet<String> {
+    use iceoryx2::prelude::*;
+    let mut names = std::collections::BTreeSet::new();
+    let _ = ipc::Service::list(Config::global_config(), |s| {
+        names.insert(s.static_details.name().to_string());
+        CallbackProgression::Continue
+    });
+    names
+}
+
+/// Restarts stages and nodes that exited unexpectedly, with exponential backoff. A node that
+/// finished (exit 0 when only failures are restarted) is left alone; one the policy gives up
+/// on stops the graph unless it is not `required`.
 fn supervise(
     procs: &mut [Proc],
     policy: &depthflow_runtime::manifest::RestartPolicy,
@@ -533,7 +765,7 @@ fn supervise(
                 p.restart_at = None;
                 p.restarts += 1;
                 tracing::warn!(
-                    stage = p.stage.name(),
+                    name = %p.name,
                     replica = p.replica,
                     restart = p.restarts,
                     "restarting"
@@ -549,21 +781,30 @@ fn supervise(
             continue;
         };
         p.child = None;
-        let wanted = match policy.mode {
+        let wanted = match p.restart_mode {
             RestartMode::Never => false,
             RestartMode::OnFailure => !status.success(),
             RestartMode::Always => true,
         };
+        if p.is_node() && !wanted && status.success() {
+            tracing::info!(node = %p.name, "finished ({status})");
+            p.ended = Some(format!("finished ({status})"));
+            continue;
+        }
         if !wanted || p.restarts >= policy.max_restarts {
-            bail!(
-                "{} replica {} of {} exited ({status}); restart policy gives up",
-                p.stage.name(),
-                p.replica,
-                p.replicas
-            );
+            let why = format!("exited ({status}); restart policy gives up");
+            if p.is_node() && !p.required {
+                tracing::error!(node = %p.name, "{why}; the graph goes on without it");
+                p.ended = Some(why);
+                continue;
+            }
+            if p.is_node() {
+                bail!("node {} {why}", p.name);
+            }
+            bail!("{} replica {} of {} {why}", p.name, p.replica, p.replicas);
         }
         tracing::warn!(
-            stage = p.stage.name(),
+            name = %p.name,
             replica = p.replica,
             "exited ({status}); restarting in {:?}",
             p.backoff
@@ -574,32 +815,41 @@ fn supervise(
     Ok(())
 }
 
-/// SIGTERM to every process, upstream first; SIGKILL after 10 s. True if every process
-/// exited with status 0.
+/// SIGTERM to every stage, upstream first, then (once the stages are gone, so they have
+/// seen the last outputs) to every node; SIGKILL after 10 s. True if every stage exited with
+/// status 0 and every node with 0 or by the SIGTERM it was sent.
 fn stop_all(procs: &mut [Proc]) -> bool {
+    let (nodes, stages): (Vec<&mut Proc>, Vec<&mut Proc>) =
+        procs.iter_mut().partition(|p| p.is_node());
+    let a = stop_group(stages);
+    let b = stop_group(nodes);
+    a && b
+}
+
+fn stop_group(mut procs: Vec<&mut Proc>) -> bool {
     let mut clean = true;
     // procs are stored upstream-first; stop the source first so nothing new flows.
     for p in procs.iter_mut() {
         if let Some(child) = p.child.as_ref() {
-            // SAFETY: kill(2) on the pid of a child we own.
-            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+            // The whole process group (each child leads its own): a program that is a
+            // wrapper (`sh -c ...`) takes what it started with it.
+            // SAFETY: kill(2) on the process group of a child we own.
+            unsafe { libc::kill(-(child.id() as i32), libc::SIGTERM) };
         }
     }
     let deadline = Instant::now() + Duration::from_secs(10);
     for p in procs.iter_mut() {
+        let node = p.is_node();
         let Some(child) = p.child.as_mut() else {
             continue;
         };
         loop {
             match child.try_wait() {
                 Ok(Some(status)) => {
-                    if !status.success() {
+                    let terminated = node && status.signal() == Some(libc::SIGTERM);
+                    if !status.success() && !terminated {
                         clean = false;
-                        tracing::warn!(
-                            stage = p.stage.name(),
-                            replica = p.replica,
-                            "exited with {status}"
-                        );
+                        tracing::warn!(name = %p.name, replica = p.replica, "exited with {status}");
                     }
                     break;
                 }
@@ -608,7 +858,9 @@ fn stop_all(procs: &mut [Proc]) -> bool {
                 }
                 _ => {
                     clean = false;
-                    tracing::warn!(stage = p.stage.name(), "did not stop; killing");
+                    tracing::warn!(name = %p.name, "did not stop; killing");
+                    // SAFETY: as above.
+                    unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
                     let _ = child.kill();
                     let _ = child.wait();
                     break;

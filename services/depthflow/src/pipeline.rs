@@ -127,6 +127,14 @@ impl StageTimes {
 
 impl Offline {
     pub fn new(manifest: &Manifest, model: Option<DepthflowModel>) -> anyhow::Result<Offline> {
+        if let Some(s) = manifest.stages.iter().find(|s| s.command.is_some()) {
+            return Err(anyhow!(
+                "stage `{}` of this manifest is the program {:?}: the offline commands run the \
+                 library's stages, not other programs (run that graph with `depthflow up`)",
+                s.name,
+                s.command.as_deref().unwrap_or_default()
+            ));
+        }
         let pre: PreprocessConfig = stage_config(manifest, StageId::Preprocess)?;
         let seg: SegmentConfig = stage_config(manifest, StageId::Segment)?;
         let extractor = match &model {

@@ -79,6 +79,19 @@ impl StageSummary {
     }
 }
 
+/// A `[[node]]` of the run: its last process, restarts, why it ended before the graph did
+/// (if it did), and its counters if it published stats.
+#[derive(Debug, Clone, Serialize)]
+pub struct NodeSummary {
+    pub name: String,
+    pub pid: u32,
+    pub restarts: u32,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ended: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stats: Option<StageSummary>,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
     pub frames: u64,
@@ -86,6 +99,8 @@ pub struct Summary {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fps: Option<f64>,
     pub stages: Vec<StageSummary>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub nodes: Vec<NodeSummary>,
     pub end_to_end_ms: LatencyMs,
 }
 
@@ -118,6 +133,28 @@ impl Summary {
                 s.latency_ms.p50,
                 s.latency_ms.p99,
                 s.latency_ms.max
+            );
+        }
+        for n in &self.nodes {
+            let counts = n
+                .stats
+                .as_ref()
+                .map(|s| {
+                    format!(
+                        ", in {} out {} dropped {}",
+                        s.frames_in, s.frames_out, s.dropped
+                    )
+                })
+                .unwrap_or_default();
+            eprintln!(
+                "node {} (pid {}, {} restarts{counts}){}",
+                n.name,
+                n.pid,
+                n.restarts,
+                n.ended
+                    .as_deref()
+                    .map(|e| format!(": {e}"))
+                    .unwrap_or_default()
             );
         }
         let e = &self.end_to_end_ms;
