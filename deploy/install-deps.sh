@@ -19,6 +19,7 @@ PIP_PACKAGES=(
     lz4
     zstandard
     numpy
+    pillow    # examples/python/publish_depth.py reads 16-bit PNG
 )
 
 missing=()
