@@ -142,7 +142,7 @@ fn up_preprocess(
 
 #[test]
 fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
-    use depthflow_runtime::{Stage, StageArgs, Tap, mono_ns, open_stats_subscriber};
+    use depthflow_runtime::{StageArgs, StageProcess, Tap, mono_ns, open_stats_subscriber};
     let prefix = unique_prefix("bad");
     let mut child = std::process::Command::new(program("depthflow-preprocess"))
         .args(["--prefix", &prefix, "--stats-interval-ms", "100"])
@@ -153,7 +153,7 @@ fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
         prefix: prefix.clone(),
         ..Default::default()
     };
-    let mut src = Stage::named(StageId::Ingest, "test-source", &args).unwrap();
+    let mut src = StageProcess::named(StageId::Ingest, "test-source", &args).unwrap();
     let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
     let node = depthflow_runtime::tool_node("test-bad-sink", None).unwrap();
     let tap =

@@ -144,7 +144,7 @@ fn python_preprocess_stage_gives_the_default_graphs_segments() {
 #[test]
 fn python_stage_rejects_a_malformed_sample_and_goes_on() {
     use depthflow_contract::{Edge, Qos, StageId};
-    use depthflow_runtime::{Stage, StageArgs, Tap, mono_ns, open_stats_subscriber};
+    use depthflow_runtime::{StageArgs, StageProcess, Tap, mono_ns, open_stats_subscriber};
     if !python_ok(&[]) {
         return;
     }
@@ -158,7 +158,7 @@ fn python_stage_rejects_a_malformed_sample_and_goes_on() {
         prefix: prefix.clone(),
         ..Default::default()
     };
-    let mut src = Stage::named(StageId::Ingest, "test-source", &args).unwrap();
+    let mut src = StageProcess::named(StageId::Ingest, "test-source", &args).unwrap();
     let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
     let node = depthflow_runtime::tool_node("test-pybad-sink", None).unwrap();
     let tap =

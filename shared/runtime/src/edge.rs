@@ -1,5 +1,5 @@
 use crate::clock::mono_ns;
-use crate::stage::{Stage, termination_requested};
+use crate::stage::{StageProcess, termination_requested};
 use anyhow::{Context, anyhow};
 use depthflow_contract::{
     EVENT_END_OF_STREAM, EVENT_PUBLISHER_CREATED, EVENT_START, Edge, EdgeHeader, FrameHeader,
@@ -176,7 +176,7 @@ pub struct Input<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> {
 }
 
 impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader + Default> Input<T, H> {
-    pub(crate) fn open(stage: &Stage, edge: Edge, primary: bool) -> anyhow::Result<Self> {
+    pub(crate) fn open(stage: &StageProcess, edge: Edge, primary: bool) -> anyhow::Result<Self> {
         let args = stage.args();
         let sizing = EdgeSizing::for_edge(edge, args.max_subscribers);
         let pubsub = open_pubsub::<T, H>(stage.node(), &args.prefix, edge, args.qos_in, sizing)?;
@@ -218,7 +218,7 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> Input<T, H> {
     /// Next sample for this replica, validated. Samples of other replicas are released,
     /// invalid ones are logged, counted as rejected and released; `None` when the queue is
     /// empty.
-    pub fn receive(&self, stage: &mut Stage) -> anyhow::Result<Option<Received<T, H>>> {
+    pub fn receive(&self, stage: &mut StageProcess) -> anyhow::Result<Option<Received<T, H>>> {
         loop {
             let sample = match self.subscriber.receive() {
                 Ok(Some(s)) => s,
@@ -264,7 +264,7 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> Input<T, H> {
 
     /// Sequence gaps on a `latest` edge are frames overwritten before this replica took them;
     /// a late arrival (replicas upstream reorder) takes back a gap counted too early.
-    fn count_gap(&self, stage: &mut Stage, seq: u64) {
+    fn count_gap(&self, stage: &mut StageProcess, seq: u64) {
         let step = self.replicas;
         match self.highest.get() {
             None => self.highest.set(Some(seq)),
@@ -301,7 +301,11 @@ where
     T: Debug + ZeroCopySend + Default + Copy + 'static,
     H: EdgeHeader + Default,
 {
-    pub(crate) fn open(stage: &Stage, edge: Edge, initial_len: usize) -> anyhow::Result<Self> {
+    pub(crate) fn open(
+        stage: &StageProcess,
+        edge: Edge,
+        initial_len: usize,
+    ) -> anyhow::Result<Self> {
         let args = stage.args();
         let sizing = EdgeSizing::for_edge(edge, args.max_subscribers);
         let qos = args.qos_out;
@@ -344,7 +348,7 @@ where
     /// frame is counted as rejected (the error is logged with the frame's name).
     pub fn send_with<E: std::fmt::Display>(
         &self,
-        stage: &mut Stage,
+        stage: &mut StageProcess,
         upstream: &FrameHeader,
         received_ns: u64,
         len: usize,

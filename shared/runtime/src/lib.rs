@@ -1,19 +1,21 @@
 //! The depthflow stage runtime: what every stage process shares.
 //!
-//! A stage's `main.rs` reads like a line of the dataflow diagram:
+//! A stage implements [`Stage`] (typed input and output edges, a configuration, a per-frame
+//! step) in its library's `stage.rs`; its `main.rs` is one call:
 //!
 //! ```ignore
-//! let args = StageArgs::parse();
-//! let mut stage = Stage::new(StageId::Preprocess, &args)?;
-//! let input = stage.input::<u16, FrameHeader>(Edge::RawDepth)?;
-//! let output = stage.output::<u16, FrameHeader>(Edge::CleanDepth)?;
-//! stage.run(&[input.listener()], |stage| {
-//!     while let Some(frame) = input.receive(stage)? {
-//!         output.send_with(stage, &frame, frame.header().pixel_count(), |h, out| { .. })?;
-//!     }
-//!     Ok(())
-//! })
+//! fn main() -> anyhow::Result<()> {
+//!     depthflow_runtime::run::<depthflow_preprocess::PreprocessStage>()
+//! }
 //! ```
+//!
+//! The runner parses the stage's arguments (`--stage-args`, as `depthflow up` passes them, or
+//! the flags of [`StageArgs`]), opens its input edge(s) (one [`port::Port`], or a [`Join`] of
+//! two by frame sequence) and its output, and for every frame loans the output sample, lets
+//! the stage fill it in place and publishes it. The offline commands hold the same values as
+//! [`OfflineStage`] trait objects and run them in turn on each frame, so offline results
+//! equal live results by construction. A source (ingest) implements [`SourceStage`] and runs with
+//! [`run_source`].
 //!
 //! What the runtime takes care of:
 //! * **Event-driven loop**: a WaitSet wakes the stage on its inputs' event services and on
@@ -39,8 +41,10 @@ mod edge;
 pub mod fastmath;
 pub mod manifest;
 mod pacing;
+pub mod port;
 mod stage;
 mod stats;
+mod task;
 
 pub use args::{STAGE_ARGS_ENV, StageArgs, StageCli};
 pub use clock::{mono_ns, wall_ns};
@@ -50,10 +54,14 @@ pub use edge::{
 };
 pub use pacing::Pacer;
 pub use stage::{
-    Stage, node_wait, note_termination, note_waitset_result, termination_count,
+    StageProcess, node_wait, note_termination, note_waitset_result, termination_count,
     termination_requested,
 };
 pub use stats::{LatencyHistogram, process_cpu_ns, process_rss_bytes};
+pub use task::{
+    EachInput, EdgeStore, InputFrames, Inputs, Join, JoinLive, OfflineStage, SourceStage, Stage,
+    run, run_source, serve,
+};
 
 /// Starts `tracing` output on stderr, filtered by `DEPTHFLOW_LOG` (default `info`).
 pub fn init_tracing() {

@@ -1,4 +1,4 @@
-use crate::Stage;
+use crate::StageProcess;
 use anyhow::anyhow;
 use std::time::{Duration, Instant};
 
@@ -45,7 +45,7 @@ impl Pacer {
 
     /// Sleeps until the next frame is due; false if SIGINT/SIGTERM or the end of the stream
     /// came meanwhile.
-    pub fn wait(&mut self, stage: &mut Stage, timestamp_ns: Option<u64>) -> bool {
+    pub fn wait(&mut self, stage: &mut StageProcess, timestamp_ns: Option<u64>) -> bool {
         let start = *self.start.get_or_insert_with(Instant::now);
         let due = if self.realtime {
             match timestamp_ns {

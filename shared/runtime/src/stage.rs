@@ -65,8 +65,10 @@ pub fn node_wait(node: &Node<Ipc>, d: Duration) -> bool {
     }
 }
 
-/// One stage process: its node, its counters and histograms, its stats publisher.
-pub struct Stage {
+/// One stage process: its node, its counters and histograms, its stats publisher. The
+/// [`crate::Stage`] trait's runner and any program built on the runtime (a bridge, a tool)
+/// use it.
+pub struct StageProcess {
     id: StageId,
     name: String,
     args: StageArgs,
@@ -82,14 +84,14 @@ pub struct Stage {
     control: Option<SourceControl>,
 }
 
-impl Stage {
+impl StageProcess {
     /// Creates the node (cleaning up after dead peers first) and the stats publisher.
-    pub fn new(id: StageId, args: &StageArgs) -> anyhow::Result<Stage> {
+    pub fn new(id: StageId, args: &StageArgs) -> anyhow::Result<StageProcess> {
         Self::named(id, args.name.as_deref().unwrap_or(id.name()), args)
     }
 
-    /// Like [`Stage::new`] with a custom name in the stats (e.g. a tool or external stage).
-    pub fn named(id: StageId, name: &str, args: &StageArgs) -> anyhow::Result<Stage> {
+    /// Like [`StageProcess::new`] with a custom name in the stats (e.g. a tool or external stage).
+    pub fn named(id: StageId, name: &str, args: &StageArgs) -> anyhow::Result<StageProcess> {
         if args.replicas == 0 || args.replica >= args.replicas {
             return Err(anyhow!(
                 "replica {} of {} is out of range",
@@ -114,7 +116,7 @@ impl Stage {
             ..Default::default()
         };
         stats.set_name(name);
-        Ok(Stage {
+        Ok(StageProcess {
             id,
             name: name.to_string(),
             args: args.clone(),
@@ -229,7 +231,7 @@ impl Stage {
     pub fn run(
         &mut self,
         listeners: &[&Listener<Ipc>],
-        mut on_input: impl FnMut(&mut Stage) -> anyhow::Result<()>,
+        mut on_input: impl FnMut(&mut StageProcess) -> anyhow::Result<()>,
     ) -> anyhow::Result<()> {
         let waitset = WaitSetBuilder::new()
             .create::<Ipc>()
@@ -288,7 +290,7 @@ impl Stage {
     /// stream event ends the stream the same way (it drains the graph on Ctrl-C).
     pub fn run_source(
         &mut self,
-        mut produce: impl FnMut(&mut Stage) -> anyhow::Result<bool>,
+        mut produce: impl FnMut(&mut StageProcess) -> anyhow::Result<bool>,
     ) -> anyhow::Result<()> {
         // Always listened to, not only with --wait-start: a restarted source must hear the
         // end of the stream too.
