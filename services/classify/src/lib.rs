@@ -33,7 +33,7 @@ pub use kernel::Kernel;
 pub use ksp::{Ksp, KspConfig, KspStats};
 pub use mlp::{Mlp, MlpConfig};
 pub use rf::{Rf, RfConfig};
-pub use stage::{NOVEL_ABOVE, classify_into, decide};
+pub use stage::{ClassifyStage, NOVEL_ABOVE, classify_into, decide};
 pub use standardize::Standardizer;
 pub use svm::{Svm, SvmConfig};
 

@@ -1,7 +1,10 @@
 //! The classify stage's per-frame step, shared by the live process and the offline commands.
 
 use crate::{Classifier, ClassifyError};
-use depthflow_contract::{Detection, DetectionsHeader, VectorsHeader};
+use depthflow_contract::{Detection, DetectionsHeader, StageId, VectorsHeader};
+use depthflow_model::{Part, StageModelConfig};
+use depthflow_runtime::Stage;
+use depthflow_runtime::port::{Detections, Embeddings, Frame};
 
 /// A segment whose novelty ([`depthflow_contract::SegmentRef::novelty`]) exceeds this is
 /// called unknown. The novelty is already scaled to the model's radius (a quantile of the
@@ -55,4 +58,69 @@ pub fn classify_into(
     }
     out.count = input.count.min(dets.len() as u32);
     Ok(())
+}
+
+/// The classify stage: embeddings in, detections (class, score, box, 3-D centroid) out. The
+/// same value runs in the stage process and in the offline commands.
+pub struct ClassifyStage {
+    classifier: Classifier,
+    class_names: Vec<String>,
+}
+
+impl ClassifyStage {
+    /// The stage for a model's classifier and class names (the model file's, or a model in
+    /// memory), checked against each other.
+    pub fn from_model(classifier: Classifier, class_names: Vec<String>) -> anyhow::Result<Self> {
+        classifier
+            .validate()
+            .map_err(|e| anyhow::anyhow!("the model's classifier: {e}"))?;
+        if classifier.n_classes() != class_names.len() {
+            anyhow::bail!(
+                "the model has {} class names for {} classes",
+                class_names.len(),
+                classifier.n_classes()
+            );
+        }
+        Ok(ClassifyStage {
+            classifier,
+            class_names,
+        })
+    }
+}
+
+impl Stage for ClassifyStage {
+    const ID: StageId = StageId::Classify;
+    type Config = StageModelConfig;
+    type Input = Embeddings;
+    type Output = Detections;
+
+    fn new(config: StageModelConfig) -> anyhow::Result<Self> {
+        let (meta, classifier): (_, Classifier) = config.load_part(Part::Classifier)?;
+        Self::from_model(classifier, meta.class_names)
+    }
+
+    fn output_hint(&self) -> usize {
+        64
+    }
+
+    fn output_len(&mut self, input: &Frame<'_, Embeddings>) -> anyhow::Result<usize> {
+        Ok(input.header.count as usize)
+    }
+
+    fn process(
+        &mut self,
+        input: Frame<'_, Embeddings>,
+        header: &mut DetectionsHeader,
+        output: &mut [Detection],
+    ) -> anyhow::Result<()> {
+        classify_into(
+            &self.classifier,
+            &self.class_names,
+            input.header,
+            input.payload,
+            header,
+            output,
+        )?;
+        Ok(())
+    }
 }

@@ -72,8 +72,6 @@ struct Proc {
     replicas: u16,
     /// Everything the process is told, handed over as one JSON object.
     args: StageArgs,
-    /// Ingest's own flags (source, frames, pacing).
-    extra: Vec<String>,
     /// The program and its arguments before placeholders are replaced; `None`: the stage's
     /// own program beside `depthflow` (given `--stage-args`).
     command: Option<Vec<String>>,
@@ -128,22 +126,16 @@ impl Proc {
                 let Role::Stage(stage) = self.role else {
                     bail!("node {} has no command", self.name);
                 };
-                let mut v = vec![
+                Ok(vec![
                     stage_program(stage)?.display().to_string(),
                     "--stage-args".into(),
                     self.args.to_json(),
-                ];
-                v.extend(self.extra.iter().cloned());
-                Ok(v)
+                ])
             }
             Some(c) => c
                 .iter()
                 .map(|a| expand_placeholders(a, |k| self.placeholder(k)))
-                .collect::<anyhow::Result<Vec<_>>>()
-                .map(|mut v| {
-                    v.extend(self.extra.iter().cloned());
-                    v
-                }),
+                .collect(),
         }
     }
 
@@ -269,9 +261,17 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         .prefix
         .clone()
         .unwrap_or_else(|| manifest.pipeline.prefix.clone());
+    // --source, else the ingest stage's own `source` key, else the pipeline's.
+    let ingest_source = manifest
+        .stages
+        .first()
+        .and_then(|s| s.config.get("source"))
+        .and_then(|v| v.as_str())
+        .map(str::to_string);
     let source = opts
         .source
         .clone()
+        .or(ingest_source)
         .or_else(|| manifest.pipeline.source.clone())
         .ok_or_else(|| anyhow!("no source: give --source FORMAT:PATH (or pipeline.source)"))?;
     let last = manifest.last_stage();
@@ -319,35 +319,12 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         {
             config.insert("model".into(), toml::Value::String(m.display().to_string()));
         }
-        let mut extra: Vec<String> = vec![];
         if stage == StageId::Ingest {
-            extra.extend(["--source".into(), source.clone()]);
-            if let Some(n) = opts.frames {
-                extra.extend(["--frames".into(), n.to_string()]);
-            }
-            if opts.looping {
-                extra.push("--loop".into());
-            }
-            if let Some(r) = &opts.rate {
-                extra.extend(["--rate".into(), r.clone()]);
-            }
-            if opts.realtime {
-                extra.push("--realtime".into());
-            }
-            if let Some(s) = opts.depth_scale {
-                extra.extend(["--depth-scale".into(), s.to_string()]);
-            }
+            // The source finds its options in its configuration (IngestConfig), a
+            // swapped-in source too.
+            source_options(&mut config, &source, opts);
         }
         let command = spec.command.clone().filter(|c| !c.is_empty());
-        if command.is_some() {
-            // A swapped-in program gets the same options through DEPTHFLOW_STAGE_ARGS and
-            // the placeholders; flags it may not know are not forced on it. A source finds
-            // the source options in its configuration.
-            extra.clear();
-            if stage == StageId::Ingest {
-                source_options(&mut config, &source, opts);
-            }
-        }
         for replica in 0..spec.replicas {
             let args = StageArgs {
                 name: command.as_ref().map(|_| stage.name().to_string()),
@@ -365,7 +342,6 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                 replica,
                 replicas: spec.replicas,
                 args,
-                extra: extra.clone(),
                 command: command.clone(),
                 env: BTreeMap::new(),
                 manifest_dir: manifest.dir.clone(),
@@ -396,7 +372,6 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
             replica: 0,
             replicas: 1,
             args,
-            extra: vec![],
             command: Some(n.command.clone()),
             env: n.env.clone(),
             manifest_dir: manifest.dir.clone(),
@@ -719,18 +694,22 @@ fn wait_ready(
 }
 
 /// The source options of `up` as configuration keys (`source`, `frames`, `loop`, `rate`,
-/// `realtime`, `depth_scale`; those not given are left out).
+/// `realtime`, `depth_scale`): a flag given overrides the manifest's `[stage.config]`.
 fn source_options(config: &mut toml::Table, source: &str, opts: &UpOptions) {
     use toml::Value;
     config.insert("source".into(), Value::String(source.into()));
     if let Some(n) = opts.frames {
         config.insert("frames".into(), Value::Integer(n as i64));
     }
-    config.insert("loop".into(), Value::Boolean(opts.looping));
+    if opts.looping {
+        config.insert("loop".into(), Value::Boolean(true));
+    }
     if let Some(r) = &opts.rate {
         config.insert("rate".into(), Value::String(r.clone()));
     }
-    config.insert("realtime".into(), Value::Boolean(opts.realtime));
+    if opts.realtime {
+        config.insert("realtime".into(), Value::Boolean(true));
+    }
     if let Some(s) = opts.depth_scale {
         config.insert("depth_scale".into(), Value::Float(s));
     }

@@ -1,21 +1,25 @@
-//! The graph run in one process, frame by frame, calling exactly the library functions the
-//! stage processes call (`depthflow process`, `features`, `train`, `eval`). Live and offline
-//! results are therefore the same bytes.
+//! The graph run in one process, frame by frame: the stage values the stage processes run
+//! (`depthflow_runtime::Stage` implementations), held as trait objects and stepped in graph
+//! order (`depthflow process`, `features`, `train`, `eval`). Live and offline results are
+//! therefore the same bytes, and each stage's time is measured in one place.
 
 use crate::outputs;
 use anyhow::{Context, anyhow};
-use depthflow_classify::classify_into;
+use depthflow_classify::ClassifyStage;
 use depthflow_contract::{
     Detection, DetectionsHeader, Edge, FrameHeader, SegmentRecord, SegmentsHeader, StageId,
     VectorsHeader,
 };
-use depthflow_descriptor::{Extractor, describe_frame};
+use depthflow_descriptor::DescriptorStage;
 use depthflow_ingest::Frame;
-use depthflow_preprocess::{PreprocessConfig, Preprocessor};
-use depthflow_reduce::embed_into;
-use depthflow_runtime::StageArgs;
+use depthflow_preprocess::PreprocessStage;
+use depthflow_reduce::ReduceStage;
 use depthflow_runtime::manifest::Manifest;
-use depthflow_segment::{SegmentConfig, Segmenter, segment_into};
+use depthflow_runtime::port::{
+    CleanDepth, Descriptors, Detections, Embeddings, RawDepth, Segments,
+};
+use depthflow_runtime::{EdgeStore, OfflineStage, Stage, StageArgs};
+use depthflow_segment::SegmentStage;
 use std::path::Path;
 use std::time::Instant;
 
@@ -56,11 +60,10 @@ pub struct FrameOutputs {
 }
 
 pub struct Offline {
-    pub preprocessor: Preprocessor,
-    pub segmenter: Segmenter,
-    pub extractor: Option<Extractor>,
-    pub model: Option<DepthflowModel>,
-    /// Time in each stage's library call, summed over the frames [`Offline::run`] ran.
+    /// Preprocess and segment; with a model also descriptor, reduce and classify.
+    stages: Vec<Box<dyn OfflineStage>>,
+    edges: EdgeStore,
+    /// Time in each stage's step, summed over the frames [`Offline::run`] ran.
     pub times: StageTimes,
 }
 
@@ -81,24 +84,37 @@ impl StageTimes {
     /// Adds `o`'s frames and seconds to these.
     pub fn add(&mut self, o: &StageTimes) {
         self.frames += o.frames;
-        self.ingest_s += o.ingest_s;
-        self.preprocess_s += o.preprocess_s;
-        self.segment_s += o.segment_s;
-        self.descriptor_s += o.descriptor_s;
-        self.reduce_s += o.reduce_s;
-        self.classify_s += o.classify_s;
+        for (id, s) in o.by_stage() {
+            *self.seconds_mut(id) += s;
+        }
+    }
+
+    /// The seconds of `stage`.
+    pub fn seconds_mut(&mut self, stage: StageId) -> &mut f64 {
+        match stage {
+            StageId::Ingest | StageId::External => &mut self.ingest_s,
+            StageId::Preprocess => &mut self.preprocess_s,
+            StageId::Segment => &mut self.segment_s,
+            StageId::Descriptor => &mut self.descriptor_s,
+            StageId::Reduce => &mut self.reduce_s,
+            StageId::Classify => &mut self.classify_s,
+        }
+    }
+
+    fn by_stage(&self) -> [(StageId, f64); 6] {
+        [
+            (StageId::Ingest, self.ingest_s),
+            (StageId::Preprocess, self.preprocess_s),
+            (StageId::Segment, self.segment_s),
+            (StageId::Descriptor, self.descriptor_s),
+            (StageId::Reduce, self.reduce_s),
+            (StageId::Classify, self.classify_s),
+        ]
     }
 
     /// Each stage's name and seconds, in graph order.
     pub fn named(&self) -> [(&'static str, f64); 6] {
-        [
-            ("ingest", self.ingest_s),
-            ("preprocess", self.preprocess_s),
-            ("segment", self.segment_s),
-            ("descriptor", self.descriptor_s),
-            ("reduce", self.reduce_s),
-            ("classify", self.classify_s),
-        ]
+        self.by_stage().map(|(id, s)| (id.name(), s))
     }
 
     /// `s` seconds as milliseconds per frame run.
@@ -125,7 +141,18 @@ impl StageTimes {
     }
 }
 
+/// A stage's place in graph order.
+fn rank(stage: StageId) -> usize {
+    StageId::PIPELINE
+        .iter()
+        .position(|&s| s == stage)
+        .unwrap_or(usize::MAX)
+}
+
 impl Offline {
+    /// The manifest's stages with their `[stage.config]` tables, as the stage processes build
+    /// them; descriptor, reduce and classify from `model` (the stage processes load the same
+    /// parts from its file).
     pub fn new(manifest: &Manifest, model: Option<DepthflowModel>) -> anyhow::Result<Offline> {
         if let Some(s) = manifest.stages.iter().find(|s| s.command.is_some()) {
             return Err(anyhow!(
@@ -135,17 +162,25 @@ impl Offline {
                 s.command.as_deref().unwrap_or_default()
             ));
         }
-        let pre: PreprocessConfig = stage_config(manifest, StageId::Preprocess)?;
-        let seg: SegmentConfig = stage_config(manifest, StageId::Segment)?;
-        let extractor = match &model {
-            Some(m) => Some(Extractor::new(m.descriptor.clone())?),
-            None => None,
-        };
+        let pre = PreprocessStage::new(stage_config(manifest, StageId::Preprocess)?)
+            .context("preprocess stage")?;
+        let seg = SegmentStage::new(stage_config(manifest, StageId::Segment)?)
+            .context("segment stage")?;
+        let mut stages: Vec<Box<dyn OfflineStage>> = vec![Box::new(pre), Box::new(seg)];
+        if let Some(m) = model {
+            stages.push(Box::new(
+                DescriptorStage::from_model(m.descriptor).context("descriptor stage")?,
+            ));
+            stages.push(Box::new(
+                ReduceStage::from_model(m.isomap).context("reduce stage")?,
+            ));
+            stages.push(Box::new(
+                ClassifyStage::from_model(m.classifier, m.class_names).context("classify stage")?,
+            ));
+        }
         Ok(Offline {
-            preprocessor: Preprocessor::new(pre),
-            segmenter: Segmenter::new(seg),
-            extractor,
-            model,
+            stages,
+            edges: EdgeStore::default(),
             times: StageTimes::default(),
         })
     }
@@ -158,102 +193,37 @@ impl Offline {
         until: StageId,
     ) -> anyhow::Result<FrameOutputs> {
         let stem = header.stem();
-        let mut out = FrameOutputs::default();
         self.times.frames += 1;
-        if until == StageId::Ingest {
-            out.clean = depth.to_vec();
-            return Ok(out);
+        self.edges.clear();
+        self.edges.put::<RawDepth>(*header, depth.to_vec());
+        if rank(until) > rank(StageId::Segment) && self.stages.len() <= 2 {
+            return Err(anyhow!("the descriptor stage needs a model (--model FILE)"));
         }
-        let t0 = Instant::now();
-        out.clean = vec![0u16; header.pixel_count()];
-        let r = self
-            .preprocessor
-            .process(header.width, header.height, depth, &mut out.clean);
-        self.times.preprocess_s += t0.elapsed().as_secs_f64();
-        r.map_err(|e| anyhow!("{stem}: preprocess: {e}"))?;
-        if until == StageId::Preprocess {
-            return Ok(out);
+        for stage in self.stages.iter_mut() {
+            let id = stage.id();
+            if rank(id) > rank(until) {
+                break;
+            }
+            let t0 = Instant::now();
+            let r = stage.step(&mut self.edges);
+            *self.times.seconds_mut(id) += t0.elapsed().as_secs_f64();
+            r.map_err(|e| anyhow!("{stem}: {}: {e:#}", id.name()))?;
         }
-        let mut sh = SegmentsHeader {
-            frame: *header,
-            ..Default::default()
+        let e = &mut self.edges;
+        let clean = match e.take::<CleanDepth>() {
+            Some((_, c)) => c,
+            None => e.take::<RawDepth>().map(|(_, d)| d).unwrap_or_default(),
         };
-        let t0 = Instant::now();
-        let mut labels = vec![0u16; header.pixel_count()];
-        let r = segment_into(
-            &mut self.segmenter,
-            header,
-            &out.clean,
-            &mut sh,
-            &mut labels,
-        );
-        self.times.segment_s += t0.elapsed().as_secs_f64();
-        r.map_err(|e| anyhow!("{stem}: segment: {e}"))?;
-        out.segments = Some((sh, labels));
-        if until == StageId::Segment {
-            return Ok(out);
-        }
-        let ex = self
-            .extractor
-            .as_ref()
-            .ok_or_else(|| anyhow!("the descriptor stage needs a model (--model FILE)"))?;
-        let (sh, labels) = out
-            .segments
-            .as_ref()
-            .ok_or_else(|| anyhow!("no segments"))?;
-        let t0 = Instant::now();
-        let (refs, vectors) = describe_frame(ex, header, &out.clean, labels, sh.segments());
-        self.times.descriptor_s += t0.elapsed().as_secs_f64();
-        let mut vh = VectorsHeader {
-            frame: *header,
-            ..Default::default()
-        };
-        vh.set_records(&refs, ex.model().dim(), &ex.model().layout());
-        out.descriptors = Some((vh, vectors));
-        if until == StageId::Descriptor {
-            return Ok(out);
-        }
-        let model = self.model.as_ref().ok_or_else(|| anyhow!("no model"))?;
-        let (vh, vectors) = out
-            .descriptors
-            .as_ref()
-            .ok_or_else(|| anyhow!("no descriptors"))?;
-        let mut eh = VectorsHeader {
-            frame: *header,
-            ..Default::default()
-        };
-        let t0 = Instant::now();
-        let mut emb = vec![0f32; vh.count as usize * model.isomap.out_dim()];
-        let r = embed_into(&model.isomap, vh, vectors, &mut eh, &mut emb);
-        self.times.reduce_s += t0.elapsed().as_secs_f64();
-        r.map_err(|e| anyhow!("{stem}: reduce: {e}"))?;
-        out.embeddings = Some((eh, emb));
-        if until == StageId::Reduce {
-            return Ok(out);
-        }
-        let (eh, emb) = out
-            .embeddings
-            .as_ref()
-            .ok_or_else(|| anyhow!("no embeddings"))?;
-        let mut dh = DetectionsHeader {
-            frame: *header,
-            ..Default::default()
-        };
-        let t0 = Instant::now();
-        let mut dets = vec![Detection::default(); eh.count as usize];
-        let r = classify_into(
-            &model.classifier,
-            &model.class_names,
-            eh,
-            emb,
-            &mut dh,
-            &mut dets,
-        );
-        self.times.classify_s += t0.elapsed().as_secs_f64();
-        r.map_err(|e| anyhow!("{stem}: classify: {e}"))?;
-        dets.truncate(dh.count as usize);
-        out.detections = Some((dh, dets));
-        Ok(out)
+        Ok(FrameOutputs {
+            clean,
+            segments: e.take::<Segments>(),
+            descriptors: e.take::<Descriptors>(),
+            embeddings: e.take::<Embeddings>(),
+            detections: e.take::<Detections>().map(|(h, mut d)| {
+                d.truncate(h.count as usize);
+                (h, d)
+            }),
+        })
     }
 }
 

@@ -52,7 +52,7 @@ use thiserror::Error;
 
 pub use emk::Codebook;
 pub use kernels::{KDES_DIM, SIZE_DIM};
-pub use stage::describe_frame;
+pub use stage::{DescriptorStage, describe_frame};
 
 /// Number of kernel-PCA eigenvalues in the kpca family.
 pub const KPCA_COUNT: usize = 25;

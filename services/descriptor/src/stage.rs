@@ -1,8 +1,13 @@
 //! The descriptor stage's per-frame step, shared by the live process and the offline
 //! commands.
 
-use crate::{Extractor, describe_segments};
-use depthflow_contract::{FrameHeader, SEGMENT_OBJECT, SegmentRecord, SegmentRef};
+use crate::{DescriptorModel, Extractor, describe_segments};
+use depthflow_contract::{
+    FrameHeader, SEGMENT_OBJECT, SegmentRecord, SegmentRef, StageId, VectorsHeader,
+};
+use depthflow_model::{Part, StageModelConfig};
+use depthflow_runtime::port::{CleanDepth, Descriptors, Segments};
+use depthflow_runtime::{InputFrames, Join, Stage};
 
 /// Object segments whose 3-D box is longer than this on any side are scene structure (wall
 /// pieces, table edges, chairs), not the hand-sized objects of the Washington categories
@@ -54,4 +59,85 @@ pub fn describe_frame(
         }
     }
     (refs, data)
+}
+
+/// The descriptor stage: segments joined with their clean depth by frame sequence, one
+/// depth-kernel-descriptor vector per object segment out. The same value runs in the stage
+/// process and in the offline commands.
+pub struct DescriptorStage {
+    extractor: Extractor,
+    /// The frame described in [`Stage::output_len`] (its size is known only then), copied
+    /// into the output by [`Stage::process`].
+    described: Option<(Vec<SegmentRef>, Vec<f32>)>,
+}
+
+impl DescriptorStage {
+    /// The stage for a model's descriptor part (the model file's, or one in memory).
+    pub fn from_model(model: DescriptorModel) -> anyhow::Result<Self> {
+        Ok(DescriptorStage {
+            extractor: Extractor::new(model)?,
+            described: None,
+        })
+    }
+
+    pub fn extractor(&self) -> &Extractor {
+        &self.extractor
+    }
+}
+
+impl Stage for DescriptorStage {
+    const ID: StageId = StageId::Descriptor;
+    type Config = StageModelConfig;
+    type Input = Join<Segments, CleanDepth>;
+    type Output = Descriptors;
+
+    fn new(config: StageModelConfig) -> anyhow::Result<Self> {
+        let (_, model): (_, DescriptorModel) = config.load_part(Part::Descriptor)?;
+        Self::from_model(model)
+    }
+
+    fn output_hint(&self) -> usize {
+        64 * self.extractor.model().dim()
+    }
+
+    fn output_len(&mut self, input: &InputFrames<'_, Self>) -> anyhow::Result<usize> {
+        let (segments, depth) = input;
+        let sh = segments.header;
+        sh.validate_labels(segments.payload)?;
+        if depth.frame().pixel_count() != sh.frame.pixel_count() {
+            anyhow::bail!(
+                "depth ({}x{}) and labels ({}x{}) differ in size",
+                depth.frame().width,
+                depth.frame().height,
+                sh.frame.width,
+                sh.frame.height
+            );
+        }
+        let (refs, vectors) = describe_frame(
+            &self.extractor,
+            depth.frame(),
+            depth.payload,
+            segments.payload,
+            sh.segments(),
+        );
+        let n = vectors.len();
+        self.described = Some((refs, vectors));
+        Ok(n)
+    }
+
+    fn process(
+        &mut self,
+        _input: InputFrames<'_, Self>,
+        header: &mut VectorsHeader,
+        output: &mut [f32],
+    ) -> anyhow::Result<()> {
+        let (refs, vectors) = self
+            .described
+            .take()
+            .ok_or_else(|| anyhow::anyhow!("no frame described"))?;
+        let model = self.extractor.model();
+        header.set_records(&refs, model.dim(), &model.layout());
+        output.copy_from_slice(&vectors);
+        Ok(())
+    }
 }

@@ -29,6 +29,7 @@ pub mod images;
 pub mod mat;
 pub mod mcap;
 pub mod nyu;
+mod stage;
 pub mod synthetic;
 pub mod tum;
 mod util;
@@ -36,6 +37,7 @@ pub mod washington_object;
 pub mod washington_scenes;
 
 pub use depth_io::{load_depth_png, load_mask_png, load_pgm, probe_png, write_depth_png};
+pub use stage::{IngestConfig, IngestStage, ground_truth_header};
 pub use util::{natural_cmp, safe_stem};
 
 /// One depth frame as a source produced it.

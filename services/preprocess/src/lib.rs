@@ -94,8 +94,10 @@
 
 mod fill;
 mod lpf;
+mod stage;
 
 pub use fill::HoleFill;
+pub use stage::PreprocessStage;
 
 use depthflow_contract::MAX_DIMENSION;
 use serde::{Deserialize, Serialize};

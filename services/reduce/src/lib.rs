@@ -56,7 +56,7 @@ mod linalg;
 mod stage;
 pub mod synthetic;
 
-pub use stage::embed_into;
+pub use stage::{ReduceStage, embed_into};
 
 use faer::{Accum, Mat, MatRef, Par};
 use rayon::prelude::*;

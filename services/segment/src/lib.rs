@@ -28,7 +28,7 @@ pub use plane::{
     FitParams, PlaneFit, fit_least_squares, fit_plane, iteration_bound, normal_angle_deg, orient,
 };
 pub use segmenter::{SegmentStats, Segmenter};
-pub use stage::segment_into;
+pub use stage::{SegmentStage, segment_into};
 
 use depthflow_contract::ContractError;
 
