@@ -215,6 +215,61 @@ fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
     assert_eq!(rejected, Some((1, 2)), "1 rejected, 2 processed");
 }
 
+/// A stage blocked on a full lossless queue (its consumer reads nothing) that gets SIGTERM
+/// exits 0. Before, the signal interrupted iceoryx2's sleep inside the blocked send, which
+/// reported `InternalError`: the stage exited 1 with `send on clean_depth: InternalError`
+/// and `up` called the stop unclean (after kills, when queues are full, two stops in three).
+#[test]
+fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
+    use depthflow_runtime::{Stage, StageArgs, Tap, mono_ns};
+    for round in 0..3 {
+        let prefix = unique_prefix(&format!("blocked{round}"));
+        let mut child = std::process::Command::new(program("depthflow-preprocess"))
+            .args(["--prefix", &prefix, "--stats-interval-ms", "100"])
+            .args(["--config", "hole_fill = \"none\"\ncutoff = 1.0"])
+            .env("DEPTHFLOW_LOG", "error")
+            .spawn()
+            .unwrap();
+        let args = StageArgs {
+            prefix: prefix.clone(),
+            ..Default::default()
+        };
+        let mut src = Stage::named(StageId::Ingest, "test-source", &args).unwrap();
+        let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
+        let node = depthflow_runtime::tool_node(&format!("test-blocked-{round}"), None).unwrap();
+        // a consumer that never reads: preprocess's queue to it fills, then it blocks
+        let _tap = Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8)
+            .unwrap();
+        let start = Instant::now();
+        while depthflow_runtime_subscribers(&node, &prefix) == 0
+            && start.elapsed() < Duration::from_secs(20)
+        {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let mut h = FrameHeader {
+            width: 8,
+            height: 8,
+            ..Default::default()
+        };
+        h.set_intrinsics(Intrinsics::WASHINGTON);
+        // 4 fill the tap's queue, preprocess holds one more, the rest wait in its input
+        for seq in 0..8 {
+            h.sequence = seq;
+            h.capture_mono_ns = mono_ns();
+            out.send_with(&mut src, &h, mono_ns(), 64, |_, p| {
+                p.fill(900);
+                Ok::<(), std::convert::Infallible>(())
+            })
+            .unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(800 + 300 * round));
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        let status = wait_timeout(&mut child, Duration::from_secs(10)).expect("preprocess stops");
+        assert!(status.success(), "round {round}: preprocess blocked in a send exited {status}");
+    }
+}
+
 fn depthflow_runtime_subscribers(
     node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
     prefix: &str,

@@ -2,12 +2,13 @@
 //! ready, supervises them, watches the last edge, and stops everything cleanly.
 
 use crate::outputs::{self, SinkEvent};
-use crate::summary::{LatencyMs, StageSummary, Summary};
+use crate::summary::{Incarnation, LatencyMs, SequenceSet, StageSummary, Summary};
 use anyhow::{Context, anyhow, bail};
 use depthflow_contract::{
-    Edge, Qos, STATE_FINISHED, STATE_RUNNING, STATE_STOPPED, StageId, StageStats,
+    Edge, FrameHeader, Qos, STATE_BLOCKED, STATE_FINISHED, STATE_RUNNING, STATE_STOPPED, StageId,
+    StageStats,
 };
-use depthflow_runtime::manifest::{Manifest, RestartMode};
+use depthflow_runtime::manifest::{Manifest, RestartMode, RestartPolicy};
 use depthflow_runtime::{LatencyHistogram, mono_ns, open_stats_subscriber, termination_requested};
 use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;
@@ -40,6 +41,11 @@ pub struct UpOptions {
     pub metrics: Option<std::net::SocketAddr>,
     /// Time to wait for a stage to become ready.
     pub ready_timeout: Option<Duration>,
+    /// Stop (draining, as on Ctrl-C) after the graph has run this long.
+    pub run_for: Option<Duration>,
+    /// Read every stage process's RSS, open file descriptors and CPU time from `/proc` this
+    /// often (and once at the end) into the summary's `resources` (`bench --soak`).
+    pub sample_every: Option<Duration>,
 }
 
 struct Proc {
@@ -53,6 +59,26 @@ struct Proc {
     restarts: u32,
     restart_at: Option<Instant>,
     backoff: Duration,
+    /// Every process started for this replica, first to newest.
+    incarnations: Vec<Run>,
+    /// Why the launcher killed the current process (the watchdog), if it did.
+    kill_reason: Option<String>,
+    /// The source's first sequence in its next process (ingest only).
+    first_sequence: u64,
+}
+
+/// One process of a replica, as the launcher saw it.
+struct Run {
+    pid: u32,
+    started: Instant,
+    ready: Option<Instant>,
+    end: Option<String>,
+    ended_at_sequence: Option<u64>,
+    /// When its end was noticed.
+    noticed: Option<Instant>,
+    /// From `noticed` to its replacement reporting running.
+    replaced_in: Option<Duration>,
+    first_sequence: u64,
 }
 
 impl Proc {
@@ -90,6 +116,16 @@ impl Proc {
             .with_context(|| format!("start {} ({prog})", self.stage.name()))?;
         self.pid = child.id();
         self.child = Some(child);
+        self.incarnations.push(Run {
+            pid: self.pid,
+            started: Instant::now(),
+            ready: None,
+            end: None,
+            ended_at_sequence: None,
+            noticed: None,
+            replaced_in: None,
+            first_sequence: self.first_sequence,
+        });
         tracing::debug!(
             stage = self.stage.name(),
             replica = self.replica,
@@ -97,6 +133,14 @@ impl Proc {
             "started"
         );
         Ok(())
+    }
+
+    /// Sets `--flag value` in the process's arguments (replacing an earlier value).
+    fn set_arg(&mut self, flag: &str, value: &str) {
+        if let Some(i) = self.args.iter().position(|a| a == flag) {
+            self.args.drain(i..(i + 2).min(self.args.len()));
+        }
+        self.args.extend([flag.to_string(), value.to_string()]);
     }
 }
 
@@ -244,48 +288,211 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                 restarts: 0,
                 restart_at: None,
                 backoff: Duration::from_millis(manifest.restart.backoff_ms),
+                incarnations: Vec::new(),
+                kill_reason: None,
+                first_sequence: 0,
             });
         }
     }
 
-    let mut latest: BTreeMap<(u16, u16), StageStats> = BTreeMap::new();
     let ready_timeout = opts.ready_timeout.unwrap_or(Duration::from_secs(60));
-    let result = (|| -> anyhow::Result<()> {
-        for p in procs.iter_mut() {
-            p.spawn()?;
-            wait_ready(p, &stats_sub, &mut latest, ready_timeout)?;
-        }
-        Ok(())
-    })();
-    let result = result.and_then(|()| {
-        let sink = outputs::Sink::open(
-            &node,
-            &prefix,
-            last_edge,
-            manifest.qos(last_edge),
-            opts.out.clone(),
-            opts.print_detections,
-        )?;
-        depthflow_runtime::open_start_gate(&node, &prefix)?;
-        // A restarted source must not wait for a start event that was sent long ago.
-        for p in procs.iter_mut() {
-            p.args.retain(|a| a != "--wait-start");
-        }
-        Ok(sink)
-    });
-    let sink = match result {
-        Ok(sink) => sink,
-        Err(e) => {
-            let _ = stop_all(&mut procs);
-            return Err(e);
-        }
+    let watchdog = manifest.watchdog.timeout();
+    let policy = manifest.restart.clone();
+    let mut g = Graph {
+        procs,
+        book: StatsBook::default(),
+        e2e: LatencyHistogram::new(),
+        hops: BTreeMap::new(),
+        sequences: SequenceSet::default(),
+        failures: Vec::new(),
+        sink_frames: 0,
+        up_at: None,
+        launched: Instant::now(),
+        resources: Vec::new(),
+        last_sample: None,
     };
+    let run = run_graph(&mut g, &node, &stats_sub, &mut metrics, &prefix, &source, last, last_edge, &manifest, opts, ready_timeout, watchdog, &policy);
+    let wall_s = g.up_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
+    // Fresh stats before stopping, then stop upstream first.
+    std::thread::sleep(Duration::from_millis(50));
+    g.book.drain(&stats_sub);
+    if opts.sample_every.is_some() {
+        g.sample_resources();
+    }
+    let unclean = stop_all(&mut g.procs);
+    g.book.drain(&stats_sub);
+    if let Err(e) = run {
+        g.failures.push(format!("{e:#}"));
+    }
+    g.failures.extend(unclean);
+    let summary = g.summary(wall_s, opts.with_resources);
+    if let Some(path) = &opts.summary_json {
+        let text = serde_json::to_string_pretty(&summary)?;
+        std::fs::write(path, text + "\n").with_context(|| format!("write {}", path.display()))?;
+    }
+    if !summary.failures.is_empty() {
+        summary.print();
+        bail!("{}", summary.failures.join("; "));
+    }
+    Ok(summary)
+}
+
+/// The launcher's view of a running graph.
+struct Graph {
+    procs: Vec<Proc>,
+    book: StatsBook,
+    e2e: LatencyHistogram,
+    /// Processing time per (stage, replica) from the hop stamps of the frames at the sink:
+    /// it spans every process a replica ran in.
+    hops: BTreeMap<(u16, u16), LatencyHistogram>,
+    sequences: SequenceSet,
+    failures: Vec<String>,
+    sink_frames: u64,
+    /// When every stage was ready and the source was let go.
+    up_at: Option<Instant>,
+    launched: Instant,
+    resources: Vec<crate::soak::ResourceSample>,
+    last_sample: Option<Instant>,
+}
+
+impl Graph {
+    fn summary(&self, wall_s: f64, with_resources: bool) -> Summary {
+        let t0 = self.up_at.unwrap_or(self.launched);
+        let secs = |t: Instant| {
+            let d = if t >= t0 {
+                t.duration_since(t0).as_secs_f64()
+            } else {
+                -t0.duration_since(t).as_secs_f64()
+            };
+            (d * 1000.0).round() / 1000.0
+        };
+        let mut stages: Vec<StageSummary> = self
+            .procs
+            .iter()
+            .filter_map(|p| {
+                let list: Vec<(Option<StageStats>, Incarnation)> = p
+                    .incarnations
+                    .iter()
+                    .map(|inc| {
+                        let last = self.book.by_pid.get(&inc.pid).map(|s| s.stats);
+                        let c = last.unwrap_or_default();
+                        let end = inc.end.clone().unwrap_or_else(|| "running".into());
+                        (
+                            last,
+                            Incarnation {
+                                pid: inc.pid,
+                                frames_in: c.frames_in,
+                                frames_out: c.frames_out,
+                                dropped: c.dropped,
+                                rejected: c.rejected,
+                                started_s: secs(inc.started),
+                                ready_s: inc.ready.map(secs),
+                                end,
+                                ended_at_sequence: inc.ended_at_sequence,
+                                replaced_in_ms: inc
+                                    .replaced_in
+                                    .map(|d| (d.as_secs_f64() * 1e6).round() / 1e3),
+                            },
+                        )
+                    })
+                    .collect();
+                let hops = self
+                    .hops
+                    .get(&(p.stage as u16, p.replica))
+                    .map(|h| h.summary());
+                StageSummary::merge(&list, hops.as_ref(), with_resources)
+            })
+            .collect();
+        stages.sort_by_key(|s| s.order_key());
+        let frames = self.sink_frames;
+        Summary {
+            frames,
+            wall_s: (wall_s * 1000.0).round() / 1000.0,
+            fps: with_resources
+                .then(|| ((frames as f64 / wall_s.max(1e-9)) * 100.0).round() / 100.0),
+            stages,
+            end_to_end_ms: LatencyMs::from(&self.e2e.summary()),
+            sequences: self.sequences.summary(),
+            failures: self.failures.clone(),
+            resources: (!self.resources.is_empty()).then(|| self.resources.clone()),
+        }
+    }
+
+    /// One resource sample of every live stage process.
+    fn sample_resources(&mut self) {
+        let t0 = self.up_at.unwrap_or(self.launched);
+        let t_s = (t0.elapsed().as_secs_f64() * 10.0).round() / 10.0;
+        for p in &self.procs {
+            if p.child.is_none() {
+                continue;
+            }
+            if let Some(r) = crate::soak::ResourceSample::read(t_s, p.stage.name(), p.replica, p.pid) {
+                self.resources.push(r);
+            }
+        }
+        self.last_sample = Some(Instant::now());
+    }
+
+    /// The sequence the source's next frame will have: where its current process started
+    /// plus what it has published.
+    fn source_next_sequence(&self) -> u64 {
+        let Some(p) = self.procs.iter().find(|p| p.stage == StageId::Ingest) else {
+            return 0;
+        };
+        p.incarnations
+            .iter()
+            .map(|inc| {
+                inc.first_sequence
+                    + self
+                        .book
+                        .by_pid
+                        .get(&inc.pid)
+                        .map_or(0, |s| s.stats.frames_out)
+            })
+            .max()
+            .unwrap_or(0)
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_graph(
+    g: &mut Graph,
+    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    stats_sub: &StatsSubscriber,
+    metrics: &mut Option<crate::observe::MetricsServer>,
+    prefix: &str,
+    source: &str,
+    last: StageId,
+    last_edge: Edge,
+    manifest: &Manifest,
+    opts: &UpOptions,
+    ready_timeout: Duration,
+    watchdog: Option<Duration>,
+    policy: &RestartPolicy,
+) -> anyhow::Result<()> {
+    for i in 0..g.procs.len() {
+        g.procs[i].spawn()?;
+        wait_ready(&mut g.procs[i], stats_sub, &mut g.book, ready_timeout)?;
+    }
+    let sink = outputs::Sink::open(
+        node,
+        prefix,
+        last_edge,
+        manifest.qos(last_edge),
+        opts.out.clone(),
+        opts.print_detections,
+    )?;
+    depthflow_runtime::open_start_gate(node, prefix)?;
+    // A restarted source must not wait for a start event that was sent long ago.
+    for p in g.procs.iter_mut() {
+        p.args.retain(|a| a != "--wait-start");
+    }
     tracing::info!(
         "graph up: {} processes, source {source}, last stage {}",
-        procs.len(),
+        g.procs.len(),
         last.name()
     );
-    let wall_start = Instant::now();
+    g.up_at = Some(Instant::now());
 
     // Supervise: wake on the sink's events and every 100 ms for stats and child exits.
     let waitset = iceoryx2::prelude::WaitSetBuilder::new()
@@ -297,11 +504,9 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
     let tick = waitset
         .attach_interval(Duration::from_millis(100))
         .map_err(|e| anyhow!("attach: {e:?}"))?;
-    let mut e2e = LatencyHistogram::new();
     let mut failure: Option<anyhow::Error> = None;
     let mut last_progress = Instant::now();
     let mut last_count = 0u64;
-    let policy = manifest.restart.clone();
     let ingest_key = (StageId::Ingest as u16, 0u16);
 
     // Ctrl-C (or SIGTERM) drains: the source ends its stream, the frames already sent run
@@ -313,21 +518,34 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
             let mut step = || -> anyhow::Result<bool> {
                 if id.has_event_from(&sink_guard) || id.has_event_from(&tick) {
                     while let Some(ev) = sink.poll()? {
-                        if let SinkEvent::Frame { capture_mono_ns } = ev
-                            && capture_mono_ns > 0
-                        {
-                            e2e.record(mono_ns().saturating_sub(capture_mono_ns));
+                        if let SinkEvent::Frame { frame } = ev {
+                            g.note_frame(&frame);
                         }
                     }
+                    g.sink_frames = sink.frames();
                 }
                 if !id.has_event_from(&tick) {
                     return Ok(true);
                 }
-                drain_stats(&stats_sub, &mut latest);
+                g.book.drain(stats_sub);
                 if let Some(m) = metrics.as_mut() {
-                    m.update(latest.values().copied().collect(), &e2e);
+                    m.update(g.book.latest.values().copied().collect(), &g.e2e);
                 }
-                supervise(&mut procs, &policy)?;
+                supervise(g, policy, watchdog, ready_timeout)?;
+                if let Some(every) = opts.sample_every
+                    && g.last_sample.is_none_or(|t| t.elapsed() >= every)
+                {
+                    g.sample_resources();
+                }
+                if let Some(d) = opts.run_for
+                    && draining.is_none()
+                    && g.up_at.is_some_and(|t| t.elapsed() >= d)
+                {
+                    tracing::info!("ran for {d:?}: draining the frames in flight, then stopping");
+                    depthflow_runtime::send_end_of_stream(node, prefix)?;
+                    draining = Some(Instant::now());
+                    last_progress = Instant::now();
+                }
                 let done = sink.frames();
                 if done != last_count {
                     last_count = done;
@@ -338,7 +556,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                 {
                     return Ok(false);
                 }
-                let ingest = latest.get(&ingest_key);
+                let ingest = g.book.latest.get(&ingest_key);
                 if let Some(since) = draining
                     && ingest.is_none_or(|s| s.state != STATE_FINISHED)
                     && since.elapsed() > Duration::from_secs(3)
@@ -352,19 +570,32 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                 if let Some(ing) = ingest
                     && ing.state == STATE_FINISHED
                 {
-                    let lost: u64 = latest
+                    let lost: u64 = g
+                        .book
+                        .latest
                         .iter()
                         .filter(|(k, _)| **k != ingest_key)
                         .map(|(_, s)| s.rejected + s.dropped)
                         .sum::<u64>()
                         + sink.dropped()
                         + sink.rejected();
-                    if done + lost >= ing.frames_out {
+                    // Sequences go on across a restarted source: the next one is the count.
+                    let sent = g.source_next_sequence();
+                    if done + lost >= sent {
+                        return Ok(false);
+                    }
+                    // The last frame arrived and nothing else for a moment: what is still
+                    // missing was lost with a killed process (each edge delivers in order;
+                    // the moment is for replicas, which may deliver out of order).
+                    if g.sequences.highest().is_some_and(|h| h + 1 >= sent)
+                        && last_progress.elapsed() > Duration::from_millis(500)
+                    {
                         return Ok(false);
                     }
                     // Frames inside a killed process are lost without a count; after a restart
                     // the graph cannot drain to the last frame, so give up waiting sooner.
-                    let patience = if draining.is_some() || procs.iter().any(|p| p.restarts > 0) {
+                    let restarted = g.procs.iter().any(|p| p.incarnations.len() > 1);
+                    let patience = if draining.is_some() || restarted {
                         Duration::from_secs(3)
                     } else {
                         Duration::from_secs(30)
@@ -372,8 +603,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                     if last_progress.elapsed() > patience {
                         tracing::warn!(
                             "source finished but the graph made no progress for {patience:?}; \
-                             stopping ({done} of {} frames arrived)",
-                            ing.frames_out
+                             stopping ({done} of {sent} frames arrived)"
                         );
                         return Ok(false);
                     }
@@ -402,7 +632,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
             tracing::info!("interrupted again: stopping without draining");
             break run;
         }
-        if let Err(e) = depthflow_runtime::send_end_of_stream(&node, &prefix) {
+        if let Err(e) = depthflow_runtime::send_end_of_stream(node, prefix) {
             tracing::warn!("could not ask the source to end its stream ({e:#}); stopping");
             break run;
         }
@@ -413,91 +643,125 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         draining = Some(Instant::now());
         last_progress = Instant::now();
     };
-    let wall_s = wall_start.elapsed().as_secs_f64();
-    // Fresh stats before stopping, then stop upstream first.
-    std::thread::sleep(Duration::from_millis(50));
-    drain_stats(&stats_sub, &mut latest);
-    let clean = stop_all(&mut procs);
-    drain_stats(&stats_sub, &mut latest);
-    while let Ok(Some(_)) = sink.poll() {}
-
+    while let Ok(Some(ev)) = sink.poll() {
+        if let SinkEvent::Frame { frame } = ev {
+            g.note_frame(&frame);
+        }
+    }
+    g.sink_frames = sink.frames();
     if let Some(e) = failure {
         return Err(e);
     }
     run.map_err(|e| anyhow!("waitset: {e:?}"))?;
-    if !clean {
-        bail!("a stage did not stop cleanly (see the log above)");
-    }
-
-    let mut stages: Vec<StageSummary> = latest
-        .values()
-        .filter(|s| s.state >= STATE_RUNNING || s.state == STATE_STOPPED)
-        .map(|s| StageSummary::from_stats(s, opts.with_resources))
-        .collect();
-    for s in &mut stages {
-        if let Some(p) = procs
-            .iter()
-            .find(|p| p.stage.name() == s.name && p.replica == s.replica)
-        {
-            s.restarts = p.restarts;
-        }
-    }
-    stages.sort_by_key(|s| s.order_key());
-    let frames = sink.frames();
-    let summary = Summary {
-        frames,
-        wall_s: (wall_s * 1000.0).round() / 1000.0,
-        fps: opts
-            .with_resources
-            .then(|| ((frames as f64 / wall_s.max(1e-9)) * 100.0).round() / 100.0),
-        stages,
-        end_to_end_ms: LatencyMs::from(&e2e.summary()),
-    };
-    if let Some(path) = &opts.summary_json {
-        let text = serde_json::to_string_pretty(&summary)?;
-        std::fs::write(path, text + "\n").with_context(|| format!("write {}", path.display()))?;
-    }
-    Ok(summary)
+    Ok(())
 }
 
-fn drain_stats(
-    sub: &iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, StageStats, ()>,
-    latest: &mut BTreeMap<(u16, u16), StageStats>,
-) {
-    while let Ok(Some(sample)) = sub.receive() {
-        let s = *sample.payload();
-        if s.validate().is_err() {
-            continue;
+impl Graph {
+    /// A frame that reached the graph's end: its sequence, end-to-end time and the hops.
+    fn note_frame(&mut self, f: &FrameHeader) {
+        if f.capture_mono_ns > 0 {
+            self.e2e.record(mono_ns().saturating_sub(f.capture_mono_ns));
         }
-        let key = (s.stage, s.replica);
-        // A restarted replica starts its counters again; keep the newest process's sample.
-        match latest.get(&key) {
-            Some(old) if old.pid == s.pid && old.mono_ns > s.mono_ns => {}
-            _ => {
-                latest.insert(key, s);
+        self.sequences.insert(f.sequence);
+        for h in f.hops() {
+            self.hops
+                .entry((h.stage, h.replica))
+                .or_default()
+                .record(h.sent_ns.saturating_sub(h.received_ns));
+        }
+    }
+}
+
+type StatsSubscriber =
+    iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, StageStats, ()>;
+
+/// A process's newest stats sample, when it came, and how much its upstream stage had
+/// published by then (all processes; the watchdog's "input waits").
+struct Seen {
+    stats: StageStats,
+    at: Instant,
+    upstream_out: u64,
+}
+
+/// Every stats sample the launcher has seen: the newest per (stage, replica) and per process.
+#[derive(Default)]
+struct StatsBook {
+    latest: BTreeMap<(u16, u16), StageStats>,
+    by_pid: BTreeMap<u32, Seen>,
+}
+
+impl StatsBook {
+    fn drain(&mut self, sub: &StatsSubscriber) {
+        while let Ok(Some(sample)) = sub.receive() {
+            let s = *sample.payload();
+            if s.validate().is_err() {
+                continue;
             }
+            let key = (s.stage, s.replica);
+            // A restarted replica starts its counters again; keep the newest process's sample.
+            match self.latest.get(&key) {
+                Some(old) if old.pid == s.pid && old.mono_ns > s.mono_ns => {}
+                _ => {
+                    self.latest.insert(key, s);
+                }
+            }
+            if self.by_pid.get(&s.pid).is_some_and(|o| o.stats.mono_ns > s.mono_ns) {
+                continue;
+            }
+            let upstream_out = self.upstream_out(s.stage);
+            self.by_pid.insert(
+                s.pid,
+                Seen {
+                    stats: s,
+                    at: Instant::now(),
+                    upstream_out,
+                },
+            );
         }
+    }
+
+    /// Frames the stage before `stage` has published, over all its processes.
+    fn upstream_out(&self, stage: u16) -> u64 {
+        self.by_pid
+            .values()
+            .filter(|s| s.stats.stage + 1 == stage)
+            .map(|s| s.stats.frames_out)
+            .sum()
+    }
+
+    /// True if a process of the stage before `stage` is waiting on its output (blocked).
+    fn upstream_blocked(&self, stage: u16) -> bool {
+        self.latest
+            .values()
+            .any(|s| s.stage + 1 == stage && s.state == STATE_BLOCKED)
     }
 }
 
 fn wait_ready(
     p: &mut Proc,
-    stats: &iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, StageStats, ()>,
-    latest: &mut BTreeMap<(u16, u16), StageStats>,
+    stats: &StatsSubscriber,
+    book: &mut StatsBook,
     timeout: Duration,
 ) -> anyhow::Result<()> {
     let start = Instant::now();
     loop {
-        drain_stats(stats, latest);
-        if let Some(s) = latest.get(&(p.stage as u16, p.replica))
-            && s.pid == p.pid
-            && s.state >= STATE_RUNNING
+        book.drain(stats);
+        if let Some(s) = book.by_pid.get(&p.pid)
+            && s.stats.state >= STATE_RUNNING
+            && s.stats.state != STATE_STOPPED
         {
+            if let Some(inc) = p.incarnations.last_mut() {
+                inc.ready = Some(s.at);
+            }
             return Ok(());
         }
         if let Some(child) = p.child.as_mut()
             && let Ok(Some(status)) = child.try_wait()
         {
+            if let Some(inc) = p.incarnations.last_mut() {
+                inc.end = Some(format!("exited during start-up ({status})"));
+            }
+            p.child = None;
             bail!(
                 "{} replica {} exited during start-up ({status})",
                 p.stage.name(),
@@ -519,21 +783,52 @@ fn wait_ready(
     }
 }
 
-/// Restarts stages that exited unexpectedly, with exponential backoff.
+/// Restarts stages that exited unexpectedly, with exponential backoff; kills hung ones (the
+/// watchdog); notes when a replacement is ready.
 fn supervise(
-    procs: &mut [Proc],
-    policy: &depthflow_runtime::manifest::RestartPolicy,
+    g: &mut Graph,
+    policy: &RestartPolicy,
+    watchdog: Option<Duration>,
+    ready_timeout: Duration,
 ) -> anyhow::Result<()> {
     if termination_requested() {
         // Stopping: an exit now is not restarted (a signal sent to every process, e.g.
         // systemd's KillMode=control-group, ends the stages too, and that is expected).
         return Ok(());
     }
-    for p in procs.iter_mut() {
+    let now = Instant::now();
+    let sink_highest = g.sequences.highest();
+    let source_next = g.source_next_sequence();
+    for p in g.procs.iter_mut() {
+        // A replacement reporting running: the time it took since its predecessor's end.
+        if let Some(s) = g.book.by_pid.get(&p.pid)
+            && s.stats.state >= STATE_RUNNING
+            && s.stats.state != STATE_STOPPED
+        {
+            let n = p.incarnations.len();
+            if n > 0 && p.incarnations[n - 1].ready.is_none() {
+                p.incarnations[n - 1].ready = Some(s.at);
+                if n > 1
+                    && let Some(noticed) = p.incarnations[n - 2].noticed
+                {
+                    p.incarnations[n - 2].replaced_in = Some(s.at.saturating_duration_since(noticed));
+                }
+            }
+        }
         if let Some(at) = p.restart_at {
-            if Instant::now() >= at {
+            if now >= at {
                 p.restart_at = None;
                 p.restarts += 1;
+                if p.stage == StageId::Ingest {
+                    // Go on after the last sequence (and, for a recording, frame) the dead
+                    // source published: numbers already used may still be in flight, and a
+                    // replay from the start would send frames twice. A source reports its
+                    // count after every frame; the one it may have sent after its last report
+                    // (killed in between) is skipped, so no number is used twice.
+                    let first = (source_next + 1).max(sink_highest.map_or(0, |h| h + 1));
+                    p.set_arg("--first-sequence", &first.to_string());
+                    p.first_sequence = first;
+                }
                 tracing::warn!(
                     stage = p.stage.name(),
                     replica = p.replica,
@@ -548,17 +843,60 @@ fn supervise(
             continue;
         };
         let Ok(Some(status)) = child.try_wait() else {
+            // Running. The watchdog: a process that has reported running and then gives no
+            // sign of life (stats; a stage waiting on its output reports `blocked`) for the
+            // timeout while its input waits (the upstream published since, or waits on its
+            // output, or it is the source) is hung: killed, and restarted as a failure.
+            let Some(timeout) = watchdog else { continue };
+            let Some(inc) = p.incarnations.last() else { continue };
+            let hung = match g.book.by_pid.get(&p.pid) {
+                Some(seen) if inc.ready.is_some() => {
+                    let silent = now.saturating_duration_since(seen.at);
+                    let stage = p.stage as u16;
+                    let waits = p.stage == StageId::Ingest
+                        || g.book.upstream_blocked(stage)
+                        || g.book.upstream_out(stage) > seen.upstream_out;
+                    (silent > timeout && waits && seen.stats.state != STATE_FINISHED).then(|| {
+                        format!(
+                            "watchdog: no sign of life for {:.1} s while its input waited",
+                            silent.as_secs_f64()
+                        )
+                    })
+                }
+                // Never reported running: start-up hangs.
+                _ if now.saturating_duration_since(inc.started) > ready_timeout => Some(format!(
+                    "watchdog: not ready {:.0} s after its start",
+                    ready_timeout.as_secs_f64()
+                )),
+                _ => None,
+            };
+            if let Some(reason) = hung {
+                tracing::warn!(stage = p.stage.name(), replica = p.replica, pid = p.pid, "{reason}; killing it");
+                // SAFETY: kill(2) on a child we own; SIGKILL also ends a stopped process.
+                unsafe { libc::kill(p.pid as i32, libc::SIGKILL) };
+                p.kill_reason = Some(reason);
+            }
             continue;
         };
         p.child = None;
+        let end = match p.kill_reason.take() {
+            Some(r) => r,
+            None => format!("exited ({status})"),
+        };
+        if let Some(inc) = p.incarnations.last_mut() {
+            inc.end = Some(end.clone());
+            inc.ended_at_sequence = sink_highest;
+            inc.noticed = Some(now);
+        }
+        let watchdogged = end.starts_with("watchdog");
         let wanted = match policy.mode {
             RestartMode::Never => false,
-            RestartMode::OnFailure => !status.success(),
+            RestartMode::OnFailure => watchdogged || !status.success(),
             RestartMode::Always => true,
         };
         if !wanted || p.restarts >= policy.max_restarts {
             bail!(
-                "{} replica {} of {} exited ({status}); restart policy gives up",
+                "{} replica {} of {} {end}; restart policy gives up",
                 p.stage.name(),
                 p.replica,
                 p.replicas
@@ -567,19 +905,19 @@ fn supervise(
         tracing::warn!(
             stage = p.stage.name(),
             replica = p.replica,
-            "exited ({status}); restarting in {:?}",
+            "{end}; restarting in {:?}",
             p.backoff
         );
-        p.restart_at = Some(Instant::now() + p.backoff);
+        p.restart_at = Some(now + p.backoff);
         p.backoff = (p.backoff * 2).min(Duration::from_millis(policy.backoff_max_ms));
     }
     Ok(())
 }
 
-/// SIGTERM to every process, upstream first; SIGKILL after 10 s. True if every process
-/// exited with status 0.
-fn stop_all(procs: &mut [Proc]) -> bool {
-    let mut clean = true;
+/// SIGTERM to every process, upstream first; SIGKILL after 10 s. Returns what did not stop
+/// cleanly (empty: every process exited with status 0).
+fn stop_all(procs: &mut [Proc]) -> Vec<String> {
+    let mut unclean = Vec::new();
     // procs are stored upstream-first; stop the source first so nothing new flows.
     for p in procs.iter_mut() {
         if let Some(child) = p.child.as_ref() {
@@ -592,32 +930,37 @@ fn stop_all(procs: &mut [Proc]) -> bool {
         let Some(child) = p.child.as_mut() else {
             continue;
         };
-        loop {
+        let end = loop {
             match child.try_wait() {
+                Ok(Some(status)) if status.success() => break "stopped".to_string(),
                 Ok(Some(status)) => {
-                    if !status.success() {
-                        clean = false;
-                        tracing::warn!(
-                            stage = p.stage.name(),
-                            replica = p.replica,
-                            "exited with {status}"
-                        );
-                    }
-                    break;
+                    let msg = format!("exited with {status} at the stop");
+                    tracing::warn!(stage = p.stage.name(), replica = p.replica, "{msg}");
+                    unclean.push(format!("{} replica {} {msg}", p.stage.name(), p.replica));
+                    break msg;
                 }
                 Ok(None) if Instant::now() < deadline => {
                     std::thread::sleep(Duration::from_millis(10))
                 }
                 _ => {
-                    clean = false;
                     tracing::warn!(stage = p.stage.name(), "did not stop; killing");
                     let _ = child.kill();
                     let _ = child.wait();
-                    break;
+                    unclean.push(format!(
+                        "{} replica {} did not stop within 10 s (killed)",
+                        p.stage.name(),
+                        p.replica
+                    ));
+                    break "killed at the stop".to_string();
                 }
             }
+        };
+        if let Some(inc) = p.incarnations.last_mut()
+            && inc.end.is_none()
+        {
+            inc.end = Some(end);
         }
         p.child = None;
     }
-    clean
+    unclean
 }

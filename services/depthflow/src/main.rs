@@ -11,6 +11,7 @@ mod observe;
 mod outputs;
 mod pipeline;
 mod record;
+mod soak;
 mod summary;
 mod top;
 mod transport;
@@ -229,6 +230,13 @@ enum Cmd {
         manifest: Option<PathBuf>,
         #[arg(long)]
         prefix: Option<String>,
+        /// Soak: run the graph this long (`90s`, `30m`, `2h`; lossless, the source looped),
+        /// read every stage's RSS, open fds and CPU once a minute, and report their growth.
+        #[arg(long)]
+        soak: Option<String>,
+        /// Soak: seconds between resource readings.
+        #[arg(long, default_value_t = 60.0)]
+        sample_every: f64,
     },
     /// Datasets made by the project.
     Dataset {
@@ -401,6 +409,33 @@ fn main() -> anyhow::Result<()> {
             seconds,
         } => record::record(&out, &prefix, qos, frames, seconds)?,
         Cmd::Bench {
+            what: None,
+            source,
+            rate,
+            json,
+            model,
+            manifest,
+            prefix,
+            soak: Some(d),
+            sample_every,
+            ..
+        } => {
+            if !(sample_every.is_finite() && sample_every > 0.0) {
+                anyhow::bail!("--sample-every must be a positive number of seconds");
+            }
+            let r = soak::soak(
+                soak::parse_duration(&d)?,
+                &source,
+                &rate,
+                manifest,
+                model,
+                json.as_deref(),
+                prefix,
+                std::time::Duration::from_secs_f64(sample_every),
+            )?;
+            soak::print(&r);
+        }
+        Cmd::Bench {
             what,
             source,
             frames,
@@ -409,6 +444,7 @@ fn main() -> anyhow::Result<()> {
             model,
             manifest,
             prefix,
+            ..
         } => match what.as_deref() {
             Some("transport") => {
                 let rows = transport::bench_transport(1.0)?;

@@ -199,7 +199,8 @@ pub fn detections_line(h: &DetectionsHeader, d: &[Detection]) -> String {
 }
 
 pub enum SinkEvent {
-    Frame { capture_mono_ns: u64 },
+    /// A valid frame arrived; its frame header (sequence, capture time, hop stamps).
+    Frame { frame: Box<FrameHeader> },
     Rejected,
 }
 
@@ -327,9 +328,7 @@ impl Sink {
                         None => self.highest.set(Some(f.sequence)),
                     }
                 }
-                Some(SinkEvent::Frame {
-                    capture_mono_ns: f.capture_mono_ns,
-                })
+                Some(SinkEvent::Frame { frame: Box::new(f) })
             }
         })
     }

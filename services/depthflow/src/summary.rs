@@ -27,12 +27,14 @@ impl From<&LatencySummary> for LatencyMs {
 pub struct StageSummary {
     pub name: String,
     pub replica: u16,
+    /// The newest process.
     pub pid: u32,
+    /// Frames in/out/dropped/rejected: summed over every process the replica ran in.
     pub frames_in: u64,
     pub frames_out: u64,
     pub dropped: u64,
     pub rejected: u64,
-    /// Processing time (received → sent).
+    /// Processing time (received → sent); over all processes (see [`StageSummary::merge`]).
     pub latency_ms: LatencyMs,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub queue_ms: Option<LatencyMs>,
@@ -40,8 +42,33 @@ pub struct StageSummary {
     pub cpu_percent: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rss_mb: Option<f64>,
-    #[serde(skip)]
     pub restarts: u32,
+    /// Every process of this replica, first to newest.
+    pub incarnations: Vec<Incarnation>,
+}
+
+/// One process of a stage replica: its counts (as its last stats sample gave them) and how
+/// it ended.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct Incarnation {
+    pub pid: u32,
+    pub frames_in: u64,
+    pub frames_out: u64,
+    pub dropped: u64,
+    pub rejected: u64,
+    /// Seconds after the graph was up (negative: during start-up).
+    pub started_s: f64,
+    /// When it reported running, if it did.
+    pub ready_s: Option<f64>,
+    /// `running`, `stopped`, or why it ended: `exited (signal 9 ...)`, `watchdog: ...`.
+    pub end: String,
+    /// An end the launcher did not ask for: the highest sequence that had reached the
+    /// graph's end when it was noticed (the frames lost to it lie about there).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ended_at_sequence: Option<u64>,
+    /// From the end being noticed to its replacement reporting running, ms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub replaced_in_ms: Option<f64>,
 }
 
 impl StageSummary {
@@ -66,7 +93,35 @@ impl StageSummary {
             }),
             rss_mb: with_resources.then(|| (s.rss_bytes as f64 / 1e6 * 10.0).round() / 10.0),
             restarts: 0,
+            incarnations: Vec::new(),
         }
+    }
+
+    /// The entry of a replica that ran in several processes: `stats` (each process's last
+    /// sample, oldest first, with its [`Incarnation`] record) summed; the resources are the
+    /// newest process's. A process's latency histogram dies with it, so with more than one
+    /// process the latency comes from `hops`: the processing times (sent minus received)
+    /// this replica stamped on the frames that reached the graph's end, in every process.
+    pub fn merge(
+        stats: &[(Option<StageStats>, Incarnation)],
+        hops: Option<&LatencySummary>,
+        with_resources: bool,
+    ) -> Option<Self> {
+        let newest = stats.iter().rev().find_map(|(s, _)| s.as_ref())?;
+        let mut out = StageSummary::from_stats(newest, with_resources);
+        out.pid = stats.last().map(|(_, i)| i.pid).unwrap_or(out.pid);
+        out.frames_in = stats.iter().map(|(_, i)| i.frames_in).sum();
+        out.frames_out = stats.iter().map(|(_, i)| i.frames_out).sum();
+        out.dropped = stats.iter().map(|(_, i)| i.dropped).sum();
+        out.rejected = stats.iter().map(|(_, i)| i.rejected).sum();
+        out.restarts = stats.len().saturating_sub(1) as u32;
+        if stats.len() > 1
+            && let Some(h) = hops.filter(|h| h.count > 0)
+        {
+            out.latency_ms = h.into();
+        }
+        out.incarnations = stats.iter().map(|(_, i)| i.clone()).collect();
+        Some(out)
     }
 
     pub fn order_key(&self) -> (u16, u16) {
@@ -79,6 +134,77 @@ impl StageSummary {
     }
 }
 
+/// Which sequences reached the graph's end. The source numbers its frames 0, 1, 2, ...
+/// (a restarted source goes on from where its predecessor stopped), so a sequence below the
+/// last that never arrived is a frame lost on the way (or rejected: see the stages' counts).
+#[derive(Debug, Clone, Serialize, Default, PartialEq)]
+pub struct Sequences {
+    pub first: Option<u64>,
+    pub last: Option<u64>,
+    pub received: u64,
+    /// Sequences between `first` and `last` that never arrived.
+    pub missing: u64,
+    /// The missing ones as inclusive ranges (the first 100).
+    pub missing_ranges: Vec<[u64; 2]>,
+}
+
+/// The set of sequences seen, as disjoint inclusive ranges.
+#[derive(Debug, Clone, Default)]
+pub struct SequenceSet {
+    ranges: std::collections::BTreeMap<u64, u64>,
+    count: u64,
+}
+
+impl SequenceSet {
+    pub fn insert(&mut self, q: u64) {
+        if let Some((_, &b)) = self.ranges.range(..=q).next_back()
+            && q <= b
+        {
+            return;
+        }
+        self.count += 1;
+        let mut start = q;
+        if let Some((&a, &b)) = self.ranges.range(..q).next_back()
+            && b + 1 == q
+        {
+            start = a;
+        }
+        let end = q
+            .checked_add(1)
+            .and_then(|n| self.ranges.remove(&n))
+            .unwrap_or(q);
+        self.ranges.insert(start, end);
+    }
+
+    pub fn highest(&self) -> Option<u64> {
+        self.ranges.values().next_back().copied()
+    }
+
+    pub fn summary(&self) -> Sequences {
+        let first = self.ranges.keys().next().copied();
+        let last = self.highest();
+        let mut missing_ranges = Vec::new();
+        let mut missing = 0;
+        let mut prev: Option<u64> = None;
+        for (&a, &b) in &self.ranges {
+            if let Some(p) = prev {
+                missing += a - p - 1;
+                if missing_ranges.len() < 100 {
+                    missing_ranges.push([p + 1, a - 1]);
+                }
+            }
+            prev = Some(b);
+        }
+        Sequences {
+            first,
+            last,
+            received: self.count,
+            missing,
+            missing_ranges,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
     pub frames: u64,
@@ -87,6 +213,14 @@ pub struct Summary {
     pub fps: Option<f64>,
     pub stages: Vec<StageSummary>,
     pub end_to_end_ms: LatencyMs,
+    pub sequences: Sequences,
+    /// What went wrong (a stage the restart policy gave up on, one that did not stop
+    /// cleanly, a start-up that failed); empty on a clean run. `up` exits non-zero then,
+    /// after writing the summary.
+    pub failures: Vec<String>,
+    /// Every stage process's RSS, open fds and CPU time over the run (`bench --soak`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub resources: Option<Vec<crate::soak::ResourceSample>>,
 }
 
 impl Summary {
@@ -102,15 +236,16 @@ impl Summary {
             }
         );
         eprintln!(
-            "{:<12} {:>3} {:>8} {:>8} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9}",
-            "stage", "rep", "pid", "in", "out", "drop", "rej", "p50 ms", "p99 ms", "max ms"
+            "{:<12} {:>3} {:>8} {:>4} {:>8} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9}",
+            "stage", "rep", "pid", "rst", "in", "out", "drop", "rej", "p50 ms", "p99 ms", "max ms"
         );
         for s in &self.stages {
             eprintln!(
-                "{:<12} {:>3} {:>8} {:>8} {:>8} {:>7} {:>7} {:>9.3} {:>9.3} {:>9.3}",
+                "{:<12} {:>3} {:>8} {:>4} {:>8} {:>8} {:>7} {:>7} {:>9.3} {:>9.3} {:>9.3}",
                 s.name,
                 s.replica,
                 s.pid,
+                s.restarts,
                 s.frames_in,
                 s.frames_out,
                 s.dropped,
@@ -120,10 +255,82 @@ impl Summary {
                 s.latency_ms.max
             );
         }
+        if self.sequences.missing > 0 {
+            eprintln!(
+                "{} of the source's sequences {}..={} never reached the end",
+                self.sequences.missing,
+                self.sequences.first.unwrap_or(0),
+                self.sequences.last.unwrap_or(0)
+            );
+        }
+        for f in &self.failures {
+            eprintln!("failure: {f}");
+        }
         let e = &self.end_to_end_ms;
         eprintln!(
             "end to end: p50 {:.3} ms, p90 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
             e.p50, e.p90, e.p99, e.max
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sequence_set_counts_gaps() {
+        let mut s = SequenceSet::default();
+        for q in [0, 1, 2, 5, 3, 9, 7, 8, 2, 12] {
+            s.insert(q);
+        }
+        let m = s.summary();
+        assert_eq!((m.first, m.last, m.received), (Some(0), Some(12), 9));
+        assert_eq!(m.missing, 4);
+        assert_eq!(m.missing_ranges, vec![[4, 4], [6, 6], [10, 11]]);
+        assert_eq!(SequenceSet::default().summary(), Sequences::default());
+    }
+
+    #[test]
+    fn a_restarted_replica_sums_its_processes() {
+        let mut a = StageStats {
+            pid: 10,
+            frames_in: 100,
+            frames_out: 98,
+            rejected: 1,
+            ..Default::default()
+        };
+        a.set_name("segment");
+        let mut b = a;
+        b.pid = 11;
+        b.frames_in = 50;
+        b.frames_out = 50;
+        b.rejected = 0;
+        let inc = |s: &StageStats, end: &str| Incarnation {
+            pid: s.pid,
+            frames_in: s.frames_in,
+            frames_out: s.frames_out,
+            dropped: s.dropped,
+            rejected: s.rejected,
+            end: end.into(),
+            ..Default::default()
+        };
+        let hops = LatencySummary {
+            count: 148,
+            p50_ns: 2_000_000,
+            ..Default::default()
+        };
+        let m = StageSummary::merge(
+            &[(Some(a), inc(&a, "exited")), (Some(b), inc(&b, "stopped"))],
+            Some(&hops),
+            false,
+        )
+        .unwrap();
+        assert_eq!((m.pid, m.frames_in, m.frames_out, m.rejected), (11, 150, 148, 1));
+        assert_eq!((m.restarts, m.incarnations.len()), (1, 2));
+        assert_eq!(m.latency_ms.p50, 2.0);
+        // one process: its own figures
+        let one = StageSummary::merge(&[(Some(b), inc(&b, "stopped"))], Some(&hops), false).unwrap();
+        assert_eq!((one.restarts, one.latency_ms.p50), (0, 0.0));
     }
 }

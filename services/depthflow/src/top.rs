@@ -92,6 +92,7 @@ pub fn state_name(state: u32) -> &'static str {
         STATE_RUNNING => "running",
         STATE_FINISHED => "finished",
         STATE_STOPPED => "stopped",
+        depthflow_contract::STATE_BLOCKED => "blocked",
         _ => "unknown",
     }
 }

@@ -19,6 +19,14 @@ struct Args {
 /// `borrowed` limit (4).
 const MAX_HELD: usize = 3;
 
+/// A held sample whose partner was lost (a segment process killed with the frame in hand)
+/// waits for ever; enough of them fill the hold, the stage stops taking depth and the graph
+/// stands still. A full hold in which no pair has completed for this long is taken for such
+/// a stall: the held samples older than the newest completed pair (or the oldest one) are
+/// dropped and counted as rejected. (Replicas upstream deliver out of order, and a slow one
+/// may keep a partner waiting for a while: a time, not the order, tells a lost one.)
+const STALL_NS: u64 = 2_000_000_000;
+
 fn main() -> anyhow::Result<()> {
     init_tracing();
     let args = Args::parse();
@@ -36,6 +44,7 @@ fn main() -> anyhow::Result<()> {
     let mut held_depth: BTreeMap<u64, Received<u16, FrameHeader>> = BTreeMap::new();
     let mut held_segments: BTreeMap<u64, Received<u16, SegmentsHeader>> = BTreeMap::new();
     let mut newest_done: Option<u64> = None;
+    let mut last_pair_ns = depthflow_runtime::mono_ns();
     let latest = args.stage.qos_in == depthflow_contract::Qos::Latest;
     stage.run(&[segments.listener(), depth.listener()], |stage| {
         loop {
@@ -64,6 +73,7 @@ fn main() -> anyhow::Result<()> {
                     continue;
                 };
                 progressed = true;
+                last_pair_ns = depthflow_runtime::mono_ns();
                 newest_done = Some(newest_done.map_or(seq, |d: u64| d.max(seq)));
                 let sh = *s.header();
                 if let Err(e) = sh.validate_labels(s.payload()) {
@@ -90,8 +100,7 @@ fn main() -> anyhow::Result<()> {
                 })?;
             }
             // On `latest` edges a frame lost on one edge leaves its partner behind forever:
-            // drop held samples older than the newest completed pair. (On lossless edges
-            // every partner arrives, so nothing is dropped.)
+            // drop held samples older than the newest completed pair.
             if latest
                 && let Some(done) = newest_done
             {
@@ -101,6 +110,29 @@ fn main() -> anyhow::Result<()> {
                 if held_depth.len() + held_segments.len() != before {
                     progressed = true;
                 }
+            }
+            let full = held_depth.len() >= MAX_HELD || held_segments.len() >= MAX_HELD;
+            let now = depthflow_runtime::mono_ns();
+            if !latest && full && now.saturating_sub(last_pair_ns) > STALL_NS {
+                let before = held_depth.len() + held_segments.len();
+                let oldest = held_depth
+                    .keys()
+                    .chain(held_segments.keys())
+                    .min()
+                    .copied()
+                    .unwrap_or(0);
+                let done = newest_done.filter(|&d| d > oldest).unwrap_or(oldest + 1);
+                held_depth.retain(|&k, _| k >= done);
+                held_segments.retain(|&k, _| k >= done);
+                let dropped = before - held_depth.len() - held_segments.len();
+                tracing::warn!(
+                    "no pair for {:.1} s with the hold full: {dropped} held sample(s) whose \
+                     partner never came dropped",
+                    now.saturating_sub(last_pair_ns) as f64 / 1e9
+                );
+                stage.stats_mut().rejected += dropped as u64;
+                last_pair_ns = now;
+                progressed = true;
             }
             if !progressed {
                 return Ok(());

@@ -150,6 +150,27 @@ pub trait Source: Send {
     fn rewind(&mut self) -> bool {
         false
     }
+    /// Skips `n` frames without decoding them where the source can (file lists, synthetic
+    /// scenes); the default reads and drops them. Returns how many were skipped.
+    fn skip(&mut self, n: u64) -> u64 {
+        let mut k = 0;
+        while k < n && self.next_frame().is_some() {
+            k += 1;
+        }
+        k
+    }
+}
+
+/// Positions a source whose first frame gets sequence `first` (a restarted ingest process):
+/// a finite source skips `first` frames, modulo its length when it loops; a live one skips
+/// nothing. Returns the frames skipped in the current pass. (Rejected frames take no
+/// sequence, so after some the position is that many frames early.)
+pub fn resume(source: &mut dyn Source, first: u64, looping: bool) -> u64 {
+    let Some(len) = source.len_hint().filter(|&l| l > 0 && first > 0) else {
+        return 0;
+    };
+    let n = if looping { first % len as u64 } else { first };
+    source.skip(n)
 }
 
 /// A parsed `FORMAT:PATH[?k=v&...]` spec.
@@ -259,6 +280,9 @@ impl Source for Tagged {
     }
     fn rewind(&mut self) -> bool {
         self.inner.rewind()
+    }
+    fn skip(&mut self, n: u64) -> u64 {
+        self.inner.skip(n)
     }
 }
 

@@ -31,6 +31,10 @@ struct Args {
     /// Metres per count for `images:` sources.
     #[arg(long)]
     depth_scale: Option<f64>,
+    /// The first frame's sequence: the launcher restarting a killed source passes the next
+    /// one, and a recording goes on from that position too (modulo its length).
+    #[arg(long, default_value_t = 0)]
+    first_sequence: u64,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -46,8 +50,8 @@ fn main() -> anyhow::Result<()> {
     let output = stage.output::<u16, FrameHeader>(Edge::RawDepth, 640 * 480)?;
     let truth = stage.output::<u16, GroundTruthHeader>(Edge::GroundTruth, 640 * 480)?;
     let mut pacer = Pacer::new(args.rate.as_deref(), args.realtime)?;
-    let mut sequence = 0u64;
-    let mut in_pass = 0u64;
+    let mut sequence = args.first_sequence;
+    let mut in_pass = depthflow_ingest::resume(source.as_mut(), sequence, args.looping);
     stage.run_source(|stage| {
         if args.frames.is_some_and(|n| sequence >= n) {
             return Ok(false);

@@ -224,6 +224,11 @@ impl Source for SyntheticSource {
         self.index = 0;
         true
     }
+    fn skip(&mut self, n: u64) -> u64 {
+        let k = n.min(self.frames - self.index.min(self.frames));
+        self.index += k;
+        k
+    }
 }
 
 #[cfg(test)]

@@ -307,6 +307,11 @@ impl<E: Send> Source for ListSource<E> {
         self.pos = 0;
         true
     }
+    fn skip(&mut self, n: u64) -> u64 {
+        let k = (self.items.len() - self.pos).min(n.min(usize::MAX as u64) as usize);
+        self.pos += k;
+        k as u64
+    }
 }
 
 #[cfg(test)]

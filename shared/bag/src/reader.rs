@@ -28,7 +28,9 @@ pub struct ImageMsg {
 
 /// Replays the depth images of one topic of a ROS 2 MCAP bag.
 pub struct BagReader {
+    /// The file, or `<memory>`: what errors name.
     path: PathBuf,
+    origin: Origin,
     topic: String,
     channel_ids: Vec<u16>,
     topics: Vec<(String, String, u64)>,
@@ -53,7 +55,17 @@ impl BagReader {
     /// first (by channel id) `sensor_msgs/msg/Image` topic whose first message is `16UC1` or
     /// `32FC1`. A file that is truncated or otherwise unreadable fails here.
     pub fn open(path: &Path, topic: Option<&str>) -> Result<Self, BagError> {
-        let mut stream = Stream::open(path)?;
+        Self::open_origin(Origin::File(path.to_path_buf()), topic)
+    }
+
+    /// [`BagReader::open`] on a recording held in memory (errors name it `<memory>`).
+    pub fn from_bytes(bytes: Vec<u8>, topic: Option<&str>) -> Result<Self, BagError> {
+        Self::open_origin(Origin::Memory(bytes.into()), topic)
+    }
+
+    fn open_origin(origin: Origin, topic: Option<&str>) -> Result<Self, BagError> {
+        let path = &origin.path();
+        let mut stream = Stream::open(&origin)?;
         let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
         let mut raw_channels: BTreeMap<u16, (String, u16, String)> = BTreeMap::new();
         let mut counts: BTreeMap<u16, u64> = BTreeMap::new();
@@ -196,12 +208,13 @@ impl BagReader {
 
         Ok(Self {
             path: path.to_path_buf(),
+            stream: Stream::open(&origin)?,
+            origin,
             topic,
             channel_ids,
             topics,
             count,
             camera_info,
-            stream: Stream::open(path)?,
             index: 0,
             done: false,
         })
@@ -256,7 +269,7 @@ impl BagReader {
 
     /// Back to the first message of the topic.
     pub fn rewind(&mut self) {
-        match Stream::open(&self.path) {
+        match Stream::open(&self.origin) {
             Ok(s) => {
                 self.stream = s;
                 self.index = 0;
@@ -372,10 +385,41 @@ fn metres_to_mm(m: f32) -> u16 {
     if mm <= 65_535.0 { mm as u16 } else { 0 }
 }
 
+/// Where a recording's bytes are: a file (opened again to rewind) or memory.
+#[derive(Clone)]
+enum Origin {
+    File(PathBuf),
+    Memory(std::sync::Arc<[u8]>),
+}
+
+impl Origin {
+    fn path(&self) -> PathBuf {
+        match self {
+            Origin::File(p) => p.clone(),
+            Origin::Memory(_) => PathBuf::from("<memory>"),
+        }
+    }
+}
+
+/// The bytes of an [`Origin`] as one readable stream.
+enum Input {
+    File(File),
+    Memory(std::io::Cursor<std::sync::Arc<[u8]>>),
+}
+
+impl Read for Input {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        match self {
+            Input::File(f) => f.read(buf),
+            Input::Memory(c) => c.read(buf),
+        }
+    }
+}
+
 /// A linear, streaming pass over an MCAP file (chunks decompressed one at a time).
 struct Stream {
     path: PathBuf,
-    file: File,
+    file: Input,
     reader: LinearReader,
 }
 
@@ -387,16 +431,20 @@ const RECORD_LIMIT: usize = 8192 * 8192 * 4 + (1 << 20);
 const READ_CAP: usize = 8 << 20;
 
 impl Stream {
-    fn open(path: &Path) -> Result<Self, BagError> {
-        let file = File::open(path).map_err(|source| BagError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+    fn open(origin: &Origin) -> Result<Self, BagError> {
+        let path = origin.path();
+        let file = match origin {
+            Origin::File(p) => Input::File(File::open(p).map_err(|source| BagError::Io {
+                path: path.clone(),
+                source,
+            })?),
+            Origin::Memory(b) => Input::Memory(std::io::Cursor::new(b.clone())),
+        };
         let options = LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
             .with_record_length_limit(RECORD_LIMIT);
         Ok(Self {
-            path: path.to_path_buf(),
+            path,
             file,
             reader: LinearReader::new_with_options(options),
         })

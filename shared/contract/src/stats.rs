@@ -30,6 +30,10 @@ pub const STATE_RUNNING: u32 = 2;
 pub const STATE_FINISHED: u32 = 3;
 /// Shutting down (last stats sample of the process).
 pub const STATE_STOPPED: u32 = 4;
+/// Running, and waiting on a lossless output: for room in a consumer's queue (backpressure)
+/// or for a consumer that went away (killed, restarting) to come back. Published while it
+/// waits, so that a stage held up by another is not taken for a hung one.
+pub const STATE_BLOCKED: u32 = 5;
 
 /// What each stage replica publishes on the stats service once a second (and on ready/exit).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]

@@ -11,9 +11,13 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::port::port_name::PortName;
 use iceoryx2::sample::Sample;
+use std::cell::{Cell, RefCell};
+use std::collections::BTreeSet;
 use std::fmt::Debug;
-use std::time::Duration;
+use std::rc::Rc;
+use std::time::{Duration, Instant};
 
 type Ipc = ipc::Service;
 
@@ -186,8 +190,16 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader + Default> Input<T, H> {
         } else {
             sizing.buffer
         };
+        // Named after the stage replica: a lossless publisher holds its frames while a named
+        // consumer is missing (killed, restarting) instead of sending them to no one. Taps
+        // (echo, record, the launcher) stay unnamed and are not waited for.
+        let port = consumer_port_name(stage.name(), args.replica)?;
         let subscriber = retry("create subscriber", stage.node(), || {
-            pubsub.subscriber_builder().buffer_size(buffer).create()
+            pubsub
+                .subscriber_builder()
+                .buffer_size(buffer)
+                .name(&port)
+                .create()
         })?;
         let listener = retry("create listener", stage.node(), || {
             event.listener_builder().create()
@@ -219,6 +231,7 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> Input<T, H> {
     /// invalid ones are logged, counted as rejected and released; `None` when the queue is
     /// empty.
     pub fn receive(&self, stage: &mut Stage) -> anyhow::Result<Option<Received<T, H>>> {
+        stage.maybe_publish_stats();
         loop {
             let sample = match self.subscriber.receive() {
                 Ok(Some(s)) => s,
@@ -293,7 +306,10 @@ pub struct Output<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> {
     publisher: Publisher<Ipc, [T], H>,
     notifier: Notifier<Ipc>,
     /// Samples a lossless edge could not deliver to every subscriber (see `send_impl`).
-    undelivered: std::cell::Cell<u64>,
+    undelivered: Cell<u64>,
+    /// Named consumers seen on this edge (see [`Output::hold_for_consumers`]).
+    consumers: RefCell<BTreeSet<String>>,
+    heartbeat: Rc<Heartbeat>,
 }
 
 impl<T, H> Output<T, H>
@@ -330,7 +346,9 @@ where
             service: pubsub,
             publisher,
             notifier,
-            undelivered: std::cell::Cell::new(0),
+            undelivered: Cell::new(0),
+            consumers: RefCell::new(BTreeSet::new()),
+            heartbeat: Rc::new(stage.heartbeat()),
         })
     }
 
@@ -358,6 +376,7 @@ where
             sent_ns: 0,
         };
         let before = self.undelivered.get();
+        self.heartbeat.stats.set(*stage.stats());
         match self.send_impl(upstream, len, Some(hop), fill)? {
             Ok(sent_ns) => {
                 stage.record_sent(received_ns, sent_ns, upstream.capture_mono_ns);
@@ -399,6 +418,9 @@ where
         hop: Option<HopStamp>,
         fill: impl FnOnce(&mut H, &mut [T]) -> Result<(), E>,
     ) -> anyhow::Result<Result<u64, E>> {
+        // While this send waits (a full queue, a missing consumer) the stage still reports.
+        let _beating = HeartbeatScope::enter(self.heartbeat.clone());
+        self.hold_for_consumers();
         let mut sample = self
             .publisher
             .loan_slice(len)
@@ -417,9 +439,20 @@ where
         }
         *sample.user_header_mut() = header;
         let subscribers = self.service.dynamic_config().number_of_subscribers();
-        let recipients = sample
-            .send()
-            .map_err(|e| anyhow!("send on {}: {e:?}", self.edge.name()))?;
+        let recipients = match sample.send() {
+            Ok(n) => n,
+            // SIGINT/SIGTERM arriving while the send waits for room interrupts iceoryx2's
+            // sleep (EINTR), which it reports as an internal error: the frame may have reached
+            // only some consumers, and the stage is stopping anyway. Before this, the stop of
+            // a graph with full queues (after kills, say) failed with `send on clean_depth:
+            // InternalError`, the stage exited 1 and `up` called the stop unclean.
+            Err(e) if termination_requested() => {
+                tracing::debug!(edge = self.edge.name(), "send interrupted by the stop: {e:?}");
+                let _ = self.notifier.notify();
+                return Ok(Ok(sent_ns));
+            }
+            Err(e) => return Err(anyhow!("send on {}: {e:?}", self.edge.name())),
+        };
         // iceoryx2 skips a subscriber whose queue is full while it has not yet connected to
         // this publisher (it has not looked at its queue since the publisher appeared), even
         // with backpressure. The start gate and the publisher-created event make that rare;
@@ -442,6 +475,150 @@ where
     pub fn publisher(&self) -> &Publisher<Ipc, [T], H> {
         &self.publisher
     }
+
+    /// The names of the consumers (stage inputs) subscribed now.
+    fn named_consumers(&self) -> BTreeSet<String> {
+        let mut names = BTreeSet::new();
+        self.service.dynamic_config().list_subscribers(|d| {
+            if !d.subscriber_name.is_empty() {
+                names.insert(d.subscriber_name.as_str().to_string());
+            }
+            CallbackProgression::Continue
+        });
+        names
+    }
+
+    /// Lossless edges: while a consumer seen before is missing (its process was killed and
+    /// is being restarted), wait for it instead of sending frames that nobody would get. The
+    /// launcher restarts it within a second or so; after [`CONSUMER_HOLD`] the consumer is
+    /// given up (said, and the stream goes on without it).
+    fn hold_for_consumers(&self) {
+        if self.qos != Qos::Lossless {
+            return;
+        }
+        let mut since: Option<Instant> = None;
+        loop {
+            let present = self.named_consumers();
+            let missing: Vec<String> = {
+                let mut seen = self.consumers.borrow_mut();
+                seen.extend(present.iter().cloned());
+                seen.difference(&present).cloned().collect()
+            };
+            if missing.is_empty() || termination_requested() {
+                if since.is_some() && missing.is_empty() {
+                    tracing::info!(edge = self.edge.name(), "consumers back; sending again");
+                }
+                return;
+            }
+            let start = *since.get_or_insert_with(|| {
+                tracing::warn!(
+                    edge = self.edge.name(),
+                    ?missing,
+                    "a consumer went away: holding the frames until it is back (lossless)"
+                );
+                Instant::now()
+            });
+            if start.elapsed() > CONSUMER_HOLD {
+                tracing::warn!(
+                    edge = self.edge.name(),
+                    ?missing,
+                    "the consumer did not come back within {CONSUMER_HOLD:?}; going on without it"
+                );
+                let mut seen = self.consumers.borrow_mut();
+                for m in &missing {
+                    seen.remove(m);
+                }
+                return;
+            }
+            self.heartbeat.beat();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
+/// How long a lossless publisher waits for a consumer that went away.
+const CONSUMER_HOLD: Duration = Duration::from_secs(30);
+
+/// The subscriber port name of a stage replica's inputs.
+fn consumer_port_name(stage: &str, replica: u16) -> anyhow::Result<PortName> {
+    let name = format!("{stage}-{replica}");
+    PortName::new(&name).map_err(|e| anyhow!("port name `{name}`: {e:?}"))
+}
+
+/// The stats a stage publishes while one of its sends waits: its counters as they were when
+/// the send began, state [`STATE_BLOCKED`](depthflow_contract::STATE_BLOCKED), once per stats
+/// interval. (iceoryx2 calls the backpressure handler, a `Send` function, on the sending
+/// thread; it reaches this through [`HeartbeatScope`].)
+pub(crate) struct Heartbeat {
+    publisher: Rc<Publisher<Ipc, StageStats, ()>>,
+    pub(crate) stats: Cell<StageStats>,
+    started_ns: u64,
+    interval_ns: u64,
+    last_ns: Cell<u64>,
+}
+
+impl Heartbeat {
+    pub(crate) fn new(
+        publisher: Rc<Publisher<Ipc, StageStats, ()>>,
+        started_ns: u64,
+        interval: Duration,
+    ) -> Heartbeat {
+        Heartbeat {
+            publisher,
+            stats: Cell::new(StageStats::default()),
+            started_ns,
+            interval_ns: interval.as_nanos() as u64,
+            last_ns: Cell::new(mono_ns()),
+        }
+    }
+
+    /// Publishes a blocked-state sample if an interval has passed since the last one.
+    pub(crate) fn beat(&self) {
+        let now = mono_ns();
+        if now.saturating_sub(self.last_ns.get()) < self.interval_ns {
+            return;
+        }
+        self.last_ns.set(now);
+        let mut s = self.stats.get();
+        if s.pid == 0 {
+            return;
+        }
+        s.version = depthflow_contract::FORMAT_VERSION;
+        s.state = depthflow_contract::STATE_BLOCKED;
+        s.mono_ns = now;
+        s.uptime_ns = now.saturating_sub(self.started_ns);
+        s.cpu_ns = crate::stats::process_cpu_ns();
+        s.rss_bytes = crate::stats::process_rss_bytes();
+        let _ = self.publisher.send_copy(s);
+    }
+}
+
+thread_local! {
+    static BEATING: RefCell<Option<Rc<Heartbeat>>> = const { RefCell::new(None) };
+}
+
+/// Makes `heartbeat` the one the backpressure handler beats while this scope lives.
+struct HeartbeatScope(Option<Rc<Heartbeat>>);
+
+impl HeartbeatScope {
+    fn enter(heartbeat: Rc<Heartbeat>) -> HeartbeatScope {
+        HeartbeatScope(BEATING.with(|b| b.replace(Some(heartbeat))))
+    }
+}
+
+impl Drop for HeartbeatScope {
+    fn drop(&mut self) {
+        let prev = self.0.take();
+        BEATING.with(|b| *b.borrow_mut() = prev);
+    }
+}
+
+fn beat_current() {
+    BEATING.with(|b| {
+        if let Some(h) = b.borrow().as_ref() {
+            h.beat();
+        }
+    });
 }
 
 /// Lossless edges retry until the subscriber has room. While blocked, the handler sleeps
@@ -453,6 +630,7 @@ fn lossless_backpressure(info: &iceoryx2::port::BackpressureInfo) -> Backpressur
     if termination_requested() {
         return BackpressureAction::DiscardData;
     }
+    beat_current();
     let blocked = info.elapsed_time;
     if blocked > Duration::from_secs(1)
         && info.retries.is_multiple_of(50)

@@ -18,6 +18,30 @@ pub struct Manifest {
     pub edges: BTreeMap<String, Qos>,
     #[serde(rename = "stage", default)]
     pub stages: Vec<StageSpec>,
+    #[serde(default)]
+    pub watchdog: WatchdogPolicy,
+}
+
+/// The launcher's watchdog: a stage process that has reported running and then gives no
+/// sign of life (its stats; a stage waiting on its output reports `blocked`) for
+/// `timeout_ms` while frames wait for it (SIGSTOP, a deadlock, an endless loop) is taken for
+/// hung: killed and restarted under the restart policy, as a failure. 0 turns it off.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WatchdogPolicy {
+    pub timeout_ms: u64,
+}
+
+impl Default for WatchdogPolicy {
+    fn default() -> Self {
+        Self { timeout_ms: 10_000 }
+    }
+}
+
+impl WatchdogPolicy {
+    pub fn timeout(&self) -> Option<std::time::Duration> {
+        (self.timeout_ms > 0).then(|| std::time::Duration::from_millis(self.timeout_ms))
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -158,6 +182,14 @@ impl Manifest {
                 return Err(anyhow!("unknown edge `{k}` in [edges]"));
             }
         }
+        let t = self.watchdog.timeout_ms;
+        if t > 0 && t < 3 * self.pipeline.stats_interval_ms.max(10) {
+            return Err(anyhow!(
+                "[watchdog] timeout_ms {t} is shorter than three stats intervals ({} ms each): \
+                 a healthy stage would be taken for hung",
+                self.pipeline.stats_interval_ms
+            ));
+        }
         Ok(())
     }
 
@@ -232,5 +264,17 @@ cutoff = 0.5
             "[[stage]]\nname = \"ingest\"\nreplicas = 2",
         );
         assert!(Manifest::parse(&bad).is_err());
+    }
+
+    #[test]
+    fn watchdog_defaults_parses_and_checks() {
+        let m = Manifest::parse(TEXT).unwrap();
+        assert_eq!(m.watchdog.timeout(), Some(std::time::Duration::from_secs(10)));
+        let m = Manifest::parse(&format!("{TEXT}[watchdog]\ntimeout_ms = 0\n")).unwrap();
+        assert_eq!(m.watchdog.timeout(), None);
+        let m = Manifest::parse(&format!("{TEXT}[watchdog]\ntimeout_ms = 4000\n")).unwrap();
+        assert_eq!(m.watchdog.timeout_ms, 4000);
+        assert!(Manifest::parse(&format!("{TEXT}[watchdog]\ntimeout_ms = 1500\n")).is_err());
+        assert!(Manifest::parse(&format!("{TEXT}[watchdog]\ntimeot_ms = 4000\n")).is_err());
     }
 }

@@ -12,6 +12,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::{WaitSetRunError, WaitSetRunResult};
 use std::fmt::Debug;
+use std::rc::Rc;
 use std::time::Duration;
 
 type Ipc = ipc::Service;
@@ -71,9 +72,11 @@ pub struct Stage {
     name: String,
     args: StageArgs,
     node: Node<Ipc>,
-    stats_publisher: Publisher<Ipc, StageStats, ()>,
+    /// Shared with the outputs, which publish heartbeats while a send waits.
+    stats_publisher: Rc<Publisher<Ipc, StageStats, ()>>,
     stats: StageStats,
     started_ns: u64,
+    last_published_ns: u64,
     processing: LatencyHistogram,
     pub(crate) queueing: LatencyHistogram,
     end_to_end: LatencyHistogram,
@@ -105,7 +108,7 @@ impl Stage {
                 state.cleanups
             );
         }
-        let stats_publisher = open_stats_publisher(&node, &args.prefix)?;
+        let stats_publisher = Rc::new(open_stats_publisher(&node, &args.prefix)?);
         let mut stats = StageStats {
             stage: id as u16,
             replica: args.replica,
@@ -122,6 +125,7 @@ impl Stage {
             stats_publisher,
             stats,
             started_ns: mono_ns(),
+            last_published_ns: 0,
             processing: LatencyHistogram::new(),
             queueing: LatencyHistogram::new(),
             end_to_end: LatencyHistogram::new(),
@@ -196,9 +200,43 @@ impl Stage {
         self.record_sent(received_ns, mono_ns(), capture_ns);
     }
 
+    /// A heartbeat source for an output of this stage (see [`crate::edge`]).
+    pub(crate) fn heartbeat(&self) -> crate::edge::Heartbeat {
+        crate::edge::Heartbeat::new(
+            self.stats_publisher.clone(),
+            self.started_ns,
+            self.stats_interval(),
+        )
+    }
+
+    /// Publishes the stats if an interval has passed since the last time: a stage busy with
+    /// a full input queue (it never waits, so the loop's timer never fires) still reports.
+    pub fn maybe_publish_stats(&mut self) {
+        if mono_ns().saturating_sub(self.last_published_ns) >= self.stats_interval().as_nanos() as u64 {
+            self.publish_stats();
+        }
+    }
+
+    /// Publishes the counters as they are now, without recomputing the latency summaries
+    /// (they stay as the last [`Stage::publish_stats`] left them): cheap enough for every
+    /// frame of a source, whose exact count tells the launcher, should the source die,
+    /// where its replacement goes on.
+    pub fn publish_counters(&mut self) {
+        let now = mono_ns();
+        let mut s = self.stats;
+        s.version = FORMAT_VERSION;
+        s.state = self.state;
+        s.mono_ns = now;
+        s.uptime_ns = now.saturating_sub(self.started_ns);
+        if let Err(e) = self.stats_publisher.send_copy(s) {
+            tracing::debug!("stats not sent: {e:?}");
+        }
+    }
+
     /// Publishes the current stats sample (also called by the loop once per interval).
     pub fn publish_stats(&mut self) {
         let now = mono_ns();
+        self.last_published_ns = now;
         self.stats.version = FORMAT_VERSION;
         self.stats.state = self.state;
         self.stats.mono_ns = now;
@@ -313,6 +351,8 @@ impl Stage {
             if last.elapsed() >= interval {
                 self.publish_stats();
                 last = std::time::Instant::now();
+            } else {
+                self.publish_counters();
             }
         }
         let ended = self.end_requested();
@@ -341,12 +381,11 @@ impl Stage {
     /// Sleeps up to `d`, waking early on SIGINT/SIGTERM or a source's end of stream (returns
     /// false then).
     pub fn sleep(&mut self, d: Duration) -> bool {
-        if self.control.is_none() {
-            return node_wait(&self.node, d);
-        }
-        // Slices keep a slow pace (or a recording's long gap) from holding up the end.
+        // Slices keep a slow pace (or a recording's long gap) from holding up the end, and
+        // the stats (the launcher's sign of life) going out.
         let until = std::time::Instant::now() + d;
         loop {
+            self.maybe_publish_stats();
             if self.end_requested() {
                 return false;
             }
