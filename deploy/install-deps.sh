@@ -8,17 +8,33 @@ set -euo pipefail
 # Debian packages, one group per feature or test that needs them.
 APT_PACKAGES=(
     pkg-config
+    # Feature `zenoh`: the two-host test (network namespaces, a veth pair, its own /dev/shm).
+    iproute2
+    util-linux
+    # freenect: the Kinect v1 source links libfreenect; its tests replay dumps through
+    # libfreenect-bin's fakenect player.
+    libfreenect-dev
+    libfreenect-bin
+    # rosbag-sqlite: ROS 2 bags in sqlite3 storage (rusqlite against the system SQLite).
+    libsqlite3-dev
 )
 
-# Python packages for the interop tests (official iceoryx2 client, ROS 2 MCAP writers) and
-# the peer scripts.
+# Python packages for the interop tests (official iceoryx2 and Zenoh clients, ROS 2 MCAP
+# writers, the independent ROS 1 / ROS 2 bag writer rosbags, a WebSocket client) and the
+# peer scripts.
 PIP_PACKAGES=(
     "iceoryx2==0.10.0"
     mcap
     mcap-ros2-support
+    rosbags
     lz4
     zstandard
     numpy
+    # Feature `zenoh`: the official Zenoh client (examples/python/zenoh_detections.py, the
+    # two-host test), the same release line as the zenoh crate.
+    "eclipse-zenoh==1.10.2"
+    # Feature `foxglove`: the WebSocket client of the Foxglove server test.
+    websocket-client
 )
 
 missing=()

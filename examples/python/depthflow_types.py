@@ -6,6 +6,8 @@ iceoryx2 compares type name, size and alignment when a process opens a service.
 
 import ctypes
 
+FORMAT_VERSION = 3
+MAX_SEGMENTS = 64
 MAX_HOPS = 8
 STEM_LEN = 64
 CLASS_NAME_LEN = 32
@@ -48,7 +50,7 @@ class FrameHeader(ctypes.Structure):
         ("cy", ctypes.c_double),
         ("depth_unit_m", ctypes.c_double),
         ("hop_count", ctypes.c_uint32),
-        ("reserved", ctypes.c_uint32),
+        ("device_stamp", ctypes.c_uint32),
         ("hops", HopStamp * MAX_HOPS),
         ("stem", ctypes.c_uint8 * STEM_LEN),
     ]
@@ -87,6 +89,8 @@ class Detection(ctypes.Structure):
         ("centroid", ctypes.c_float * 3),
         ("extent", ctypes.c_float * 3),
         ("novelty", ctypes.c_float),
+        ("best_class", ctypes.c_int32),
+        ("raw_score", ctypes.c_float),
         ("class_name", ctypes.c_uint8 * CLASS_NAME_LEN),
     ]
 

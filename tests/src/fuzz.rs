@@ -87,8 +87,9 @@ pub fn pgm(data: &[u8]) {
     }
 }
 
-/// Splits `data` into `n` parts: each but the last is a little-endian u16 length and that
-/// many bytes (short input gives short or empty parts).
+/// Splits `data` into `n` parts: each but the last is a little-endian u32 length and that
+/// many bytes (short input gives short or empty parts). (u32: a real 640x480 depth PNG is
+/// longer than a u16 can say.)
 fn parts(data: &[u8], n: usize) -> Vec<&[u8]> {
     let mut out = Vec::with_capacity(n);
     let mut rest = data;
@@ -98,10 +99,10 @@ fn parts(data: &[u8], n: usize) -> Vec<&[u8]> {
             break;
         }
         let len = match rest {
-            [a, b, ..] => u16::from_le_bytes([*a, *b]) as usize,
+            [a, b, c, d, ..] => u32::from_le_bytes([*a, *b, *c, *d]) as usize,
             _ => 0,
         };
-        let body = rest.get(2..).unwrap_or(&[]);
+        let body = rest.get(4..).unwrap_or(&[]);
         let (p, r) = body.split_at(len.min(body.len()));
         out.push(p);
         rest = r;
@@ -109,12 +110,12 @@ fn parts(data: &[u8], n: usize) -> Vec<&[u8]> {
     out
 }
 
-/// Lays out parts as `len u16 + bytes` (the inverse of [`parts`]).
+/// Lays out parts as `len u32 + bytes` (the inverse of [`parts`]).
 pub fn join_parts(first: u8, parts: &[&[u8]]) -> Vec<u8> {
     let mut out = vec![first];
     for (i, p) in parts.iter().enumerate() {
         if i + 1 < parts.len() {
-            out.extend_from_slice(&(p.len().min(u16::MAX as usize) as u16).to_le_bytes());
+            out.extend_from_slice(&(p.len().min(u32::MAX as usize) as u32).to_le_bytes());
         }
         out.extend_from_slice(p);
     }
@@ -288,6 +289,7 @@ fn try_model(bytes: &[u8]) {
         let _ = depthflow_classify::classify_into(
             &m.classifier,
             &m.class_names,
+            0.0,
             &eh,
             &emb,
             &mut dh,

@@ -46,10 +46,14 @@ pub struct UpOptions {
     /// Read every stage process's RSS, open file descriptors and CPU time from `/proc` this
     /// often (and once at the end) into the summary's `resources` (`bench --soak`).
     pub sample_every: Option<Duration>,
+    /// Nodes beside the stages (Zenoh bridge, Foxglove server).
+    pub nodes: crate::nodes::NodeArgs,
 }
 
 struct Proc {
     stage: StageId,
+    /// The stage's name, or a node's (`zenoh`, `foxglove`; their stage id is `External`).
+    name: String,
     replica: u16,
     replicas: u16,
     args: Vec<String>,
@@ -86,7 +90,7 @@ impl Proc {
         let (prog, pre) = self
             .program
             .split_first()
-            .ok_or_else(|| anyhow!("empty command for {}", self.stage.name()))?;
+            .ok_or_else(|| anyhow!("empty command for {}", self.name))?;
         let mut cmd = Command::new(prog);
         cmd.args(pre)
             .args(&self.args)
@@ -113,7 +117,7 @@ impl Proc {
         }
         let child = cmd
             .spawn()
-            .with_context(|| format!("start {} ({prog})", self.stage.name()))?;
+            .with_context(|| format!("start {} ({prog})", self.name))?;
         self.pid = child.id();
         self.child = Some(child);
         self.incarnations.push(Run {
@@ -127,7 +131,7 @@ impl Proc {
             first_sequence: self.first_sequence,
         });
         tracing::debug!(
-            stage = self.stage.name(),
+            stage = self.name,
             replica = self.replica,
             pid = self.pid,
             "started"
@@ -279,6 +283,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
             }
             procs.push(Proc {
                 stage,
+                name: stage.name().to_string(),
                 replica,
                 replicas: spec.replicas,
                 args,
@@ -294,6 +299,8 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
             });
         }
     }
+
+    add_nodes(&mut procs, &manifest, opts, &prefix, iox.as_deref())?;
 
     let ready_timeout = opts.ready_timeout.unwrap_or(Duration::from_secs(60));
     let watchdog = manifest.watchdog.timeout();
@@ -321,6 +328,10 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
     }
     let unclean = stop_all(&mut g.procs);
     g.book.drain(&stats_sub);
+    // A process that died without its node's clean-up (SIGKILL, the watchdog) leaves that
+    // node's files; a restarted stage removes the ones it finds at start-up, but the last
+    // death of a run has no successor to do it.
+    let _ = node.blocking_cleanup_dead_nodes(Duration::from_millis(500));
     if let Err(e) = run {
         g.failures.push(format!("{e:#}"));
     }
@@ -426,7 +437,7 @@ impl Graph {
             if p.child.is_none() {
                 continue;
             }
-            if let Some(r) = crate::soak::ResourceSample::read(t_s, p.stage.name(), p.replica, p.pid) {
+            if let Some(r) = crate::soak::ResourceSample::read(t_s, &p.name, p.replica, p.pid) {
                 self.resources.push(r);
             }
         }
@@ -507,7 +518,6 @@ fn run_graph(
     let mut failure: Option<anyhow::Error> = None;
     let mut last_progress = Instant::now();
     let mut last_count = 0u64;
-    let ingest_key = (StageId::Ingest as u16, 0u16);
 
     // Ctrl-C (or SIGTERM) drains: the source ends its stream, the frames already sent run
     // through, then the stages stop. A second one stops at once.
@@ -556,7 +566,7 @@ fn run_graph(
                 {
                     return Ok(false);
                 }
-                let ingest = g.book.latest.get(&ingest_key);
+                let ingest = ingest_stats(&g.book.latest);
                 if let Some(since) = draining
                     && ingest.is_none_or(|s| s.state != STATE_FINISHED)
                     && since.elapsed() > Duration::from_secs(3)
@@ -570,11 +580,15 @@ fn run_graph(
                 if let Some(ing) = ingest
                     && ing.state == STATE_FINISHED
                 {
+                    // Losses of the stages only: a node's (the bridge's latest-wins drops)
+                    // are no frames missing from the graph.
                     let lost: u64 = g
                         .book
                         .latest
                         .iter()
-                        .filter(|(k, _)| **k != ingest_key)
+                        .filter(|(k, _)| {
+                            k.0 != StageId::Ingest as u16 && k.0 != StageId::External as u16
+                        })
                         .map(|(_, s)| s.rejected + s.dropped)
                         .sum::<u64>()
                         + sink.dropped()
@@ -672,6 +686,61 @@ impl Graph {
     }
 }
 
+/// The newest stats per (stage id, replica, name): nodes beside the stages share the
+/// `External` id and replica 0, their names tell them apart.
+type Latest = BTreeMap<(u16, u16, String), StageStats>;
+
+fn ingest_stats(latest: &Latest) -> Option<&StageStats> {
+    latest
+        .iter()
+        .find(|(k, _)| k.0 == StageId::Ingest as u16 && k.1 == 0)
+        .map(|(_, s)| s)
+}
+
+/// Appends the nodes a run asks for (`--zenoh`, `--foxglove`, a manifest's `[zenoh]`) to
+/// the processes, after the stages: they start once the graph is up, stop after it, and are
+/// restarted by the same policy.
+fn add_nodes(
+    procs: &mut Vec<Proc>,
+    manifest: &Manifest,
+    opts: &UpOptions,
+    prefix: &str,
+    iox: Option<&Path>,
+) -> anyhow::Result<()> {
+    for node in crate::nodes::extra_nodes(manifest, &opts.nodes)? {
+        let mut args = vec![
+            "--prefix".into(),
+            prefix.to_string(),
+            "--qos-in".into(),
+            manifest.pipeline.qos.to_string(),
+            "--stats-interval-ms".into(),
+            manifest.pipeline.stats_interval_ms.to_string(),
+        ];
+        if let Some(c) = iox {
+            args.push("--iceoryx2-config".into());
+            args.push(c.display().to_string());
+        }
+        args.extend(node.args);
+        procs.push(Proc {
+            stage: StageId::External,
+            name: node.name.to_string(),
+            replica: 0,
+            replicas: 1,
+            args,
+            program: vec![node.program.display().to_string()],
+            child: None,
+            pid: 0,
+            restarts: 0,
+            restart_at: None,
+            backoff: Duration::from_millis(manifest.restart.backoff_ms),
+            incarnations: Vec::new(),
+            kill_reason: None,
+            first_sequence: 0,
+        });
+    }
+    Ok(())
+}
+
 type StatsSubscriber =
     iceoryx2::port::subscriber::Subscriber<iceoryx2::prelude::ipc::Service, StageStats, ()>;
 
@@ -686,7 +755,7 @@ struct Seen {
 /// Every stats sample the launcher has seen: the newest per (stage, replica) and per process.
 #[derive(Default)]
 struct StatsBook {
-    latest: BTreeMap<(u16, u16), StageStats>,
+    latest: Latest,
     by_pid: BTreeMap<u32, Seen>,
 }
 
@@ -697,7 +766,7 @@ impl StatsBook {
             if s.validate().is_err() {
                 continue;
             }
-            let key = (s.stage, s.replica);
+            let key = (s.stage, s.replica, s.name());
             // A restarted replica starts its counters again; keep the newest process's sample.
             match self.latest.get(&key) {
                 Some(old) if old.pid == s.pid && old.mono_ns > s.mono_ns => {}
@@ -764,7 +833,7 @@ fn wait_ready(
             p.child = None;
             bail!(
                 "{} replica {} exited during start-up ({status})",
-                p.stage.name(),
+                p.name,
                 p.replica
             );
         }
@@ -774,7 +843,7 @@ fn wait_ready(
         if start.elapsed() > timeout {
             bail!(
                 "{} replica {} not ready after {:?}",
-                p.stage.name(),
+                p.name,
                 p.replica,
                 timeout
             );
@@ -830,7 +899,7 @@ fn supervise(
                     p.first_sequence = first;
                 }
                 tracing::warn!(
-                    stage = p.stage.name(),
+                    stage = p.name,
                     replica = p.replica,
                     restart = p.restarts,
                     "restarting"
@@ -871,7 +940,7 @@ fn supervise(
                 _ => None,
             };
             if let Some(reason) = hung {
-                tracing::warn!(stage = p.stage.name(), replica = p.replica, pid = p.pid, "{reason}; killing it");
+                tracing::warn!(stage = p.name, replica = p.replica, pid = p.pid, "{reason}; killing it");
                 // SAFETY: kill(2) on a child we own; SIGKILL also ends a stopped process.
                 unsafe { libc::kill(p.pid as i32, libc::SIGKILL) };
                 p.kill_reason = Some(reason);
@@ -897,13 +966,13 @@ fn supervise(
         if !wanted || p.restarts >= policy.max_restarts {
             bail!(
                 "{} replica {} of {} {end}; restart policy gives up",
-                p.stage.name(),
+                p.name,
                 p.replica,
                 p.replicas
             );
         }
         tracing::warn!(
-            stage = p.stage.name(),
+            stage = p.name,
             replica = p.replica,
             "{end}; restarting in {:?}",
             p.backoff
@@ -935,20 +1004,20 @@ fn stop_all(procs: &mut [Proc]) -> Vec<String> {
                 Ok(Some(status)) if status.success() => break "stopped".to_string(),
                 Ok(Some(status)) => {
                     let msg = format!("exited with {status} at the stop");
-                    tracing::warn!(stage = p.stage.name(), replica = p.replica, "{msg}");
-                    unclean.push(format!("{} replica {} {msg}", p.stage.name(), p.replica));
+                    tracing::warn!(stage = p.name, replica = p.replica, "{msg}");
+                    unclean.push(format!("{} replica {} {msg}", p.name, p.replica));
                     break msg;
                 }
                 Ok(None) if Instant::now() < deadline => {
                     std::thread::sleep(Duration::from_millis(10))
                 }
                 _ => {
-                    tracing::warn!(stage = p.stage.name(), "did not stop; killing");
+                    tracing::warn!(stage = p.name, "did not stop; killing");
                     let _ = child.kill();
                     let _ = child.wait();
                     unclean.push(format!(
                         "{} replica {} did not stop within 10 s (killed)",
-                        p.stage.name(),
+                        p.name,
                         p.replica
                     ));
                     break "killed at the stop".to_string();

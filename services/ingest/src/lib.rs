@@ -14,6 +14,10 @@
 //! | `washington-scenes` | dir with `<scene>.mat` + `<scene>_<n>_depth.png` (v1) or `NNNNN-depth.png` (v2) | - | 0.001 / 0.0001 | `WASHINGTON` |
 //! | `nyu-raw` | a raw `.pgm` or a dir of them | - | 0.001 | `NYU` |
 //! | `images` | a 16-bit PNG / P5 PGM or a dir of them | `scale fx fy cx cy` | `scale` (0.001) | given, else Kinect 525/319.5/239.5 |
+//! | `mcap` | a ROS 2 MCAP file | `topic fx fy cx cy` | 0.001 | its CameraInfo, else all four options, else Kinect with a warning |
+//! | `rosbag` | ROS 1 `.bag`, ROS 2 bag directory, `.mcap` or `.db3` | `topic fx fy cx cy` | 0.001 | as `mcap` |
+//! | `freenect` | a Kinect's index (libfreenect, feature `freenect`) | `fx fy cx cy` | 0.001 | the device's zero plane |
+//! | `zenoh` | `ENDPOINT` (another host's bridge, `tcp/HOST:7447`) or a `--zenoh` spec | `edge prefix` | sender's | sender's |
 //! | `synthetic` | seed | `frames classes objects=N/MIN-MAX distance=A-B elevation=A-B cut=F close=G width height noise=0/1` | renderer's | renderer's |
 //!
 //! All file sources are finite, rewindable and ordered naturally (`2` before `10`); unknown
@@ -25,15 +29,19 @@ use std::path::PathBuf;
 use thiserror::Error;
 
 pub mod depth_io;
+pub mod freenect;
 pub mod images;
 pub mod mat;
 pub mod mcap;
 pub mod nyu;
+pub mod rosbag;
 pub mod synthetic;
 pub mod tum;
 mod util;
 pub mod washington_object;
 pub mod washington_scenes;
+#[cfg(feature = "zenoh")]
+pub mod zenoh;
 
 pub use depth_io::{load_depth_png, load_mask_png, load_pgm, probe_png, write_depth_png};
 pub use util::{natural_cmp, safe_stem};
@@ -71,6 +79,9 @@ pub struct FrameMeta {
     /// The frame holds one object crop put back into an otherwise empty sensor frame
     /// (Washington crops): there is no scene around the object for the segment stage.
     pub cropped: bool,
+    /// A frame from another host (`zenoh:`): how long before it was read here it was
+    /// captured there; ingest dates its capture back by this much.
+    pub capture_age_ns: Option<u64>,
 }
 
 /// Ground truth that travels with a frame.
@@ -121,6 +132,9 @@ pub enum SourceError {
     },
     #[error("{0}")]
     Other(String),
+    /// A live source had no frame within its wait; not an error, and not a frame: ask again.
+    #[error("no frame yet (live source)")]
+    Idle,
 }
 
 /// The ingest stage's `[stage.config]` table. Ingest is configured by its source spec and
@@ -237,7 +251,7 @@ impl std::fmt::Display for SourceSpec {
 }
 
 /// The formats [`open`] knows, for help texts.
-pub const FORMATS: [&str; 7] = [
+pub const FORMATS: [&str; 10] = [
     "tum",
     "washington-object",
     "washington-scenes",
@@ -245,6 +259,9 @@ pub const FORMATS: [&str; 7] = [
     "images",
     "synthetic",
     "mcap",
+    "rosbag",
+    "freenect",
+    "zenoh",
 ];
 
 /// FNV-1a of the spec text: a stable [`FrameHeader::source_id`] (same spec, same id, on every
@@ -288,7 +305,8 @@ impl Source for Tagged {
 
 /// Opens a source from its spec. Frames come with width, height, intrinsics, depth unit,
 /// stem, `capture_wall_ns` (the recording's stamp, else 0) and `source_id` ([`source_id`] of
-/// the spec) set; `sequence` is left 0 for the publisher.
+/// the spec) set; `sequence` is left 0 for the publisher, and so is `capture_mono_ns` except
+/// by a live sensor, which sets when the frame arrived (latency counts from there).
 ///
 /// A recording without ground truth (`tum:`, `nyu-raw:`, `images:`, `mcap:`) becomes training
 /// data with `?label=CLASS` (and optionally `&instance=NAME`, default `CLASS_1`, and
@@ -298,6 +316,7 @@ impl Source for Tagged {
 pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceError> {
     let mut parsed = SourceSpec::parse(spec)?;
     let label = Label::take(&mut parsed)?;
+    let preload = take_preload(&mut parsed)?;
     let inner = match parsed.format.as_str() {
         "tum" => tum::open(&parsed, opts)?,
         "washington-object" => washington_object::open(&parsed, opts)?,
@@ -306,6 +325,17 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceE
         "images" => images::open(&parsed, opts)?,
         "mcap" => mcap::open(&parsed, opts)?,
         "synthetic" => synthetic::open(&parsed, opts)?,
+        "rosbag" => rosbag::open(&parsed, opts)?,
+        "freenect" => freenect::open(&parsed, opts)?,
+        #[cfg(feature = "zenoh")]
+        "zenoh" => zenoh::open(&parsed)?,
+        #[cfg(not(feature = "zenoh"))]
+        "zenoh" => {
+            return Err(SourceError::Spec {
+                spec: spec.to_string(),
+                reason: "this build has no Zenoh support (build with the `zenoh` feature)".into(),
+            });
+        }
         other => {
             return Err(SourceError::Spec {
                 spec: spec.to_string(),
@@ -313,11 +343,90 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceE
             });
         }
     };
+    let inner = match preload {
+        Some(max_bytes) => Box::new(Preloaded::read(inner, max_bytes, spec)?),
+        None => inner,
+    };
     Ok(Box::new(Tagged {
         inner,
         id: source_id(spec),
         label,
     }))
+}
+
+/// Most bytes of depth a `?preload=1` source holds in memory.
+pub const PRELOAD_MAX_BYTES: usize = 4 << 30;
+
+/// Takes `preload` out of the spec's options: `1` (or `true`) reads the whole recording
+/// into memory before the first frame is handed on (`0`, `false`: as usual).
+fn take_preload(spec: &mut SourceSpec) -> Result<Option<usize>, SourceError> {
+    let v = spec.option("preload").map(str::to_string);
+    spec.options.retain(|(k, _)| k != "preload");
+    match v.as_deref() {
+        None | Some("0") | Some("false") => Ok(None),
+        Some("1") | Some("true") => Ok(Some(PRELOAD_MAX_BYTES)),
+        Some(o) => Err(SourceError::Spec {
+            spec: spec.to_string(),
+            reason: format!("preload `{o}`: 1 or 0"),
+        }),
+    }
+}
+
+/// A finite recording decoded into memory once, then replayed from there: a replay then
+/// costs its reader what a sensor's driver costs (a copy per frame), not the decoding of
+/// files (`depthflow bench --source`). Frames the reader rejected are replayed as the same
+/// errors, so every pass counts them.
+struct Preloaded {
+    /// Frames, and the readers' errors as their messages.
+    frames: Vec<Result<Frame, String>>,
+    next: usize,
+}
+
+impl Preloaded {
+    fn read(mut inner: Box<dyn Source>, max_bytes: usize, spec: &str) -> Result<Self, SourceError> {
+        let mut frames = Vec::new();
+        let mut bytes = 0usize;
+        while let Some(f) = inner.next_frame() {
+            if let Ok(f) = &f {
+                bytes += f.depth.len() * 2;
+                if bytes > max_bytes {
+                    return Err(SourceError::Spec {
+                        spec: spec.to_string(),
+                        reason: format!(
+                            "preload: the recording holds more than {} MB of depth",
+                            max_bytes >> 20
+                        ),
+                    });
+                }
+            }
+            frames.push(f.map_err(|e| e.to_string()));
+        }
+        if !frames.iter().any(|f| f.is_ok()) {
+            return Err(SourceError::Spec {
+                spec: spec.to_string(),
+                reason: "preload: the recording has no readable frame".into(),
+            });
+        }
+        Ok(Preloaded { frames, next: 0 })
+    }
+}
+
+impl Source for Preloaded {
+    fn next_frame(&mut self) -> Option<Result<Frame, SourceError>> {
+        let f = self.frames.get(self.next)?;
+        self.next += 1;
+        Some(match f {
+            Ok(f) => Ok(f.clone()),
+            Err(e) => Err(SourceError::Other(e.clone())),
+        })
+    }
+    fn len_hint(&self) -> Option<usize> {
+        Some(self.frames.len())
+    }
+    fn rewind(&mut self) -> bool {
+        self.next = 0;
+        true
+    }
 }
 
 /// The class, instance and video a labelled recording gives all of its frames.

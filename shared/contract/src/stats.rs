@@ -9,7 +9,9 @@ pub const LATENCY_BUCKETS_MS: [f64; 15] = [
 pub const LATENCY_BUCKET_COUNT: usize = LATENCY_BUCKETS_MS.len() + 1;
 
 /// Percentiles of one latency distribution, nanoseconds, over the stage's whole run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("depthflow::LatencySummary")]
 pub struct LatencySummary {
@@ -36,7 +38,7 @@ pub const STATE_STOPPED: u32 = 4;
 pub const STATE_BLOCKED: u32 = 5;
 
 /// What each stage replica publishes on the stats service once a second (and on ready/exit).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("depthflow::StageStats")]
 pub struct StageStats {
@@ -69,6 +71,12 @@ pub struct StageStats {
     pub cpu_ns: u64,
     /// Resident set size, bytes.
     pub rss_bytes: u64,
+    /// Items this stage sent on: object segments (segment), described segments
+    /// (descriptor), embedded ones (reduce), named detections (classify).
+    pub objects_out: u64,
+    /// Items this stage set aside: segments marked structure (segment), detections called
+    /// unknown (classify).
+    pub objects_set_aside: u64,
 }
 
 impl Default for StageStats {
@@ -94,6 +102,8 @@ impl Default for StageStats {
             end_to_end: LatencySummary::default(),
             cpu_ns: 0,
             rss_bytes: 0,
+            objects_out: 0,
+            objects_set_aside: 0,
         }
     }
 }

@@ -20,6 +20,9 @@ pub struct Manifest {
     pub stages: Vec<StageSpec>,
     #[serde(default)]
     pub watchdog: WatchdogPolicy,
+    /// `[zenoh]`: republish edges on Zenoh (the `depthflow-zenoh` node; `--zenoh` overrides).
+    #[serde(default)]
+    pub zenoh: Option<ZenohSection>,
 }
 
 /// The launcher's watchdog: a stage process that has reported running and then gives no
@@ -42,6 +45,26 @@ impl WatchdogPolicy {
     pub fn timeout(&self) -> Option<std::time::Duration> {
         (self.timeout_ms > 0).then(|| std::time::Duration::from_millis(self.timeout_ms))
     }
+}
+
+/// A manifest's `[zenoh]` table: `listen`, `connect` (endpoint lists), `mode`
+/// (`peer`, `client`, `router`), `multicast`, `config` (a Zenoh JSON5 file, relative to the
+/// manifest) and `edges` (default `["detections", "stats"]`).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohSection {
+    #[serde(default)]
+    pub listen: Vec<String>,
+    #[serde(default)]
+    pub connect: Vec<String>,
+    #[serde(default)]
+    pub mode: Option<String>,
+    #[serde(default)]
+    pub multicast: bool,
+    #[serde(default)]
+    pub config: Option<PathBuf>,
+    #[serde(default)]
+    pub edges: Option<Vec<String>>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -140,6 +163,9 @@ impl Manifest {
         }
         if let Some(c) = &m.pipeline.model {
             m.pipeline.model = Some(base.join(c));
+        }
+        if let Some(c) = m.zenoh.as_mut().and_then(|z| z.config.as_mut()) {
+            *c = base.join(&*c);
         }
         m.check()
             .with_context(|| format!("manifest {}", path.display()))?;
