@@ -358,7 +358,14 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
     drop(stats);
     let left = services_with_prefix_in(&prefix, &iox);
     assert!(left.is_empty(), "services left: {left:?}");
-    let shm = shm_files(&tag);
+    // iceoryx2 keeps one 16-byte node counter per domain (`<prefix>_..._node.*.global_mgmt`,
+    // persistent by design: created on first use, never removed; the default domain has its
+    // own). Anything else is a leak. This run's domain is private: remove its counter too.
+    let (counter, shm): (Vec<String>, Vec<String>) =
+        shm_files(&tag).into_iter().partition(|n| n.ends_with(".global_mgmt"));
+    for c in &counter {
+        let _ = std::fs::remove_file(Path::new("/dev/shm").join(c));
+    }
     assert!(shm.is_empty(), "/dev/shm files left: {shm:?}");
     let files = files_under(&iox_root);
     assert!(files.is_empty(), "iceoryx2 files left: {files:?}");
