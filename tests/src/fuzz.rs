@@ -130,10 +130,23 @@ pub fn readers(data: &[u8]) {
     let Some((&kind, rest)) = data.split_first() else {
         return;
     };
-    let Ok(dir) = tempfile::tempdir() else {
+    // One folder per thread, emptied for each case, in memory where there is a tmpfs: a
+    // fresh folder on disk per case made file-system calls most of the cost.
+    let Some(dir) = CASE_DIR.with(|c| {
+        let mut c = c.borrow_mut();
+        if c.is_none() {
+            *c = case_dir();
+        }
+        c.as_ref().map(|d| d.path().to_path_buf())
+    }) else {
         return;
     };
-    let d = dir.path();
+    let d = dir.join("case");
+    let _ = std::fs::remove_dir_all(&d);
+    if std::fs::create_dir(&d).is_err() {
+        return;
+    }
+    let d = d.as_path();
     let write = |rel: &str, bytes: &[u8]| {
         let p = d.join(rel);
         if let Some(parent) = p.parent() {
@@ -183,7 +196,28 @@ pub fn readers(data: &[u8]) {
             }
         }
     }
-    assert_eq!(seen, n, "every listed file comes out as a frame or an error");
+    assert_eq!(
+        seen, n,
+        "every listed file comes out as a frame or an error"
+    );
+}
+
+thread_local! {
+    static CASE_DIR: std::cell::RefCell<Option<tempfile::TempDir>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+fn case_dir() -> Option<tempfile::TempDir> {
+    let shm = Path::new("/dev/shm");
+    let b = || {
+        let mut b = tempfile::Builder::new();
+        b.prefix("depthflow-fuzz-");
+        b
+    };
+    shm.is_dir()
+        .then(|| b().tempdir_in(shm).ok())
+        .flatten()
+        .or_else(|| b().tempdir().ok())
 }
 
 /// The `.mat` reader and the Scenes v1 boxes on top of it.
@@ -516,8 +550,15 @@ fn mcap_seed() -> Vec<u8> {
     let mut w = depthflow_bag::BagWriter::create(&p).unwrap();
     let d: Vec<u16> = (0..48).map(|i| 500 + i * 10).collect();
     for i in 0..2u64 {
-        w.write_camera_info("/cam/depth/camera_info", i, "cam", 8, 6, Intrinsics::WASHINGTON)
-            .unwrap();
+        w.write_camera_info(
+            "/cam/depth/camera_info",
+            i,
+            "cam",
+            8,
+            6,
+            Intrinsics::WASHINGTON,
+        )
+        .unwrap();
         w.write_depth("/cam/depth/image_raw", i, "cam", 8, 6, 0.001, &d)
             .unwrap();
     }
@@ -527,10 +568,8 @@ fn mcap_seed() -> Vec<u8> {
 
 fn raw<T: Copy>(v: &T) -> Vec<u8> {
     // SAFETY: reading the bytes of a repr(C) POD value.
-    unsafe {
-        std::slice::from_raw_parts((v as *const T).cast::<u8>(), std::mem::size_of::<T>())
-    }
-    .to_vec()
+    unsafe { std::slice::from_raw_parts((v as *const T).cast::<u8>(), std::mem::size_of::<T>()) }
+        .to_vec()
 }
 
 fn raw_slice<T: Copy>(v: &[T]) -> Vec<u8> {
@@ -570,7 +609,11 @@ fn contract_seeds() -> Vec<Vec<u8>> {
         ..Default::default()
     };
     sh.set_segments(&[rec]);
-    push(1, raw(&sh), raw_slice(&[1u16, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]));
+    push(
+        1,
+        raw(&sh),
+        raw_slice(&[1u16, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]),
+    );
     let mut vh = VectorsHeader {
         frame,
         ..Default::default()
@@ -625,9 +668,17 @@ pub fn write_seeds(root: &Path, data: Option<&Path>, model: Option<&Path>) -> st
         }
         Ok(())
     };
-    copy("depth_png", "washington-scenes/desk/desk_1/desk_1_1_depth.png", "desk_1_1")?;
+    copy(
+        "depth_png",
+        "washington-scenes/desk/desk_1/desk_1_1_depth.png",
+        "desk_1_1",
+    )?;
     copy("depth_png", "tum-fr1-desk/1_depth.png", "tum_1")?;
-    copy("depth_png", "washington-scenes-v2/00620-depth.png", "v2_00620")?;
+    copy(
+        "depth_png",
+        "washington-scenes-v2/00620-depth.png",
+        "v2_00620",
+    )?;
     copy(
         "depth_png",
         "washington-object/apple/apple_1/apple_1_1_1_depthcrop.png",
@@ -639,7 +690,11 @@ pub fn write_seeds(root: &Path, data: Option<&Path>, model: Option<&Path>) -> st
         "apple_mask",
     )?;
     copy("pgm", "kinect-room/depth/1.pgm", "kinect_1")?;
-    copy("pgm", "open3d-testdata/other_formats/NYU_depth.pgm", "nyu_raw")?;
+    copy(
+        "pgm",
+        "open3d-testdata/other_formats/NYU_depth.pgm",
+        "nyu_raw",
+    )?;
     copy("mat", "washington-scenes/desk/desk_1.mat", "desk_1")?;
     // real files laid out for the readers
     let read = |rel: &str| std::fs::read(data.join(rel)).ok();

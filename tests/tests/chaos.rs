@@ -31,8 +31,9 @@ struct Stats {
 
 impl Stats {
     fn open(prefix: &str, iox: &Path) -> Stats {
-        let node = depthflow_runtime::tool_node(&format!("chaos-test-{}", std::process::id()), Some(iox))
-            .unwrap();
+        let node =
+            depthflow_runtime::tool_node(&format!("chaos-test-{}", std::process::id()), Some(iox))
+                .unwrap();
         let sub = depthflow_runtime::open_stats_subscriber(&node, prefix).unwrap();
         Stats {
             _node: node,
@@ -45,7 +46,8 @@ impl Stats {
         while let Ok(Some(s)) = self.sub.receive() {
             let s = *s.payload();
             if s.validate().is_ok() {
-                self.latest.insert((s.stage, s.replica), (s, Instant::now()));
+                self.latest
+                    .insert((s.stage, s.replica), (s, Instant::now()));
             }
         }
     }
@@ -103,7 +105,10 @@ fn private_iceoryx2_config(dir: &Path, tag: &str) -> (PathBuf, PathBuf) {
     let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/iceoryx2.toml");
     let text = std::fs::read_to_string(base).unwrap();
     let text = text
-        .replace("root-path = \"/tmp/iceoryx2/\"", &format!("root-path = \"{}/\"", root.display()))
+        .replace(
+            "root-path = \"/tmp/iceoryx2/\"",
+            &format!("root-path = \"{}/\"", root.display()),
+        )
         .replace("prefix = \"iox2_\"", &format!("prefix = \"{tag}_\""));
     assert!(text.contains(&root.display().to_string()) && text.contains(&format!("\"{tag}_\"")));
     let p = dir.join("iceoryx2.toml");
@@ -154,8 +159,14 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
     let tmp = tempfile::tempdir().unwrap();
     let model = model(tmp.path());
     let (source, what) = match depthflow_contract::data_or_skip("washington-scenes/desk") {
-        Some(d) => (format!("washington-scenes:{}", d.display()), "desk_1 (real frames, looped)"),
-        None => ("synthetic:7?frames=60".to_string(), "synthetic scenes (no data)"),
+        Some(d) => (
+            format!("washington-scenes:{}", d.display()),
+            "desk_1 (real frames, looped)",
+        ),
+        None => (
+            "synthetic:7?frames=60".to_string(),
+            "synthetic scenes (no data)",
+        ),
     };
     println!("frames: {what}");
     let tag = format!("dfchaos{}", std::process::id());
@@ -221,10 +232,7 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
             s.to_string()
         }
     };
-    let victims: Vec<(u16, u16)> = StageId::PIPELINE
-        .iter()
-        .map(|&s| (s as u16, 0))
-        .collect();
+    let victims: Vec<(u16, u16)> = StageId::PIPELINE.iter().map(|&s| (s as u16, 0)).collect();
     let mut report = vec![];
     for &key in &victims {
         // a random moment: 0.5-2.5 s after the graph has been flowing again
@@ -241,18 +249,34 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
         let after = stats.pids();
         for (k, p) in &before {
             if *k != key {
-                assert_eq!(after.get(k), Some(p), "{} restarted when {} was killed", name(*k), name(key));
+                assert_eq!(
+                    after.get(k),
+                    Some(p),
+                    "{} restarted when {} was killed",
+                    name(*k),
+                    name(key)
+                );
             }
         }
         // the graph flows again before the next kill
         let t = Instant::now();
-        while stats.frames_out(StageId::Classify) <= flowing + 5 && t.elapsed() < Duration::from_secs(20) {
+        while stats.frames_out(StageId::Classify) <= flowing + 5
+            && t.elapsed() < Duration::from_secs(20)
+        {
             stats.drain();
             std::thread::sleep(Duration::from_millis(20));
         }
-        println!("SIGKILL {:<12} back in {:.3} s", name(key), back.as_secs_f64());
+        println!(
+            "SIGKILL {:<12} back in {:.3} s",
+            name(key),
+            back.as_secs_f64()
+        );
         report.push((name(key), "SIGKILL", back));
-        assert!(back <= Duration::from_secs(1), "{} back after {back:?}", name(key));
+        assert!(
+            back <= Duration::from_secs(1),
+            "{} back after {back:?}",
+            name(key)
+        );
     }
     // Hung, not dead: the watchdog must find it (no progress while its input waits).
     std::thread::sleep(Duration::from_millis(500 + next(&mut rng) % 1000));
@@ -269,16 +293,29 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
     let after = stats.pids();
     for (k, p) in &before {
         if *k != hung {
-            assert_eq!(after.get(k), Some(p), "{} restarted when {} hung", name(*k), name(hung));
+            assert_eq!(
+                after.get(k),
+                Some(p),
+                "{} restarted when {} hung",
+                name(*k),
+                name(hung)
+            );
         }
     }
-    println!("SIGSTOP {:<12} restarted by the watchdog after {:.3} s (timeout {WATCHDOG_MS} ms)", name(hung), back.as_secs_f64());
+    println!(
+        "SIGSTOP {:<12} restarted by the watchdog after {:.3} s (timeout {WATCHDOG_MS} ms)",
+        name(hung),
+        back.as_secs_f64()
+    );
     report.push((name(hung), "SIGSTOP", back));
     std::thread::sleep(Duration::from_secs(5).saturating_sub(t0.elapsed()));
     // SAFETY: as above (the watchdog killed it: ESRCH is fine).
     unsafe { libc::kill(stopped as i32, libc::SIGCONT) };
     // the timeout, the launcher's 100 ms look, the backoff and a start-up
-    assert!(back <= Duration::from_millis(WATCHDOG_MS + 1500), "hung stage back after {back:?}");
+    assert!(
+        back <= Duration::from_millis(WATCHDOG_MS + 1500),
+        "hung stage back after {back:?}"
+    );
     std::thread::sleep(Duration::from_secs(2));
 
     // Ctrl-C drains and stops; the summary is written and the exit is clean.
@@ -288,7 +325,10 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
     let s = read_json(&summary_path);
     println!("{}", serde_json::to_string_pretty(&s).unwrap());
     assert!(status.success(), "depthflow up exit {status}: {s:#}");
-    assert!(s["failures"].as_array().is_none_or(|f| f.is_empty()), "{s:#}");
+    assert!(
+        s["failures"].as_array().is_none_or(|f| f.is_empty()),
+        "{s:#}"
+    );
 
     // Restarts: one per kill, one more for the hung replica, none elsewhere.
     for k in &keys {
@@ -309,7 +349,12 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
         );
         // the stage entry sums its incarnations
         let sum = |f: &str| -> u64 {
-            st["incarnations"].as_array().unwrap().iter().map(|i| i[f].as_u64().unwrap()).sum()
+            st["incarnations"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|i| i[f].as_u64().unwrap())
+                .sum()
         };
         for f in ["frames_in", "frames_out", "dropped", "rejected"] {
             assert_eq!(st[f].as_u64(), Some(sum(f)), "{} {f}", name(*k));
@@ -317,7 +362,8 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
         if *k == hung {
             let inc = st["incarnations"].as_array().unwrap();
             assert!(
-                inc.iter().any(|i| i["end"].as_str().is_some_and(|e| e.contains("watchdog"))),
+                inc.iter()
+                    .any(|i| i["end"].as_str().is_some_and(|e| e.contains("watchdog"))),
                 "{s:#}"
             );
         }
@@ -346,7 +392,10 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
     }
     let total: u64 = lost.iter().sum();
     assert_eq!(total, seq["missing"].as_u64().unwrap(), "{s:#}");
-    println!("frames lost per event (by sequence): {lost:?}, {total} of {} in all", seq["last"]);
+    println!(
+        "frames lost per event (by sequence): {lost:?}, {total} of {} in all",
+        seq["last"]
+    );
     for (e, l) in events.iter().zip(&lost) {
         assert!(*l <= 10, "{l} frames lost around sequence {e}: {s:#}");
     }
@@ -361,8 +410,9 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
     // iceoryx2 keeps one 16-byte node counter per domain (`<prefix>_..._node.*.global_mgmt`,
     // persistent by design: created on first use, never removed; the default domain has its
     // own). Anything else is a leak. This run's domain is private: remove its counter too.
-    let (counter, shm): (Vec<String>, Vec<String>) =
-        shm_files(&tag).into_iter().partition(|n| n.ends_with(".global_mgmt"));
+    let (counter, shm): (Vec<String>, Vec<String>) = shm_files(&tag)
+        .into_iter()
+        .partition(|n| n.ends_with(".global_mgmt"));
     for c in &counter {
         let _ = std::fs::remove_file(Path::new("/dev/shm").join(c));
     }

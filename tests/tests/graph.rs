@@ -238,8 +238,9 @@ fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
         let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
         let node = depthflow_runtime::tool_node(&format!("test-blocked-{round}"), None).unwrap();
         // a consumer that never reads: preprocess's queue to it fills, then it blocks
-        let _tap = Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8)
-            .unwrap();
+        let _tap =
+            Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8)
+                .unwrap();
         let start = Instant::now();
         while depthflow_runtime_subscribers(&node, &prefix) == 0
             && start.elapsed() < Duration::from_secs(20)
@@ -266,7 +267,10 @@ fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
         // SAFETY: signalling our own child.
         unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
         let status = wait_timeout(&mut child, Duration::from_secs(10)).expect("preprocess stops");
-        assert!(status.success(), "round {round}: preprocess blocked in a send exited {status}");
+        assert!(
+            status.success(),
+            "round {round}: preprocess blocked in a send exited {status}"
+        );
     }
 }
 

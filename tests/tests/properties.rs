@@ -116,7 +116,7 @@ fn model() {
     let cfg = tmp.path().join("tiny.toml");
     std::fs::write(
         &cfg,
-        "[descriptor]\ncodebook_size = 4\npyramid = [1]\nkmeans_iterations = 2\nkpca_points = 16\n\
+        "[descriptor]\ncodebook_size = 4\npyramid = [1]\nkmeans_iterations = 2\nkpca_points = 40\n\
          [isomap]\nk = 3\ncomponents = 2\nlandmarks = 8\nsearch_dims = 0\n\
          [classifier.ksp]\nepochs = 2\n[background]\nenabled = false\n",
     )

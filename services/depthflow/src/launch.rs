@@ -318,7 +318,21 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         resources: Vec::new(),
         last_sample: None,
     };
-    let run = run_graph(&mut g, &node, &stats_sub, &mut metrics, &prefix, &source, last, last_edge, &manifest, opts, ready_timeout, watchdog, &policy);
+    let run = run_graph(
+        &mut g,
+        &node,
+        &stats_sub,
+        &mut metrics,
+        &prefix,
+        &source,
+        last,
+        last_edge,
+        &manifest,
+        opts,
+        ready_timeout,
+        watchdog,
+        &policy,
+    );
     let wall_s = g.up_at.map_or(0.0, |t| t.elapsed().as_secs_f64());
     // Fresh stats before stopping, then stop upstream first.
     std::thread::sleep(Duration::from_millis(50));
@@ -774,7 +788,11 @@ impl StatsBook {
                     self.latest.insert(key, s);
                 }
             }
-            if self.by_pid.get(&s.pid).is_some_and(|o| o.stats.mono_ns > s.mono_ns) {
+            if self
+                .by_pid
+                .get(&s.pid)
+                .is_some_and(|o| o.stats.mono_ns > s.mono_ns)
+            {
                 continue;
             }
             let upstream_out = self.upstream_out(s.stage);
@@ -880,7 +898,8 @@ fn supervise(
                 if n > 1
                     && let Some(noticed) = p.incarnations[n - 2].noticed
                 {
-                    p.incarnations[n - 2].replaced_in = Some(s.at.saturating_duration_since(noticed));
+                    p.incarnations[n - 2].replaced_in =
+                        Some(s.at.saturating_duration_since(noticed));
                 }
             }
         }
@@ -917,7 +936,9 @@ fn supervise(
             // timeout while its input waits (the upstream published since, or waits on its
             // output, or it is the source) is hung: killed, and restarted as a failure.
             let Some(timeout) = watchdog else { continue };
-            let Some(inc) = p.incarnations.last() else { continue };
+            let Some(inc) = p.incarnations.last() else {
+                continue;
+            };
             let hung = match g.book.by_pid.get(&p.pid) {
                 Some(seen) if inc.ready.is_some() => {
                     let silent = now.saturating_duration_since(seen.at);
@@ -940,7 +961,12 @@ fn supervise(
                 _ => None,
             };
             if let Some(reason) = hung {
-                tracing::warn!(stage = p.name, replica = p.replica, pid = p.pid, "{reason}; killing it");
+                tracing::warn!(
+                    stage = p.name,
+                    replica = p.replica,
+                    pid = p.pid,
+                    "{reason}; killing it"
+                );
                 // SAFETY: kill(2) on a child we own; SIGKILL also ends a stopped process.
                 unsafe { libc::kill(p.pid as i32, libc::SIGKILL) };
                 p.kill_reason = Some(reason);
@@ -1017,8 +1043,7 @@ fn stop_all(procs: &mut [Proc]) -> Vec<String> {
                     let _ = child.wait();
                     unclean.push(format!(
                         "{} replica {} did not stop within 10 s (killed)",
-                        p.name,
-                        p.replica
+                        p.name, p.replica
                     ));
                     break "killed at the stop".to_string();
                 }

@@ -224,7 +224,9 @@ pub fn detections_line(h: &DetectionsHeader, d: &[Detection]) -> String {
 
 pub enum SinkEvent {
     /// A valid frame arrived; its frame header (sequence, capture time, hop stamps).
-    Frame { frame: Box<FrameHeader> },
+    Frame {
+        frame: Box<FrameHeader>,
+    },
     Rejected,
 }
 

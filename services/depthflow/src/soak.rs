@@ -78,13 +78,23 @@ pub fn growth(samples: &[ResourceSample], warmup_s: f64) -> Vec<Growth> {
     let mut by: BTreeMap<(u16, String, u16), Vec<&ResourceSample>> = BTreeMap::new();
     for s in samples {
         let order = depthflow_contract::StageId::from_name(&s.stage).map_or(u16::MAX, |i| i as u16);
-        by.entry((order, s.stage.clone(), s.replica)).or_default().push(s);
+        by.entry((order, s.stage.clone(), s.replica))
+            .or_default()
+            .push(s);
     }
     by.into_iter()
         .filter_map(|((_, stage, replica), all)| {
-            let pids = all.iter().map(|s| s.pid).collect::<std::collections::BTreeSet<_>>().len();
+            let pids = all
+                .iter()
+                .map(|s| s.pid)
+                .collect::<std::collections::BTreeSet<_>>()
+                .len();
             let warm: Vec<&&ResourceSample> = all.iter().filter(|s| s.t_s >= warmup_s).collect();
-            let v = if warm.len() >= 2 { warm } else { all.iter().collect() };
+            let v = if warm.len() >= 2 {
+                warm
+            } else {
+                all.iter().collect()
+            };
             let (first, last) = (v.first()?, v.last()?);
             let dt = last.t_s - first.t_s;
             let cpu = if dt > 0.0 && first.pid == last.pid {
@@ -306,7 +316,10 @@ mod tests {
         assert_eq!(g[1].stage, "segment");
         assert_eq!((g[1].rss_start_mb, g[1].rss_end_mb), (16.0, 16.8));
         assert_eq!(g[1].rss_growth_percent, 5.0);
-        assert_eq!((g[1].fds_min, g[1].fds_max, g[1].cpu_percent), (22, 22, 50.0));
+        assert_eq!(
+            (g[1].fds_min, g[1].fds_max, g[1].cpu_percent),
+            (22, 22, 50.0)
+        );
     }
 
     #[test]

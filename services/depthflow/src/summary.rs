@@ -326,11 +326,15 @@ mod tests {
             false,
         )
         .unwrap();
-        assert_eq!((m.pid, m.frames_in, m.frames_out, m.rejected), (11, 150, 148, 1));
+        assert_eq!(
+            (m.pid, m.frames_in, m.frames_out, m.rejected),
+            (11, 150, 148, 1)
+        );
         assert_eq!((m.restarts, m.incarnations.len()), (1, 2));
         assert_eq!(m.latency_ms.p50, 2.0);
         // one process: its own figures
-        let one = StageSummary::merge(&[(Some(b), inc(&b, "stopped"))], Some(&hops), false).unwrap();
+        let one =
+            StageSummary::merge(&[(Some(b), inc(&b, "stopped"))], Some(&hops), false).unwrap();
         assert_eq!((one.restarts, one.latency_ms.p50), (0, 0.0));
     }
 }

@@ -8,10 +8,10 @@ use depthflow_contract::{
 use iceoryx2::port::BackpressureAction;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::port_name::PortName;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::port::port_name::PortName;
 use iceoryx2::sample::Sample;
 use std::cell::{Cell, RefCell};
 use std::collections::BTreeSet;
@@ -447,7 +447,10 @@ where
             // a graph with full queues (after kills, say) failed with `send on clean_depth:
             // InternalError`, the stage exited 1 and `up` called the stop unclean.
             Err(e) if termination_requested() => {
-                tracing::debug!(edge = self.edge.name(), "send interrupted by the stop: {e:?}");
+                tracing::debug!(
+                    edge = self.edge.name(),
+                    "send interrupted by the stop: {e:?}"
+                );
                 let _ = self.notifier.notify();
                 return Ok(Ok(sent_ns));
             }

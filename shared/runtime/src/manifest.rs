@@ -295,7 +295,10 @@ cutoff = 0.5
     #[test]
     fn watchdog_defaults_parses_and_checks() {
         let m = Manifest::parse(TEXT).unwrap();
-        assert_eq!(m.watchdog.timeout(), Some(std::time::Duration::from_secs(10)));
+        assert_eq!(
+            m.watchdog.timeout(),
+            Some(std::time::Duration::from_secs(10))
+        );
         let m = Manifest::parse(&format!("{TEXT}[watchdog]\ntimeout_ms = 0\n")).unwrap();
         assert_eq!(m.watchdog.timeout(), None);
         let m = Manifest::parse(&format!("{TEXT}[watchdog]\ntimeout_ms = 4000\n")).unwrap();

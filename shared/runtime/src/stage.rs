@@ -212,7 +212,9 @@ impl Stage {
     /// Publishes the stats if an interval has passed since the last time: a stage busy with
     /// a full input queue (it never waits, so the loop's timer never fires) still reports.
     pub fn maybe_publish_stats(&mut self) {
-        if mono_ns().saturating_sub(self.last_published_ns) >= self.stats_interval().as_nanos() as u64 {
+        if mono_ns().saturating_sub(self.last_published_ns)
+            >= self.stats_interval().as_nanos() as u64
+        {
             self.publish_stats();
         }
     }
