@@ -93,6 +93,8 @@ impl MatValue {
 const MAX_DECOMPRESSED: u64 = 512 << 20;
 /// Nesting of cells/structs allowed.
 const MAX_DEPTH: usize = 32;
+/// Elements a struct array without fields may have (each costs memory and reads nothing).
+const MAX_EMPTY_STRUCT: usize = 1 << 16;
 
 // data types
 const MI_INT8: u32 = 1;
@@ -384,6 +386,14 @@ impl<'a> Reader<'a> {
                         String::from_utf8_lossy(&c[..end]).into_owned()
                     })
                     .collect();
+                // A struct array without fields reads nothing per element: its dimensions
+                // alone would make the loop below allocate without bound (found by fuzzing:
+                // 876 bytes asked for 6 GB).
+                if fields.is_empty() && count > MAX_EMPTY_STRUCT {
+                    return Err(r.corrupt(format!(
+                        "struct array of {count} elements without fields"
+                    )));
+                }
                 let mut elems = Vec::with_capacity(count.min(1 << 16));
                 for _ in 0..count {
                     let mut vals = Vec::with_capacity(fields.len());

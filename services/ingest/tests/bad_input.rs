@@ -180,3 +180,12 @@ fn misnamed_depth_files_of_the_washington_layouts_are_reported() {
     .unwrap();
     assert_eq!(drain(&mut s, &sc), (2, 1));
 }
+
+/// Found by fuzzing (`fuzz/`, target `mat`): 876 bytes declaring a struct array without
+/// fields and vast dimensions made the reader allocate 6 GB. It is a clear error now.
+#[test]
+fn fuzz_regression_mat_struct_without_fields_is_an_error() {
+    let bytes = include_bytes!("fuzz_regressions/mat_empty_struct_oom.mat");
+    let err = depthflow_ingest::mat::read_mat(bytes).expect_err("a corrupt .mat");
+    assert!(err.to_string().contains("without fields"), "{err}");
+}
