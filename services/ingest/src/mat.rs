@@ -390,9 +390,9 @@ impl<'a> Reader<'a> {
                 // alone would make the loop below allocate without bound (found by fuzzing:
                 // 876 bytes asked for 6 GB).
                 if fields.is_empty() && count > MAX_EMPTY_STRUCT {
-                    return Err(r.corrupt(format!(
-                        "struct array of {count} elements without fields"
-                    )));
+                    return Err(
+                        r.corrupt(format!("struct array of {count} elements without fields"))
+                    );
                 }
                 let mut elems = Vec::with_capacity(count.min(1 << 16));
                 for _ in 0..count {
