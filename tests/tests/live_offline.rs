@@ -354,3 +354,63 @@ fn size_ranges_only_for_classes_with_synthetic_objects() {
     let g = size_gate(&m);
     assert!(g.ranges.iter().all(open), "{:?}", g.ranges);
 }
+
+/// Every shipped manifest runs the default graph's stage settings (a manifest that says
+/// nothing gets the library defaults, which are the default graph's): the same detections,
+/// byte for byte, offline on each, and live on `live.toml` (lossless here, so every frame
+/// is compared; the sensor's latest-wins edges only drop frames, they change none).
+#[test]
+fn shipped_manifests_give_the_default_graphs_detections() {
+    let pipelines = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/pipelines");
+    let tmp = tempfile::tempdir().unwrap();
+    let m = model().to_str().unwrap().to_string();
+    let spec = "synthetic:24?frames=5";
+    let offline = |manifest: &Path, out: &Path| {
+        run_ok(depthflow(&[
+            "process",
+            "--source",
+            spec,
+            "--manifest",
+            manifest.to_str().unwrap(),
+            "--model",
+            &m,
+            "--out",
+            out.to_str().unwrap(),
+        ]));
+    };
+    let reference = tmp.path().join("default");
+    offline(&pipelines.join("default.toml"), &reference);
+    let mut manifests: Vec<_> = std::fs::read_dir(&pipelines)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    manifests.sort();
+    assert!(manifests.len() >= 3, "{manifests:?}");
+    for p in &manifests {
+        let out = tmp.path().join(p.file_stem().unwrap());
+        if out != reference {
+            offline(p, &out);
+            assert_same(&reference, &out, 5);
+        }
+    }
+    let live = tmp.path().join("live-up");
+    let prefix = unique_prefix("livetoml");
+    run_ok(depthflow(&[
+        "up",
+        pipelines.join("live.toml").to_str().unwrap(),
+        "--source",
+        spec,
+        "--frames",
+        "5",
+        "--qos",
+        "lossless",
+        "--prefix",
+        &prefix,
+        "--model",
+        &m,
+        "--out",
+        live.to_str().unwrap(),
+    ]));
+    assert_same(&reference, &live, 5);
+}

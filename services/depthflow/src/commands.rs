@@ -932,7 +932,28 @@ pub fn demo(
     Ok(())
 }
 
-/// `depthflow bench`: the full graph at `rate`, with CPU % and RSS per stage.
+/// Formats whose frames come from outside as they happen: nothing to preload.
+const LIVE_FORMATS: [&str; 3] = ["freenect", "ros2", "zenoh"];
+
+/// The bench's source: a finite one decoded into memory before the clock starts
+/// (`?preload=1`), so it costs the graph what a sensor's driver would (a copy per frame),
+/// not the decoding of files or the rendering of synthetic scenes. A spec that says
+/// `preload` itself, and live sensors, are left as they are.
+fn bench_source(spec: &str) -> String {
+    let format = spec.split(':').next().unwrap_or("");
+    let query = spec.split_once('?').map(|(_, q)| q).unwrap_or("");
+    let says_preload = query
+        .split('&')
+        .any(|kv| kv.split('=').next() == Some("preload"));
+    if LIVE_FORMATS.contains(&format) || says_preload {
+        return spec.to_string();
+    }
+    let sep = if spec.contains('?') { '&' } else { '?' };
+    format!("{spec}{sep}preload=1")
+}
+
+/// `depthflow bench`: the full graph at `rate`, with CPU (% and ms per frame) and RSS per
+/// stage.
 #[allow(clippy::too_many_arguments)]
 pub fn bench(
     source: &str,
@@ -943,7 +964,13 @@ pub fn bench(
     manifest: Option<PathBuf>,
     prefix: Option<String>,
     nodes: crate::nodes::NodeArgs,
+    preload: bool,
 ) -> anyhow::Result<()> {
+    let source = if preload {
+        bench_source(source)
+    } else {
+        source.to_string()
+    };
     let manifest = match manifest {
         Some(p) => depthflow_runtime::manifest::Manifest::load(&p)?,
         None => launch::default_manifest()?,
@@ -955,9 +982,15 @@ pub fn bench(
         None => None,
     };
     let opts = UpOptions {
-        source: Some(source.to_string()),
+        source: Some(source.clone()),
         frames: Some(frames),
         summary_json: json,
+        // Decoding a long recording into memory comes before the source is ready.
+        ready_timeout: Some(std::time::Duration::from_secs(if preload {
+            900
+        } else {
+            60
+        })),
         looping: true,
         rate: Some(rate.to_string()),
         prefix,
@@ -969,4 +1002,24 @@ pub fn bench(
     let summary = launch::up(manifest, &opts)?;
     summary.print();
     Ok(())
+}
+
+#[cfg(test)]
+mod bench_tests {
+    use super::bench_source;
+
+    #[test]
+    fn bench_preloads_finite_sources_only() {
+        assert_eq!(
+            bench_source("washington-scenes:data/ws"),
+            "washington-scenes:data/ws?preload=1"
+        );
+        assert_eq!(
+            bench_source("synthetic:1?frames=1000"),
+            "synthetic:1?frames=1000&preload=1"
+        );
+        assert_eq!(bench_source("tum:x?preload=0"), "tum:x?preload=0");
+        assert_eq!(bench_source("freenect:0"), "freenect:0");
+        assert_eq!(bench_source("ros2:/camera/depth"), "ros2:/camera/depth");
+    }
 }

@@ -293,6 +293,13 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         last.name()
     );
     let wall_start = Instant::now();
+    // Each process's CPU time when the frames start: startup (a model's loading) is no
+    // frame's cost.
+    drain_stats(&stats_sub, &mut latest);
+    let cpu_base: BTreeMap<(String, u16, u32), u64> = latest
+        .values()
+        .map(|s| ((s.name(), s.replica, s.pid), s.cpu_ns))
+        .collect();
 
     // Supervise: wake on the sink's events and every 100 ms for stats and child exits.
     let waitset = iceoryx2::prelude::WaitSetBuilder::new()
@@ -442,7 +449,14 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
     let mut stages: Vec<StageSummary> = latest
         .values()
         .filter(|s| s.state >= STATE_RUNNING || s.state == STATE_STOPPED)
-        .map(|s| StageSummary::from_stats(s, opts.with_resources))
+        .map(|s| {
+            let mut summary = StageSummary::from_stats(s, opts.with_resources);
+            if opts.with_resources {
+                let base = cpu_base.get(&(s.name(), s.replica, s.pid));
+                summary.set_cpu_per_frame(s.cpu_ns, base.copied().unwrap_or(0));
+            }
+            summary
+        })
         .collect();
     for s in &mut stages {
         if let Some(p) = procs
@@ -460,6 +474,15 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         fps: opts
             .with_resources
             .then(|| ((frames as f64 / wall_s.max(1e-9)) * 100.0).round() / 100.0),
+        cpu_ms_per_frame: opts.with_resources.then(|| {
+            let ms: f64 = stages
+                .iter()
+                // The stages only: a node's (a bridge's) work is no frame's cost.
+                .filter(|s| StageId::from_name(&s.name).is_some_and(|i| i != StageId::External))
+                .filter_map(|s| s.cpu_ms_per_frame)
+                .sum();
+            (ms * 1000.0).round() / 1000.0
+        }),
         stages,
         end_to_end_ms: LatencyMs::from(&e2e.summary()),
     };

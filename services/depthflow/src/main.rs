@@ -238,6 +238,11 @@ enum Cmd {
         manifest: Option<PathBuf>,
         #[arg(long)]
         prefix: Option<String>,
+        /// Read the source's files as they come, instead of decoding a finite source into
+        /// memory before the clock starts (the default: a replay then costs what a sensor
+        /// costs).
+        #[arg(long)]
+        no_preload: bool,
         #[command(flatten)]
         nodes: nodes::NodeArgs,
     },
@@ -435,6 +440,7 @@ fn main() -> anyhow::Result<()> {
             model,
             manifest,
             prefix,
+            no_preload,
             nodes,
         } => match what.as_deref() {
             Some("transport") => {
@@ -445,7 +451,17 @@ fn main() -> anyhow::Result<()> {
                 }
             }
             Some(o) => anyhow::bail!("unknown benchmark `{o}` (transport, or none for the graph)"),
-            None => commands::bench(&source, frames, &rate, json, model, manifest, prefix, nodes)?,
+            None => commands::bench(
+                &source,
+                frames,
+                &rate,
+                json,
+                model,
+                manifest,
+                prefix,
+                nodes,
+                !no_preload,
+            )?,
         },
         Cmd::Top { prefix, zenoh } => top::top(&prefix, zenoh.as_deref())?,
         Cmd::Stats {

@@ -40,11 +40,26 @@ pub struct StageSummary {
     pub cpu_percent: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rss_mb: Option<f64>,
+    /// The process's CPU time (user + system) from the graph's start to its stop, per frame
+    /// it handled: what a frame costs the stage, whatever the cores' contention did to its
+    /// latency. Startup (loading a model) is left out.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cpu_ms_per_frame: Option<f64>,
     #[serde(skip)]
     pub restarts: u32,
 }
 
 impl StageSummary {
+    /// Sets `cpu_ms_per_frame` from the CPU time the process had when the graph started
+    /// (`base_ns`, 0 for a process started later: a restart's startup counts then).
+    pub fn set_cpu_per_frame(&mut self, cpu_ns: u64, base_ns: u64) {
+        let frames = self.frames_in.max(self.frames_out);
+        self.cpu_ms_per_frame = (frames > 0).then(|| {
+            let ms = cpu_ns.saturating_sub(base_ns) as f64 / 1e6 / frames as f64;
+            (ms * 1000.0).round() / 1000.0
+        });
+    }
+
     pub fn from_stats(s: &StageStats, with_resources: bool) -> Self {
         let uptime_s = s.uptime_ns as f64 / 1e9;
         StageSummary {
@@ -65,6 +80,7 @@ impl StageSummary {
                 }
             }),
             rss_mb: with_resources.then(|| (s.rss_bytes as f64 / 1e6 * 10.0).round() / 10.0),
+            cpu_ms_per_frame: None,
             restarts: 0,
         }
     }
@@ -87,6 +103,9 @@ pub struct Summary {
     pub fps: Option<f64>,
     pub stages: Vec<StageSummary>,
     pub end_to_end_ms: LatencyMs,
+    /// The stages' `cpu_ms_per_frame` summed (replicas too): the graph's CPU per frame.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cpu_ms_per_frame: Option<f64>,
 }
 
 impl Summary {
@@ -102,12 +121,25 @@ impl Summary {
             }
         );
         eprintln!(
-            "{:<12} {:>3} {:>8} {:>8} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9}",
-            "stage", "rep", "pid", "in", "out", "drop", "rej", "p50 ms", "p99 ms", "max ms"
+            "{:<12} {:>3} {:>8} {:>8} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>9}",
+            "stage",
+            "rep",
+            "pid",
+            "in",
+            "out",
+            "drop",
+            "rej",
+            "p50 ms",
+            "p99 ms",
+            "max ms",
+            "cpu ms/f"
         );
         for s in &self.stages {
+            let cpu = s
+                .cpu_ms_per_frame
+                .map_or_else(|| "-".to_string(), |c| format!("{c:.3}"));
             eprintln!(
-                "{:<12} {:>3} {:>8} {:>8} {:>8} {:>7} {:>7} {:>9.3} {:>9.3} {:>9.3}",
+                "{:<12} {:>3} {:>8} {:>8} {:>8} {:>7} {:>7} {:>9.3} {:>9.3} {:>9.3} {cpu:>9}",
                 s.name,
                 s.replica,
                 s.pid,
@@ -125,5 +157,8 @@ impl Summary {
             "end to end: p50 {:.3} ms, p90 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
             e.p50, e.p90, e.p99, e.max
         );
+        if let Some(c) = self.cpu_ms_per_frame {
+            eprintln!("stages' CPU: {c:.3} ms per frame");
+        }
     }
 }

@@ -32,33 +32,35 @@ fn bench(c: &mut Criterion) {
     let (w, h, input) = frame();
     let mut out = vec![0u16; input.len()];
     for (name, cfg) in [
+        // The default graph's: nothing filled or filtered (a copy).
         ("default", PreprocessConfig::default()),
+        ("paper", PreprocessConfig::paper()),
         (
             "pad0",
             PreprocessConfig {
                 pad: 0,
-                ..Default::default()
+                ..PreprocessConfig::paper()
             },
         ),
         (
             "fill_only",
             PreprocessConfig {
                 cutoff: f64::INFINITY,
-                ..Default::default()
+                ..PreprocessConfig::paper()
             },
         ),
         (
             "push_pull",
             PreprocessConfig {
                 hole_fill: HoleFill::PushPull,
-                ..Default::default()
+                ..PreprocessConfig::paper()
             },
         ),
         (
             "nearest",
             PreprocessConfig {
                 hole_fill: HoleFill::Nearest,
-                ..Default::default()
+                ..PreprocessConfig::paper()
             },
         ),
     ] {
@@ -80,7 +82,7 @@ fn bench_fill(c: &mut Criterion) {
         let mut p = Preprocessor::new(PreprocessConfig {
             hole_fill: m,
             cutoff: f64::INFINITY,
-            ..Default::default()
+            ..PreprocessConfig::paper()
         });
         c.bench_function(&format!("vga_fill_{name}"), |b| {
             b.iter(|| p.process(w, h, &input, &mut out).unwrap())

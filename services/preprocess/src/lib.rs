@@ -116,15 +116,24 @@ pub enum CutoffMode {
 }
 
 /// Preprocess settings. Missing fields take the defaults below.
+///
+/// Deviation from the paper: by default nothing is filled or filtered (`hole_fill = "none"`,
+/// `cutoff = 1.0`, above every frequency), because measured on the 11 Washington full frames
+/// (best object mask IoU after segmentation) the paper's steps cost segmentation quality: no
+/// filtering 0.878, push-pull fill only 0.791, fill + ideal LPF at 0.3 cycles/px 0.487 (the
+/// LPF's ringing moves depth edges). The paper's preprocessing is [`PreprocessConfig::paper`]
+/// (`hole_fill = "push_pull"`, `cutoff = 0.3` in a manifest). The defaults are the default
+/// graph's settings, so every manifest that says nothing runs what the default graph runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PreprocessConfig {
-    /// Hole-filling method (default: push-pull, the lowest RMSE measured).
+    /// Hole-filling method (default: none; push-pull has the lowest RMSE of the methods).
     pub hole_fill: HoleFill,
     /// Largest distance (px) from a valid pixel at which a hole pixel is filled; also the
     /// number of dilation passes. 0 disables filling. Default 8.
     pub max_fill_iterations: u32,
-    /// `D0`, in the unit of `cutoff_mode`. Must be > 0; `inf` disables the filter.
+    /// `D0`, in the unit of `cutoff_mode`. Must be > 0; `inf` disables the filter, and so
+    /// does the default 1.0 in cycles per pixel (above `0.5 * sqrt(2)`).
     pub cutoff: f64,
     /// Unit of `cutoff`. Default cycles per pixel.
     pub cutoff_mode: CutoffMode,
@@ -135,9 +144,9 @@ pub struct PreprocessConfig {
 impl Default for PreprocessConfig {
     fn default() -> Self {
         Self {
-            hole_fill: HoleFill::PushPull,
+            hole_fill: HoleFill::None,
             max_fill_iterations: 8,
-            cutoff: 0.3,
+            cutoff: 1.0,
             cutoff_mode: CutoffMode::CyclesPerPixel,
             pad: 16,
         }
@@ -145,6 +154,16 @@ impl Default for PreprocessConfig {
 }
 
 impl PreprocessConfig {
+    /// The paper's preprocessing: push-pull hole filling, then the ideal low-pass filter at
+    /// 0.3 cycles per pixel.
+    pub fn paper() -> Self {
+        Self {
+            hole_fill: HoleFill::PushPull,
+            cutoff: 0.3,
+            ..Self::default()
+        }
+    }
+
     /// Check the values; [`Preprocessor::process`] calls this too.
     pub fn validate(&self) -> Result<(), PreprocessError> {
         if self.cutoff.is_nan() || self.cutoff <= 0.0 {
@@ -233,18 +252,6 @@ impl Preprocessor {
         self.cfg.validate()?;
         let n = check_size(width, height, input, output)?;
         let (w, h) = (width as usize, height as usize);
-        self.vals.resize(n, 0.0);
-        self.state.resize(n, 0);
-        let counts = fill::fill(
-            self.cfg.hole_fill,
-            self.cfg.max_fill_iterations,
-            w,
-            h,
-            input,
-            &mut self.vals,
-            &mut self.state,
-            &mut self.scratch,
-        );
         let key = (
             w,
             h,
@@ -261,6 +268,31 @@ impl Preprocessor {
                 self.cfg.cutoff_mode,
             ));
         }
+        let all_pass = self.lpf.as_ref().is_some_and(|l| l.all_pass);
+        if self.cfg.hole_fill == HoleFill::None && all_pass {
+            // Nothing filled, nothing filtered: the output is the input, what the passes
+            // below compute too, at a copy's cost instead of three passes and a distance map.
+            output.copy_from_slice(input);
+            let valid = input.iter().filter(|&&d| d != 0).count();
+            return Ok(ProcessStats {
+                valid_in: valid,
+                filled: 0,
+                unfilled: n - valid,
+                fft_size: (w, h),
+            });
+        }
+        self.vals.resize(n, 0.0);
+        self.state.resize(n, 0);
+        let counts = fill::fill(
+            self.cfg.hole_fill,
+            self.cfg.max_fill_iterations,
+            w,
+            h,
+            input,
+            &mut self.vals,
+            &mut self.state,
+            &mut self.scratch,
+        );
         let mut stats = ProcessStats {
             valid_in: counts.valid,
             filled: counts.filled,

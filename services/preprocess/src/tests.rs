@@ -116,7 +116,7 @@ fn matches_naive_dft_reference() {
             cutoff,
             cutoff_mode: mode,
             pad,
-            ..Default::default()
+            ..PreprocessConfig::paper()
         };
         let mut out = vec![0u16; w * h];
         Preprocessor::new(cfg)
@@ -222,7 +222,7 @@ fn large_hole_centre_stays_invalid() {
         // Through the whole pipeline: the constant survives, the centre stays 0.
         let mut p = Preprocessor::new(PreprocessConfig {
             hole_fill: m,
-            ..Default::default()
+            ..PreprocessConfig::paper()
         });
         let st2 = p.process(w as u32, h as u32, &img, &mut out).unwrap();
         assert_eq!(st2.unfilled, want_unfilled);
@@ -278,7 +278,7 @@ fn nearest_is_exact_euclidean() {
 fn all_invalid_frame_stays_invalid() {
     let img = vec![0u16; 12 * 9];
     let mut out = vec![7u16; 12 * 9];
-    let st = Preprocessor::new(PreprocessConfig::default())
+    let st = Preprocessor::new(PreprocessConfig::paper())
         .process(12, 9, &img, &mut out)
         .unwrap();
     assert!(out.iter().all(|&v| v == 0));
@@ -310,7 +310,7 @@ fn infinite_cutoff_returns_filled_input() {
     }
     let mut filled = vec![0u16; img.len()];
     fill_holes(
-        PreprocessConfig::default().hole_fill,
+        PreprocessConfig::paper().hole_fill,
         8,
         33,
         21,
@@ -322,7 +322,7 @@ fn infinite_cutoff_returns_filled_input() {
         let mut out = vec![0u16; img.len()];
         let mut p = Preprocessor::new(PreprocessConfig {
             cutoff,
-            ..Default::default()
+            ..PreprocessConfig::paper()
         });
         p.process(33, 21, &img, &mut out).unwrap();
         assert_eq!(out, filled, "cutoff {cutoff}");
@@ -332,7 +332,7 @@ fn infinite_cutoff_returns_filled_input() {
     let mut p = Preprocessor::new(PreprocessConfig {
         cutoff: 0.7,
         pad: 0,
-        ..Default::default()
+        ..PreprocessConfig::paper()
     });
     p.process(33, 21, &img, &mut out).unwrap();
     let rms = (out
@@ -357,7 +357,7 @@ fn constant_image_stays_constant() {
         let mut p = Preprocessor::new(PreprocessConfig {
             pad,
             cutoff: 0.05,
-            ..Default::default()
+            ..PreprocessConfig::paper()
         });
         p.process(w, h, &img, &mut out).unwrap();
         assert!(out.iter().all(|&v| v == 4321), "{w}x{h}");
@@ -371,7 +371,7 @@ fn deterministic_and_replans_on_size_change() {
         a[i] = 0;
     }
     let b = random_image(20, 10, 6);
-    let mut p = Preprocessor::new(PreprocessConfig::default());
+    let mut p = Preprocessor::new(PreprocessConfig::paper());
     let mut o1 = vec![0u16; a.len()];
     let mut o2 = vec![0u16; a.len()];
     let mut ob = vec![0u16; b.len()];
@@ -380,12 +380,12 @@ fn deterministic_and_replans_on_size_change() {
     p.process(40, 30, &a, &mut o2).unwrap();
     assert_eq!(o1, o2);
     let mut o3 = vec![0u16; a.len()];
-    Preprocessor::new(PreprocessConfig::default())
+    Preprocessor::new(PreprocessConfig::paper())
         .process(40, 30, &a, &mut o3)
         .unwrap();
     assert_eq!(o1, o3);
     let mut ob2 = vec![0u16; b.len()];
-    Preprocessor::new(PreprocessConfig::default())
+    Preprocessor::new(PreprocessConfig::paper())
         .process(20, 10, &b, &mut ob2)
         .unwrap();
     assert_eq!(ob, ob2);
@@ -393,7 +393,7 @@ fn deterministic_and_replans_on_size_change() {
 
 #[test]
 fn bad_inputs_are_errors() {
-    let mut p = Preprocessor::new(PreprocessConfig::default());
+    let mut p = Preprocessor::new(PreprocessConfig::paper());
     let img = vec![1u16; 12];
     let mut out = vec![0u16; 12];
     assert!(matches!(
@@ -416,7 +416,7 @@ fn bad_inputs_are_errors() {
     for cutoff in [0.0, -1.0, f64::NAN] {
         let mut p = Preprocessor::new(PreprocessConfig {
             cutoff,
-            ..Default::default()
+            ..PreprocessConfig::paper()
         });
         assert!(matches!(
             p.process(4, 3, &img, &mut out),
@@ -468,4 +468,25 @@ fn rows_without_valid_pixels_get_placeholders_from_neighbour_rows() {
         // Placeholders come from the same column of the nearest row with data.
         assert_eq!(vals[i], f64::from(1000 + (i % w) as u16), "pixel {i}");
     }
+}
+
+#[test]
+fn default_passes_depth_through() {
+    let mut img = random_image(64, 48, 9);
+    for i in (0..img.len()).step_by(3) {
+        img[i] = 0;
+    }
+    let mut out = vec![7u16; img.len()];
+    let st = Preprocessor::new(PreprocessConfig::default())
+        .process(64, 48, &img, &mut out)
+        .unwrap();
+    assert_eq!(out, img);
+    // The same numbers as the general path (fill, then write out) gives.
+    let mut slow = vec![7u16; img.len()];
+    let st_slow = fill_holes(HoleFill::None, 8, 64, 48, &img, &mut slow).unwrap();
+    assert_eq!(slow, img);
+    assert_eq!(
+        (st.valid_in, st.filled, st.unfilled),
+        (st_slow.valid_in, st_slow.filled, st_slow.unfilled)
+    );
 }

@@ -1,6 +1,7 @@
-//! Measurements on real frames that justify the defaults (printed; run with --nocapture):
-//! hole-filling RMSE per method on knocked-out known pixels, the effect of padding at the
-//! border, and what D0 does to a real frame. Skips cleanly without the data folder.
+//! Measurements on real frames behind the paper configuration's choices (printed; run with
+//! --nocapture): hole-filling RMSE per method on knocked-out known pixels, the effect of
+//! padding at the border, and what D0 does to a real frame. Skips cleanly without the data
+//! folder.
 
 #![allow(clippy::needless_range_loop)]
 
@@ -187,8 +188,9 @@ fn hole_fill_rmse_on_real_frames() {
             all[mi]
         );
     }
-    // The default must be the best (lowest overall RMSE) of the measured methods.
-    let def = PreprocessConfig::default().hole_fill;
+    // The fill of the paper's configuration (`hole_fill = "push_pull"`) must be the best
+    // (lowest overall RMSE) of the measured methods.
+    let def = PreprocessConfig::paper().hole_fill;
     assert_eq!(def, HoleFill::PushPull);
     let di = METHODS.iter().position(|&m| m == def).unwrap();
     let best = all.iter().copied().fold(f64::INFINITY, f64::min);
@@ -229,12 +231,12 @@ fn padding_and_cutoff_effects_on_real_frame() {
     // Padding: distance from the full symmetric extension (no wrap-around jump at all).
     let full = run(PreprocessConfig {
         pad: (w.max(h) / 2) as u32,
-        ..Default::default()
+        ..PreprocessConfig::paper()
     });
     for pad in [0u32, 8, 16, 32] {
         let o = run(PreprocessConfig {
             pad,
-            ..Default::default()
+            ..PreprocessConfig::paper()
         });
         println!(
             "pad {pad:>2}: RMS vs full mirror, 16-px border band {:.2} mm, interior {:.3} mm",
@@ -245,12 +247,12 @@ fn padding_and_cutoff_effects_on_real_frame() {
     // Cutoff: how much the filter changes valid depth, and how many pixels move > 2 %.
     let filled = run(PreprocessConfig {
         cutoff: f64::INFINITY,
-        ..Default::default()
+        ..PreprocessConfig::paper()
     });
     for d0 in [0.1, 0.2, 0.25, 0.3, 0.4, 0.5] {
         let o = run(PreprocessConfig {
             cutoff: d0,
-            ..Default::default()
+            ..PreprocessConfig::paper()
         });
         let moved = (0..w * h)
             .filter(|&i| {

@@ -14,27 +14,27 @@ fn rough_vga_timing() {
     let input = img.into_raw();
     let mut out = vec![0u16; input.len()];
     for (name, cfg) in [
-        ("default", PreprocessConfig::default()),
+        ("paper", PreprocessConfig::paper()),
         (
             "fill none, no filter",
             PreprocessConfig {
                 hole_fill: HoleFill::None,
                 cutoff: f64::INFINITY,
-                ..Default::default()
+                ..PreprocessConfig::paper()
             },
         ),
         (
             "push-pull, no filter",
             PreprocessConfig {
                 cutoff: f64::INFINITY,
-                ..Default::default()
+                ..PreprocessConfig::paper()
             },
         ),
         (
             "fill none + filter",
             PreprocessConfig {
                 hole_fill: HoleFill::None,
-                ..Default::default()
+                ..PreprocessConfig::paper()
             },
         ),
     ] {

@@ -148,14 +148,14 @@ pub fn services_with_prefix(prefix: &str) -> Vec<String> {
     names
 }
 
-/// A manifest of ingest + preprocess with the preprocess library's default configuration
-/// (the paper's hole filling and low-pass filter), `replicas` preprocess processes.
+/// A manifest of ingest + preprocess with the paper's hole filling and low-pass filter (work
+/// to share among replicas), `replicas` preprocess processes.
 pub fn preprocess_manifest(dir: &Path, replicas: u16) -> PathBuf {
     let p = dir.join(format!("pre{replicas}.toml"));
     std::fs::write(
         &p,
         format!(
-            "[pipeline]\nqos = \"lossless\"\n[[stage]]\nname = \"ingest\"\n[[stage]]\nname = \"preprocess\"\nreplicas = {replicas}\n"
+            "[pipeline]\nqos = \"lossless\"\n[[stage]]\nname = \"ingest\"\n[[stage]]\nname = \"preprocess\"\nreplicas = {replicas}\n[stage.config]\nhole_fill = \"push_pull\"\ncutoff = 0.3\n"
         ),
     )
     .unwrap();
