@@ -9,10 +9,11 @@ use depthflow_preprocess::{PreprocessConfig, Preprocessor};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// Every `<stem>_clean.png` in `out` equals the preprocess library's output for that frame.
+/// Every `<stem>_clean.png` in `out` equals the preprocess library's output for that frame
+/// (the paper's preprocessing, as [`preprocess_manifest`] configures it).
 fn assert_bit_exact(spec: &str, out: &Path) -> usize {
     let mut source = depthflow_ingest::open(spec, &Default::default()).expect("open source");
-    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let mut pre = Preprocessor::new(PreprocessConfig::paper());
     let mut checked = 0;
     while let Some(frame) = source.next_frame() {
         let frame = frame.expect("frame");
