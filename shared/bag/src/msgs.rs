@@ -6,6 +6,7 @@
 
 // `cdr-encoding` takes its byte order as a `byteorder` type parameter.
 use byteorder::{BigEndian, LittleEndian};
+use depthflow_contract::{Intrinsics, MAX_DIMENSION};
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 
 /// Encapsulation header of little-endian plain CDR (`CDR_LE`), as rmw writes it.
@@ -122,6 +123,201 @@ pub fn camera_info_schema() -> String {
 
 pub const IMAGE_TYPE: &str = "sensor_msgs/msg/Image";
 pub const CAMERA_INFO_TYPE: &str = "sensor_msgs/msg/CameraInfo";
+
+impl Time {
+    /// `ns` since the epoch; an error past 2038 (`sec` is an int32).
+    pub fn from_ns(ns: u64) -> Result<Time, String> {
+        let sec = i32::try_from(ns / 1_000_000_000).map_err(|_| {
+            format!("stamp {ns} ns does not fit builtin_interfaces/Time (int32 sec)")
+        })?;
+        Ok(Time {
+            sec,
+            nanosec: (ns % 1_000_000_000) as u32,
+        })
+    }
+
+    /// Nanoseconds since the epoch; an error for a negative or malformed time.
+    pub fn to_ns(&self) -> Result<u64, String> {
+        if self.sec < 0 || self.nanosec >= 1_000_000_000 {
+            return Err(format!("stamp {self:?} is not a valid time"));
+        }
+        Ok(self.sec as u64 * 1_000_000_000 + self.nanosec as u64)
+    }
+}
+
+/// Checks that `len` pixels make a `width` x `height` image.
+pub fn check_image_size(width: u32, height: u32, len: usize) -> Result<(), String> {
+    let expected = width as usize * height as usize;
+    if width == 0 || height == 0 {
+        Err(format!("image size {width}x{height} is empty"))
+    } else if width > u32::MAX / 2 {
+        Err(format!("width {width} overflows the row step"))
+    } else if len != expected {
+        Err(format!(
+            "{len} pixels for a {width}x{height} image ({expected})"
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+/// A depth count in `unit` metres as whole millimetres; 0 where it does not fit 16 bits.
+pub fn to_mm(count: u16, unit: f64) -> u16 {
+    let mm = (count as f64 * unit * 1000.0).round();
+    if mm <= 65_535.0 { mm as u16 } else { 0 }
+}
+
+/// `32FC1` metres to millimetre counts; invalid or out-of-range readings are 0 ("no depth").
+pub fn metres_to_mm(m: f32) -> u16 {
+    if !(m.is_finite() && m > 0.0) {
+        return 0;
+    }
+    let mm = (m as f64 * 1000.0).round();
+    if mm <= 65_535.0 { mm as u16 } else { 0 }
+}
+
+/// Little-endian bytes of 16-bit values (an image's `data`).
+pub fn le_bytes(values: impl Iterator<Item = u16>) -> Vec<u8> {
+    values.flat_map(u16::to_le_bytes).collect()
+}
+
+/// A depth frame as `sensor_msgs/msg/Image` `16UC1` millimetres (REP 118; counts of another
+/// unit are converted to the nearest millimetre, see the crate doc), `step = 2 * width`,
+/// little-endian.
+pub fn depth_image(
+    stamp_ns: u64,
+    frame_id: &str,
+    (width, height): (u32, u32),
+    depth_unit_m: f64,
+    depth: &[u16],
+) -> Result<Image, String> {
+    check_image_size(width, height, depth.len())?;
+    if !(depth_unit_m.is_finite() && depth_unit_m > 0.0) {
+        return Err(format!("depth unit {depth_unit_m} m is not positive"));
+    }
+    let data = if depth_unit_m == 0.001 {
+        le_bytes(depth.iter().copied())
+    } else {
+        le_bytes(depth.iter().map(|&c| to_mm(c, depth_unit_m)))
+    };
+    Ok(Image {
+        header: Header {
+            stamp: Time::from_ns(stamp_ns)?,
+            frame_id: frame_id.into(),
+        },
+        height,
+        width,
+        encoding: "16UC1".into(),
+        is_bigendian: 0,
+        step: width * 2,
+        data,
+    })
+}
+
+/// `sensor_msgs/msg/CameraInfo` of pinhole intrinsics: K and P from them, R identity,
+/// `plumb_bob` with zero distortion (depthflow works on rectified depth).
+pub fn camera_info(
+    stamp_ns: u64,
+    frame_id: &str,
+    (width, height): (u32, u32),
+    k: Intrinsics,
+) -> Result<CameraInfo, String> {
+    let Intrinsics { fx, fy, cx, cy } = k;
+    if ![fx, fy, cx, cy].iter().all(|v| v.is_finite()) {
+        return Err(format!("intrinsics {k:?} are not finite"));
+    }
+    Ok(CameraInfo {
+        header: Header {
+            stamp: Time::from_ns(stamp_ns)?,
+            frame_id: frame_id.into(),
+        },
+        height,
+        width,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        binning_x: 0,
+        binning_y: 0,
+        roi: Default::default(),
+    })
+}
+
+/// The pinhole intrinsics of a `CameraInfo`'s K, if usable (an uncalibrated camera
+/// publishes K = 0).
+pub fn intrinsics(ci: &CameraInfo) -> Option<Intrinsics> {
+    let k = Intrinsics {
+        fx: ci.k[0],
+        fy: ci.k[4],
+        cx: ci.k[2],
+        cy: ci.k[5],
+    };
+    let usable = k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0;
+    (usable && k.cx.is_finite() && k.cy.is_finite()).then_some(k)
+}
+
+/// The depth of a `sensor_msgs/msg/Image` as counts with their unit in metres, every length
+/// checked first: `16UC1`/`mono16` as-is with unit 0.001; `32FC1` metres to millimetres (NaN,
+/// inf, <= 0 and > 65.535 m become 0). Rows are read up to `width` (a `step` beyond it is
+/// padding).
+pub fn image_depth(img: &Image) -> Result<(Vec<u16>, f64), String> {
+    let (w, h) = (img.width, img.height);
+    if w == 0 || h == 0 || w > MAX_DIMENSION || h > MAX_DIMENSION {
+        return Err(format!(
+            "image size {w}x{h} is out of range (1..={MAX_DIMENSION})"
+        ));
+    }
+    let bpp: usize = match img.encoding.as_str() {
+        "16UC1" | "mono16" => 2,
+        "32FC1" => 4,
+        other => {
+            return Err(format!(
+                "encoding `{other}` is not a depth encoding (16UC1, mono16, 32FC1)"
+            ));
+        }
+    };
+    let row = w as usize * bpp;
+    let step = img.step as usize;
+    if step < row {
+        return Err(format!(
+            "step {step} is shorter than a row ({w} x {bpp} bytes)"
+        ));
+    }
+    let expected = step * h as usize;
+    if img.data.len() != expected {
+        return Err(format!(
+            "data has {} bytes, step {step} x height {h} = {expected}",
+            img.data.len()
+        ));
+    }
+    let big = img.is_bigendian != 0;
+    let mut out = Vec::with_capacity(w as usize * h as usize);
+    for r in img.data.chunks_exact(step) {
+        let pixels = r.get(..row).unwrap_or_default();
+        if bpp == 2 {
+            out.extend(pixels.chunks_exact(2).map(|b| {
+                let b = [b[0], b[1]];
+                if big {
+                    u16::from_be_bytes(b)
+                } else {
+                    u16::from_le_bytes(b)
+                }
+            }));
+        } else {
+            out.extend(pixels.chunks_exact(4).map(|b| {
+                let b = [b[0], b[1], b[2], b[3]];
+                let m = if big {
+                    f32::from_be_bytes(b)
+                } else {
+                    f32::from_le_bytes(b)
+                };
+                metres_to_mm(m)
+            }));
+        }
+    }
+    Ok((out, 0.001))
+}
 
 /// Serializes `msg` as little-endian CDR with its encapsulation header.
 pub fn encode<T: Serialize>(msg: &T, size_hint: usize) -> Result<Vec<u8>, String> {

@@ -1,6 +1,6 @@
 use crate::BagError;
 use crate::msgs::{self, CameraInfo, Image};
-use depthflow_contract::{Intrinsics, MAX_DIMENSION};
+use depthflow_contract::Intrinsics;
 use mcap::records::{MessageHeader, Record, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use std::collections::BTreeMap;
@@ -181,18 +181,9 @@ impl BagReader {
             .filter_map(|(id, c)| firsts.get(id).map(|b| (c.topic.as_str(), b)))
             .collect();
         cams.sort_by(|a, b| a.0.cmp(b.0));
-        let camera_info = cams.into_iter().find_map(|(_, b)| {
-            let ci = msgs::decode::<CameraInfo>(b).ok()?;
-            let k = Intrinsics {
-                fx: ci.k[0],
-                fy: ci.k[4],
-                cx: ci.k[2],
-                cy: ci.k[5],
-            };
-            // An uncalibrated camera publishes K = 0.
-            let usable = k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0;
-            (usable && k.cx.is_finite() && k.cy.is_finite()).then_some(k)
-        });
+        let camera_info = cams
+            .into_iter()
+            .find_map(|(_, b)| msgs::intrinsics(&msgs::decode::<CameraInfo>(b).ok()?));
 
         Ok(Self {
             path: path.to_path_buf(),
@@ -290,86 +281,17 @@ fn namespace(topic: &str) -> &str {
 /// Decodes one `sensor_msgs/msg/Image` into depth counts; every length is checked first.
 fn decode_depth(topic: &str, header: &MessageHeader, data: &[u8]) -> Result<DepthFrame, String> {
     let img: Image = msgs::decode(data)?;
-    let (w, h) = (img.width, img.height);
-    if w == 0 || h == 0 || w > MAX_DIMENSION || h > MAX_DIMENSION {
-        return Err(format!(
-            "image size {w}x{h} is out of range (1..={MAX_DIMENSION})"
-        ));
-    }
-    let bpp: usize = match img.encoding.as_str() {
-        "16UC1" | "mono16" => 2,
-        "32FC1" => 4,
-        other => {
-            return Err(format!(
-                "encoding `{other}` is not a depth encoding (16UC1, mono16, 32FC1)"
-            ));
-        }
-    };
-    let row = w as usize * bpp;
-    let step = img.step as usize;
-    if step < row {
-        return Err(format!(
-            "step {step} is shorter than a row ({w} x {bpp} bytes)"
-        ));
-    }
-    let expected = step * h as usize;
-    if img.data.len() != expected {
-        return Err(format!(
-            "data has {} bytes, step {step} x height {h} = {expected}",
-            img.data.len()
-        ));
-    }
-    if img.header.stamp.sec < 0 || img.header.stamp.nanosec >= 1_000_000_000 {
-        return Err(format!(
-            "header.stamp {:?} is not a valid time",
-            img.header.stamp
-        ));
-    }
-    let stamp_ns = img.header.stamp.sec as u64 * 1_000_000_000 + img.header.stamp.nanosec as u64;
-    let big = img.is_bigendian != 0;
-    let mut out = Vec::with_capacity(w as usize * h as usize);
-    for r in img.data.chunks_exact(step) {
-        let pixels = r.get(..row).unwrap_or_default();
-        if bpp == 2 {
-            out.extend(pixels.chunks_exact(2).map(|b| {
-                let b = [b[0], b[1]];
-                if big {
-                    u16::from_be_bytes(b)
-                } else {
-                    u16::from_le_bytes(b)
-                }
-            }));
-        } else {
-            out.extend(pixels.chunks_exact(4).map(|b| {
-                let b = [b[0], b[1], b[2], b[3]];
-                let m = if big {
-                    f32::from_be_bytes(b)
-                } else {
-                    f32::from_le_bytes(b)
-                };
-                metres_to_mm(m)
-            }));
-        }
-    }
+    let (depth, unit) = msgs::image_depth(&img)?;
     let meta = ImageMsg {
         topic: topic.to_string(),
-        stamp_ns,
+        stamp_ns: img.header.stamp.to_ns()?,
         log_time_ns: header.log_time,
-        width: w,
-        height: h,
+        width: img.width,
+        height: img.height,
         encoding: img.encoding,
         frame_id: img.header.frame_id,
     };
-    Ok((meta, out, 0.001))
-}
-
-/// `32FC1` metres to millimetre counts; invalid or out-of-range readings are 0 ("no depth").
-fn metres_to_mm(m: f32) -> u16 {
-    if !(m.is_finite() && m > 0.0) {
-        return 0;
-    }
-    let mm = (m as f64 * 1000.0).round();
-    if mm <= 65_535.0 { mm as u16 } else { 0 }
+    Ok((meta, depth, unit))
 }
 
 /// A linear, streaming pass over an MCAP file (chunks decompressed one at a time).
@@ -463,6 +385,8 @@ impl Stream {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use crate::msgs::metres_to_mm;
 
     #[test]
     fn metres_convert_with_invalid_as_zero() {

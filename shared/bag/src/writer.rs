@@ -1,4 +1,4 @@
-use crate::msgs::{self, CameraInfo, Header, Image, Time};
+use crate::msgs::{self, Header, Image, Time};
 use crate::{ANNOTATIONS_SCHEMA_NAME, BagError, DETECTIONS_SCHEMA_NAME, DetectionRecord};
 use depthflow_contract::Intrinsics;
 use mcap::records::MessageHeader;
@@ -56,19 +56,9 @@ impl BagWriter {
         depth_unit_m: f64,
         depth: &[u16],
     ) -> Result<(), BagError> {
-        check_image(&self.path, topic, width, height, depth.len())?;
-        if !(depth_unit_m.is_finite() && depth_unit_m > 0.0) {
-            return Err(self.input(
-                topic,
-                format!("depth unit {depth_unit_m} m is not positive"),
-            ));
-        }
-        let data = if depth_unit_m == 0.001 {
-            le_bytes(depth.iter().copied())
-        } else {
-            le_bytes(depth.iter().map(|&c| to_mm(c, depth_unit_m)))
-        };
-        self.write_image(topic, stamp_ns, frame_id, width, height, "16UC1", data)?;
+        let msg = msgs::depth_image(stamp_ns, frame_id, (width, height), depth_unit_m, depth)
+            .map_err(|r| self.input(topic, r))?;
+        self.write_image_msg(topic, stamp_ns, msg)?;
         self.last_depth_topic = Some(topic.to_string());
         Ok(())
     }
@@ -84,23 +74,8 @@ impl BagWriter {
         height: u32,
         k: Intrinsics,
     ) -> Result<(), BagError> {
-        let Intrinsics { fx, fy, cx, cy } = k;
-        if ![fx, fy, cx, cy].iter().all(|v| v.is_finite()) {
-            return Err(self.input(topic, format!("intrinsics {k:?} are not finite")));
-        }
-        let msg = CameraInfo {
-            header: self.header(topic, stamp_ns, frame_id)?,
-            height,
-            width,
-            distortion_model: "plumb_bob".into(),
-            d: vec![0.0; 5],
-            k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
-            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-            binning_x: 0,
-            binning_y: 0,
-            roi: Default::default(),
-        };
+        let msg = msgs::camera_info(stamp_ns, frame_id, (width, height), k)
+            .map_err(|r| self.input(topic, r))?;
         let data = msgs::encode(&msg, 512).map_err(|r| self.input(topic, r))?;
         let ch = self.channel(topic, msgs::CAMERA_INFO_TYPE, "ros2msg", "cdr")?;
         self.write_message(ch, stamp_ns, &data)
@@ -117,8 +92,8 @@ impl BagWriter {
         height: u32,
         labels: &[u16],
     ) -> Result<(), BagError> {
-        check_image(&self.path, topic, width, height, labels.len())?;
-        let data = le_bytes(labels.iter().copied());
+        msgs::check_image_size(width, height, labels.len()).map_err(|r| self.input(topic, r))?;
+        let data = msgs::le_bytes(labels.iter().copied());
         self.write_image(topic, stamp_ns, frame_id, width, height, "mono16", data)
     }
 
@@ -177,7 +152,6 @@ impl BagWriter {
         encoding: &str,
         data: Vec<u8>,
     ) -> Result<(), BagError> {
-        let size = data.len() + 128;
         let msg = Image {
             header: self.header(topic, stamp_ns, frame_id)?,
             height,
@@ -187,23 +161,18 @@ impl BagWriter {
             step: width * 2,
             data,
         };
-        let bytes = msgs::encode(&msg, size).map_err(|r| self.input(topic, r))?;
+        self.write_image_msg(topic, stamp_ns, msg)
+    }
+
+    fn write_image_msg(&mut self, topic: &str, stamp_ns: u64, msg: Image) -> Result<(), BagError> {
+        let bytes = msgs::encode(&msg, msg.data.len() + 128).map_err(|r| self.input(topic, r))?;
         let ch = self.channel(topic, msgs::IMAGE_TYPE, "ros2msg", "cdr")?;
         self.write_message(ch, stamp_ns, &bytes)
     }
 
     fn header(&self, topic: &str, stamp_ns: u64, frame_id: &str) -> Result<Header, BagError> {
-        let sec = i32::try_from(stamp_ns / 1_000_000_000).map_err(|_| {
-            self.input(
-                topic,
-                format!("stamp {stamp_ns} ns does not fit builtin_interfaces/Time (int32 sec)"),
-            )
-        })?;
         Ok(Header {
-            stamp: Time {
-                sec,
-                nanosec: (stamp_ns % 1_000_000_000) as u32,
-            },
+            stamp: Time::from_ns(stamp_ns).map_err(|r| self.input(topic, r))?,
             frame_id: frame_id.into(),
         })
     }
@@ -293,40 +262,6 @@ fn mcap_err(path: &Path, e: mcap::McapError) -> BagError {
         path: path.to_path_buf(),
         reason: e.to_string(),
     }
-}
-
-fn check_image(
-    path: &Path,
-    topic: &str,
-    width: u32,
-    height: u32,
-    len: usize,
-) -> Result<(), BagError> {
-    let expected = width as usize * height as usize;
-    let reason = if width == 0 || height == 0 {
-        format!("image size {width}x{height} is empty")
-    } else if width > u32::MAX / 2 {
-        format!("width {width} overflows the row step")
-    } else if len != expected {
-        format!("{len} pixels for a {width}x{height} image ({expected})")
-    } else {
-        return Ok(());
-    };
-    Err(BagError::Input {
-        path: path.to_path_buf(),
-        topic: topic.into(),
-        reason,
-    })
-}
-
-/// A depth count in `unit` metres as whole millimetres; 0 where it does not fit 16 bits.
-fn to_mm(count: u16, unit: f64) -> u16 {
-    let mm = (count as f64 * unit * 1000.0).round();
-    if mm <= 65_535.0 { mm as u16 } else { 0 }
-}
-
-fn le_bytes(values: impl Iterator<Item = u16>) -> Vec<u8> {
-    values.flat_map(u16::to_le_bytes).collect()
 }
 
 fn schema_text(schema: &str) -> String {
@@ -526,6 +461,8 @@ fn annotations_json_schema() -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use crate::msgs::to_mm;
 
     #[test]
     fn unit_conversion_rounds_and_drops_overflow() {
