@@ -57,7 +57,22 @@ pub use stats::{LatencyHistogram, process_cpu_ns, process_rss_bytes};
 
 /// Starts `tracing` output on stderr, filtered by `DEPTHFLOW_LOG` (default `info`).
 pub fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("DEPTHFLOW_LOG")
+    let asked = std::env::var("DEPTHFLOW_LOG").unwrap_or_else(|_| "info".into());
+    let mut directives = asked.clone();
+    // Libraries whose `info` is per-packet chatter, or whose warnings are not ours to act on
+    // (RustDDS warns of every datagram over 1,500 bytes, ros2-client of an unset
+    // ROS_DISTRO), are quieter unless DEPTHFLOW_LOG names them (`rustdds=info`).
+    for (target, level) in [
+        ("rustdds", "warn"),
+        ("rustdds::network::udp_sender", "error"),
+        ("ros2_client", "warn"),
+        ("ros2_client::distributions", "error"),
+    ] {
+        if !asked.contains(target.split("::").next().unwrap_or(target)) {
+            directives.push_str(&format!(",{target}={level}"));
+        }
+    }
+    let filter = tracing_subscriber::EnvFilter::try_new(&directives)
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)

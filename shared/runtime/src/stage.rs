@@ -196,6 +196,13 @@ impl Stage {
         self.record_sent(received_ns, mono_ns(), capture_ns);
     }
 
+    /// Records a frame whose output left the graph at `sent_ns` (a bridge's publication on
+    /// another transport, done by a thread of its own): counted in `frames_out`, with its
+    /// processing (received to sent) and end-to-end (capture to sent) times.
+    pub fn record_output(&mut self, received_ns: u64, sent_ns: u64, capture_ns: u64) {
+        self.record_sent(received_ns, sent_ns, capture_ns);
+    }
+
     /// Publishes the current stats sample (also called by the loop once per interval).
     pub fn publish_stats(&mut self) {
         let now = mono_ns();
