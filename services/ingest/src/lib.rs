@@ -15,6 +15,8 @@
 //! | `nyu-raw` | a raw `.pgm` or a dir of them | - | 0.001 | `NYU` |
 //! | `images` | a 16-bit PNG / P5 PGM or a dir of them | `scale fx fy cx cy` | `scale` (0.001) | given, else Kinect 525/319.5/239.5 |
 //! | `synthetic` | seed | `frames classes objects=N/MIN-MAX distance=A-B elevation=A-B cut=F close=G width height noise=0/1` | renderer's | renderer's |
+//! | `mcap` | a ROS 2 bag | `topic fx fy cx cy` | 0.001 | the bag's `CameraInfo`, else given, else Kinect |
+//! | `ros2` (feature `ros2`) | a live ROS 2 image topic | `qos depth info fx fy cx cy` | 0.001 | its `camera_info` topic, or given |
 //!
 //! All file sources are finite, rewindable and ordered naturally (`2` before `10`); unknown
 //! `?options` are rejected. `SourceOptions::depth_scale` overrides the unit of the file formats
@@ -29,6 +31,8 @@ pub mod images;
 pub mod mat;
 pub mod mcap;
 pub mod nyu;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 pub mod synthetic;
 pub mod tum;
 mod util;
@@ -131,16 +135,43 @@ pub struct SourceOptions {
     pub depth_scale: Option<f64>,
 }
 
+/// What waiting on a source gave.
+#[derive(Debug)]
+pub enum Polled {
+    /// A frame, or one that was skipped (the error names it and why).
+    Frame(Result<Frame, SourceError>),
+    /// Nothing arrived within the wait (a live source): ask again.
+    Pending,
+    /// The end of the stream.
+    End,
+}
+
 /// A stream of frames.
 pub trait Source: Send {
-    /// The next frame; `None` at the end; `Some(Err)` for a frame that was skipped.
+    /// The next frame; `None` at the end; `Some(Err)` for a frame that was skipped. A live
+    /// source blocks until a frame arrives.
     fn next_frame(&mut self) -> Option<Result<Frame, SourceError>>;
+    /// The next frame, waiting at most about `timeout` for it: a live source (`ros2:`)
+    /// returns [`Polled::Pending`] when nothing came, so the caller can look at its signals
+    /// between waits. A recording never waits (this default reads the next frame).
+    fn poll_frame(&mut self, timeout: std::time::Duration) -> Polled {
+        let _ = timeout;
+        match self.next_frame() {
+            Some(r) => Polled::Frame(r),
+            None => Polled::End,
+        }
+    }
     /// Frames in one pass, when known (finite sources).
     fn len_hint(&self) -> Option<usize> {
         None
     }
     /// Starts again from the first frame (`--loop`). Sources that cannot rewind return false.
     fn rewind(&mut self) -> bool {
+        false
+    }
+    /// A live source (a camera, a topic): frames come when they come, stamped by the
+    /// camera; a recording is read as fast as asked.
+    fn is_live(&self) -> bool {
         false
     }
 }
@@ -208,8 +239,8 @@ impl std::fmt::Display for SourceSpec {
     }
 }
 
-/// The formats [`open`] knows, for help texts.
-pub const FORMATS: [&str; 7] = [
+/// The formats [`open`] knows, for help texts (`ros2` needs the `ros2` cargo feature).
+pub const FORMATS: [&str; 8] = [
     "tum",
     "washington-object",
     "washington-scenes",
@@ -217,6 +248,7 @@ pub const FORMATS: [&str; 7] = [
     "images",
     "synthetic",
     "mcap",
+    "ros2",
 ];
 
 /// FNV-1a of the spec text: a stable [`FrameHeader::source_id`] (same spec, same id, on every
@@ -234,10 +266,9 @@ struct Tagged {
     label: Option<Label>,
 }
 
-impl Source for Tagged {
-    fn next_frame(&mut self) -> Option<Result<Frame, SourceError>> {
-        let mut r = self.inner.next_frame()?;
-        if let Ok(f) = &mut r {
+impl Tagged {
+    fn tag(&self, r: &mut Result<Frame, SourceError>) {
+        if let Ok(f) = r {
             f.header.source_id = self.id;
             if let Some(l) = &self.label {
                 f.meta.category = Some(l.category.clone());
@@ -245,13 +276,32 @@ impl Source for Tagged {
                 f.meta.video = l.video;
             }
         }
+    }
+}
+
+impl Source for Tagged {
+    fn next_frame(&mut self) -> Option<Result<Frame, SourceError>> {
+        let mut r = self.inner.next_frame()?;
+        self.tag(&mut r);
         Some(r)
+    }
+    fn poll_frame(&mut self, timeout: std::time::Duration) -> Polled {
+        match self.inner.poll_frame(timeout) {
+            Polled::Frame(mut r) => {
+                self.tag(&mut r);
+                Polled::Frame(r)
+            }
+            other => other,
+        }
     }
     fn len_hint(&self) -> Option<usize> {
         self.inner.len_hint()
     }
     fn rewind(&mut self) -> bool {
         self.inner.rewind()
+    }
+    fn is_live(&self) -> bool {
+        self.inner.is_live()
     }
 }
 
@@ -274,6 +324,17 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceE
         "nyu-raw" => nyu::open(&parsed, opts)?,
         "images" => images::open(&parsed, opts)?,
         "mcap" => mcap::open(&parsed, opts)?,
+        #[cfg(feature = "ros2")]
+        "ros2" => ros2::open(&parsed, opts)?,
+        #[cfg(not(feature = "ros2"))]
+        "ros2" => {
+            return Err(SourceError::Spec {
+                spec: spec.to_string(),
+                reason: "this build has no ROS 2: build with the `ros2` cargo feature \
+                         (`cargo build --release --workspace --bins --features ros2`)"
+                    .into(),
+            });
+        }
         "synthetic" => synthetic::open(&parsed, opts)?,
         other => {
             return Err(SourceError::Spec {
@@ -326,6 +387,14 @@ impl Label {
             return Err(bad(
                 spec,
                 format!("label `{category}`: 1-64 letters, digits, `_` or `-`"),
+            ));
+        }
+        if spec.format == "ros2" {
+            return Err(bad(
+                spec,
+                "a live topic is not a training set: record it to MCAP first (`ros2 bag \
+                 record -s mcap`) and label that (`mcap:FILE?label=...`)"
+                    .into(),
             ));
         }
         if matches!(
@@ -381,6 +450,16 @@ mod tests {
         assert_ne!(source_id("tum:a"), source_id("tum:b"));
     }
 
+    #[cfg(not(feature = "ros2"))]
+    #[test]
+    fn ros2_sources_name_the_feature_they_need() {
+        let e = open("ros2:/camera/depth/image_raw", &SourceOptions::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("`ros2` cargo feature"), "{e}");
+    }
+
     #[test]
     fn label_options_name_every_frame() {
         let mut s =
@@ -403,6 +482,7 @@ mod tests {
             "tum:d?label=mug&video=x",
             "tum:d?video=1",
             "washington-object:d?label=mug",
+            "ros2:/camera/depth/image_raw?label=mug",
         ] {
             let mut s = SourceSpec::parse(bad).unwrap();
             assert!(Label::take(&mut s).is_err(), "{bad}");

@@ -5,7 +5,7 @@ use anyhow::Context;
 use clap::Parser;
 use depthflow_contract::{Edge, FrameHeader, GroundTruthHeader, StageId};
 use depthflow_contract::{GroundTruthObject, MAX_GT_PLANES, MAX_SEGMENTS};
-use depthflow_ingest::{GroundTruth, SourceOptions};
+use depthflow_ingest::{GroundTruth, Polled, SourceOptions};
 use depthflow_runtime::{Pacer, Stage, StageArgs, init_tracing, mono_ns, wall_ns};
 
 #[derive(Parser)]
@@ -45,6 +45,7 @@ fn main() -> anyhow::Result<()> {
     let output = stage.output::<u16, FrameHeader>(Edge::RawDepth, 640 * 480)?;
     let truth = stage.output::<u16, GroundTruthHeader>(Edge::GroundTruth, 640 * 480)?;
     let mut pacer = Pacer::new(args.rate.as_deref(), args.realtime)?;
+    let live = source.is_live();
     let mut sequence = 0u64;
     let mut in_pass = 0u64;
     stage.run_source(|stage| {
@@ -52,8 +53,11 @@ fn main() -> anyhow::Result<()> {
             return Ok(false);
         }
         let t0 = mono_ns();
-        let frame = match source.next_frame() {
-            None => {
+        // A live source waits in slices: between them the loop hears signals and the end of
+        // the stream.
+        let frame = match source.poll_frame(std::time::Duration::from_millis(100)) {
+            Polled::Pending => return Ok(true),
+            Polled::End => {
                 if args.looping && in_pass > 0 && source.rewind() {
                     in_pass = 0;
                     pacer.restart();
@@ -61,12 +65,12 @@ fn main() -> anyhow::Result<()> {
                 }
                 return Ok(false);
             }
-            Some(Err(e)) => {
+            Polled::Frame(Err(e)) => {
                 tracing::warn!("skipped: {e}");
                 stage.stats_mut().rejected += 1;
                 return Ok(true);
             }
-            Some(Ok(f)) => f,
+            Polled::Frame(Ok(f)) => f,
         };
         in_pass += 1;
         let mut header = frame.header;
@@ -77,14 +81,24 @@ fn main() -> anyhow::Result<()> {
         }
         // Pacing is the source's idle time, not work: a frame counts as captured when the
         // pacer releases it, minus the time spent reading it. Otherwise a 15 Hz replay would
-        // add up to 66 ms of sleep to the ingest latency and to every end-to-end figure.
-        let read_ns = mono_ns().saturating_sub(t0);
+        // add up to 66 ms of sleep to the ingest latency and to every end-to-end figure. A
+        // live source's wait for the next frame is idle time too: its frame counts from its
+        // arrival, and end-to-end from the camera's stamp (see `live_capture_ns`).
+        let read_ns = if live {
+            0
+        } else {
+            mono_ns().saturating_sub(t0)
+        };
         if !pacer.wait(stage, frame.meta.timestamp_ns) {
             return Ok(false);
         }
         let t0 = mono_ns().saturating_sub(read_ns);
         header.sequence = sequence;
-        header.capture_mono_ns = t0;
+        header.capture_mono_ns = if live {
+            live_capture_ns(header.capture_wall_ns, t0)
+        } else {
+            t0
+        };
         if header.capture_wall_ns == 0 {
             header.capture_wall_ns = wall_ns();
         }
@@ -108,6 +122,21 @@ fn main() -> anyhow::Result<()> {
         sequence += 1;
         Ok(true)
     })
+}
+
+/// The monotonic capture time of a live frame stamped `stamp_wall_ns` by its camera, which
+/// arrived at `arrived_ns`: its age by the wall clock taken off the arrival, so end-to-end
+/// latency runs from the camera's capture. A stamp from the future or older than 5 s (another
+/// host's clock, a replayed recording) says nothing about this host's clock: then the frame
+/// counts from its arrival.
+fn live_capture_ns(stamp_wall_ns: u64, arrived_ns: u64) -> u64 {
+    let now_wall = wall_ns();
+    let age = now_wall.checked_sub(stamp_wall_ns).unwrap_or(u64::MAX);
+    if age <= 5_000_000_000 {
+        mono_ns().saturating_sub(age).min(arrived_ns)
+    } else {
+        arrived_ns
+    }
 }
 
 /// The contract's fixed-size form of a frame's ground truth (objects beyond
