@@ -816,6 +816,7 @@ pub fn demo(
     model: Option<PathBuf>,
     rate: String,
     prefix: Option<String>,
+    ros2: bool,
 ) -> anyhow::Result<()> {
     let model = match model {
         Some(m) => m,
@@ -832,6 +833,7 @@ pub fn demo(
         print_detections: true,
         model: Some(model),
         metrics,
+        ros2,
         ..Default::default()
     };
     let summary = launch::up(manifest, &opts)?;

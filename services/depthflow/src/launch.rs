@@ -40,10 +40,17 @@ pub struct UpOptions {
     pub metrics: Option<std::net::SocketAddr>,
     /// Time to wait for a stage to become ready.
     pub ready_timeout: Option<Duration>,
+    /// Start the ROS 2 bridge node (`--ros2`; also when the manifest's `[ros2]` has
+    /// `enabled = true`).
+    pub ros2: bool,
 }
 
 struct Proc {
     stage: StageId,
+    /// The stage's name, or the node's (`ros2`).
+    name: String,
+    /// A node beside the frame line (the ROS 2 bridge): its counts are not the graph's.
+    side: bool,
     replica: u16,
     replicas: u16,
     args: Vec<String>,
@@ -60,7 +67,7 @@ impl Proc {
         let (prog, pre) = self
             .program
             .split_first()
-            .ok_or_else(|| anyhow!("empty command for {}", self.stage.name()))?;
+            .ok_or_else(|| anyhow!("empty command for {}", self.name.as_str()))?;
         let mut cmd = Command::new(prog);
         cmd.args(pre)
             .args(&self.args)
@@ -87,11 +94,11 @@ impl Proc {
         }
         let child = cmd
             .spawn()
-            .with_context(|| format!("start {} ({prog})", self.stage.name()))?;
+            .with_context(|| format!("start {} ({prog})", self.name.as_str()))?;
         self.pid = child.id();
         self.child = Some(child);
         tracing::debug!(
-            stage = self.stage.name(),
+            stage = self.name.as_str(),
             replica = self.replica,
             pid = self.pid,
             "started"
@@ -233,6 +240,8 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
             }
             procs.push(Proc {
                 stage,
+                name: stage.name().to_string(),
+                side: false,
                 replica,
                 replicas: spec.replicas,
                 args,
@@ -244,6 +253,11 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                 backoff: Duration::from_millis(manifest.restart.backoff_ms),
             });
         }
+    }
+
+    // Downstream of everything: the ROS 2 bridge taps edges the stages have created.
+    if let Some(p) = ros2_bridge(&manifest, opts, &prefix, iox.as_deref())? {
+        procs.push(p);
     }
 
     let mut latest: BTreeMap<(u16, u16), StageStats> = BTreeMap::new();
@@ -326,6 +340,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                     m.update(latest.values().copied().collect(), &e2e);
                 }
                 supervise(&mut procs, &policy)?;
+                let side_pids: Vec<u32> = procs.iter().filter(|p| p.side).map(|p| p.pid).collect();
                 let done = sink.frames();
                 if done != last_count {
                     last_count = done;
@@ -352,7 +367,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                 {
                     let lost: u64 = latest
                         .iter()
-                        .filter(|(k, _)| **k != ingest_key)
+                        .filter(|(k, s)| **k != ingest_key && !side_pids.contains(&s.pid))
                         .map(|(_, s)| s.rejected + s.dropped)
                         .sum::<u64>()
                         + sink.dropped()
@@ -435,7 +450,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
     for s in &mut stages {
         if let Some(p) = procs
             .iter()
-            .find(|p| p.stage.name() == s.name && p.replica == s.replica)
+            .find(|p| p.name.as_str() == s.name && p.replica == s.replica)
         {
             s.restarts = p.restarts;
         }
@@ -456,6 +471,75 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         std::fs::write(path, text + "\n").with_context(|| format!("write {}", path.display()))?;
     }
     Ok(summary)
+}
+
+/// The ROS 2 bridge node (`depthflow-ros2` beside this program) when `--ros2` or the
+/// manifest's `[ros2] enabled` asks for it: it taps the detections edge (when the graph has
+/// one) and the cleaned depth (raw depth when the graph ends at ingest) with the QoS the graph
+/// runs them with, and gets the `[ros2]` table as its configuration (checked here first, so a
+/// typo stops `up` before anything starts).
+fn ros2_bridge(
+    manifest: &Manifest,
+    opts: &UpOptions,
+    prefix: &str,
+    iox: Option<&Path>,
+) -> anyhow::Result<Option<Proc>> {
+    let config = depthflow_ros2_bridge::BridgeConfig::from_table(manifest.ros2.as_ref())
+        .map_err(|e| anyhow!("manifest {e}"))?;
+    if !(opts.ros2 || config.enabled) {
+        return Ok(None);
+    }
+    let exe = std::env::current_exe().context("locate the depthflow executable")?;
+    let program = exe.with_file_name("depthflow-ros2");
+    if !program.exists() {
+        bail!(
+            "{} not found: the ROS 2 bridge needs the `ros2` feature \
+             (`cargo build --release --workspace --bins --features ros2`)",
+            program.display()
+        );
+    }
+    let has = |s: StageId| manifest.stages.iter().any(|x| x.name == s.name());
+    let detections = if has(StageId::Classify) {
+        manifest.qos(Edge::Detections).to_string()
+    } else {
+        "off".into()
+    };
+    let depth_edge = if has(StageId::Preprocess) {
+        Edge::CleanDepth
+    } else {
+        Edge::RawDepth
+    };
+    let mut args = vec![
+        "--prefix".into(),
+        prefix.to_string(),
+        "--stats-interval-ms".into(),
+        manifest.pipeline.stats_interval_ms.to_string(),
+        "--config".into(),
+        toml::to_string(&manifest.ros2.clone().unwrap_or_default()).context("[ros2]")?,
+        "--detections-qos".into(),
+        detections,
+        "--depth-edge".into(),
+        depth_edge.name().into(),
+        "--depth-qos".into(),
+        manifest.qos(depth_edge).to_string(),
+    ];
+    if let Some(c) = iox {
+        args.extend(["--iceoryx2-config".into(), c.display().to_string()]);
+    }
+    Ok(Some(Proc {
+        stage: StageId::External,
+        name: "ros2".into(),
+        side: true,
+        replica: 0,
+        replicas: 1,
+        args,
+        program: vec![program.display().to_string()],
+        child: None,
+        pid: 0,
+        restarts: 0,
+        restart_at: None,
+        backoff: Duration::from_millis(manifest.restart.backoff_ms),
+    }))
 }
 
 fn drain_stats(
@@ -498,7 +582,7 @@ fn wait_ready(
         {
             bail!(
                 "{} replica {} exited during start-up ({status})",
-                p.stage.name(),
+                p.name.as_str(),
                 p.replica
             );
         }
@@ -508,7 +592,7 @@ fn wait_ready(
         if start.elapsed() > timeout {
             bail!(
                 "{} replica {} not ready after {:?}",
-                p.stage.name(),
+                p.name.as_str(),
                 p.replica,
                 timeout
             );
@@ -533,7 +617,7 @@ fn supervise(
                 p.restart_at = None;
                 p.restarts += 1;
                 tracing::warn!(
-                    stage = p.stage.name(),
+                    stage = p.name.as_str(),
                     replica = p.replica,
                     restart = p.restarts,
                     "restarting"
@@ -557,13 +641,13 @@ fn supervise(
         if !wanted || p.restarts >= policy.max_restarts {
             bail!(
                 "{} replica {} of {} exited ({status}); restart policy gives up",
-                p.stage.name(),
+                p.name.as_str(),
                 p.replica,
                 p.replicas
             );
         }
         tracing::warn!(
-            stage = p.stage.name(),
+            stage = p.name.as_str(),
             replica = p.replica,
             "exited ({status}); restarting in {:?}",
             p.backoff
@@ -596,7 +680,7 @@ fn stop_all(procs: &mut [Proc]) -> bool {
                     if !status.success() {
                         clean = false;
                         tracing::warn!(
-                            stage = p.stage.name(),
+                            stage = p.name.as_str(),
                             replica = p.replica,
                             "exited with {status}"
                         );
@@ -608,7 +692,7 @@ fn stop_all(procs: &mut [Proc]) -> bool {
                 }
                 _ => {
                     clean = false;
-                    tracing::warn!(stage = p.stage.name(), "did not stop; killing");
+                    tracing::warn!(stage = p.name.as_str(), "did not stop; killing");
                     let _ = child.kill();
                     let _ = child.wait();
                     break;

@@ -34,7 +34,7 @@ struct Cli {
 #[derive(clap::Args, Debug, Clone)]
 struct GraphArgs {
     /// Source spec FORMAT:PATH[?k=v&...] (tum:, washington-object:, washington-scenes:,
-    /// nyu-raw:, images:, synthetic:, mcap:).
+    /// nyu-raw:, images:, synthetic:, mcap:, ros2:).
     #[arg(long)]
     source: Option<String>,
     /// Run the graph only up to this stage.
@@ -73,6 +73,10 @@ struct GraphArgs {
     /// Trained model for descriptor, reduce and classify.
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Also publish detections, depth and camera info on ROS 2 topics (DDS domain from
+    /// ROS_DOMAIN_ID; topics and QoS in the manifest's [ros2]; needs the `ros2` feature).
+    #[arg(long)]
+    ros2: bool,
 }
 
 #[derive(Subcommand)]
@@ -116,6 +120,9 @@ enum Cmd {
         rate: String,
         #[arg(long)]
         prefix: Option<String>,
+        /// Also publish detections, depth and camera info on ROS 2 topics.
+        #[arg(long)]
+        ros2: bool,
     },
     /// Run the graph in this process (same library code as the stages) and write the last
     /// stage's outputs per frame.
@@ -293,6 +300,7 @@ fn up_options(g: &GraphArgs) -> anyhow::Result<launch::UpOptions> {
         prefix: g.prefix.clone(),
         metrics: g.metrics,
         model: g.model.clone(),
+        ros2: g.ros2,
         ..Default::default()
     })
 }
@@ -331,7 +339,8 @@ fn main() -> anyhow::Result<()> {
             model,
             rate,
             prefix,
-        } => commands::demo(frames, summary_json, metrics, model, rate, prefix)?,
+            ros2,
+        } => commands::demo(frames, summary_json, metrics, model, rate, prefix, ros2)?,
         Cmd::Process {
             source,
             until,

@@ -18,6 +18,10 @@ pub struct Manifest {
     pub edges: BTreeMap<String, Qos>,
     #[serde(rename = "stage", default)]
     pub stages: Vec<StageSpec>,
+    /// The ROS 2 bridge node's table (topics, QoS, frame id; see the README's "ROS 2"),
+    /// checked by the launcher.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros2: Option<toml::Table>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
