@@ -8,6 +8,8 @@ set -euo pipefail
 # Debian packages, one group per feature or test that needs them.
 APT_PACKAGES=(
     pkg-config
+    # ros2 (tests/tests/ros2.rs): `ip netns`, a network namespace of loopback alone for DDS.
+    iproute2
 )
 
 # Python packages for the interop tests (official iceoryx2 client, ROS 2 MCAP writers) and
@@ -19,6 +21,9 @@ PIP_PACKAGES=(
     lz4
     zstandard
     numpy
+    # ros2 (tests/tests/ros2.rs): Eclipse Cyclone DDS, the DDS under rmw_cyclonedds_cpp, as
+    # an independent ROS 2 peer (the wheel bundles its C library).
+    "cyclonedds==11.0.1"
 )
 
 missing=()

@@ -509,3 +509,28 @@ fn ros2_bag_from_the_official_python_writer_replays_through_the_graph() {
     check_counts(&s, 8);
     assert_eq!(assert_bit_exact(&spec, &out), 8);
 }
+
+/// A typo in the manifest's `[ros2]` table stops `up` before anything starts, naming the key
+/// (the bridge's configuration is checked by the launcher, in every build).
+#[test]
+fn ros2_table_typo_is_an_error_before_anything_starts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = tmp.path().join("m.toml");
+    std::fs::write(
+        &m,
+        "[pipeline]\nsource = \"synthetic:1?frames=2\"\n[ros2]\nenabled = true\n\
+         [ros2.depth]\ntopik = \"/x\"\n[[stage]]\nname = \"ingest\"\n",
+    )
+    .unwrap();
+    let out = depthflow(&[
+        "up",
+        m.to_str().unwrap(),
+        "--prefix",
+        &unique_prefix("r2typo"),
+    ])
+    .output()
+    .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("topik"), "{err}");
+}
