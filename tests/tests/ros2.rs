@@ -159,6 +159,12 @@ fn file_detections(path: &Path) -> Vec<(String, f32, PixelBox, [f32; 3], [f32; 3
         .collect()
 }
 
+/// The values as `f32`: what travels as `float64` is the `f32` of the contract, widened, and
+/// serde_json's default float parsing may miss the last bit of a `f64` (never of an `f32`).
+fn f32s(v: &Value) -> Vec<f32> {
+    f64s(v).into_iter().map(|x| x as f32).collect()
+}
+
 fn f64s(v: &Value) -> Vec<f64> {
     v.as_array()
         .unwrap()
@@ -311,13 +317,12 @@ fn cyclone_dds_plays_frames_in_and_receives_detections_and_depth() {
                 let r = &m["results"].as_array().unwrap()[0];
                 assert_eq!(r["class_id"].as_str().unwrap(), class, "frame {i}");
                 assert_eq!(r["score"].as_f64().unwrap() as f32, *score, "frame {i}");
-                let c = f64s(&r["position"]);
-                assert_eq!(c, centroid.map(f64::from).to_vec(), "frame {i}");
+                assert_eq!(f32s(&r["position"]), centroid.to_vec(), "frame {i}");
                 assert_eq!(m["stamp"], *stamps[i]);
                 assert_eq!(m["id"], "");
             }
-            assert_eq!(f64s(&m3["center"]), centroid.map(f64::from).to_vec());
-            assert_eq!(f64s(&m3["size"]), extent.map(f64::from).to_vec());
+            assert_eq!(f32s(&m3["center"]), centroid.to_vec(), "frame {i}");
+            assert_eq!(f32s(&m3["size"]), extent.to_vec(), "frame {i}");
             assert_eq!(f64s(&m3["orientation"]), vec![0.0, 0.0, 0.0, 1.0]);
             let (c, sz) = (f64s(&m2["center"]), f64s(&m2["size"]));
             let back = depthflow_ros2::convert::pixel_box(&depthflow_ros2::msgs::BoundingBox2D {
@@ -367,8 +372,8 @@ fn cyclone_dds_plays_frames_in_and_receives_detections_and_depth() {
         assert_eq!(ci["width"], f["width"]);
     }
     println!(
-        "{FRAMES} frames through ros2: (16UC1 and 32FC1), {objects} detections equal to \
-         `process`; {} depth images and {} camera infos received",
+        "{FRAMES} frames through ros2: (16UC1 and 32FC1), {objects} detections ({named} \
+         named) equal to `process`; {} depth images and {} camera infos received",
         depth.len(),
         infos.len()
     );
