@@ -133,8 +133,11 @@ fn model(dir: &Path) -> PathBuf {
     m
 }
 
-/// `(class, score, box)` of each detection of a `<stem>_detections.json`.
-fn file_detections(path: &Path) -> Vec<(String, f32, PixelBox, [f32; 3], [f32; 3])> {
+/// Class, score, pixel box, centroid and extent of a detection.
+type Det = (String, f32, PixelBox, [f32; 3], [f32; 3]);
+
+/// The detections of a `<stem>_detections.json`.
+fn file_detections(path: &Path) -> Vec<Det> {
     let v = read_json(path);
     v["detections"]
         .as_array()

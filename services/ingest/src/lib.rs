@@ -136,6 +136,9 @@ pub struct SourceOptions {
 }
 
 /// What waiting on a source gave.
+// As large as `next_frame`'s `Option<Result<Frame, _>>`, and moved once per frame as that is;
+// a box would add an allocation per frame.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum Polled {
     /// A frame, or one that was skipped (the error names it and why).
