@@ -63,7 +63,27 @@ pub fn check_manifest(m: &Manifest) -> anyhow::Result<()> {
         }
         check_stage(stage, &spec.config)?;
     }
+    check_ros2(m)?;
     Ok(())
+}
+
+/// The manifest's `[ros2]` table (the ROS 2 bridge node's), checked in every build and
+/// whether or not this run starts the bridge: a typo is an error naming the key (with its
+/// table path) and the keys known there.
+pub fn check_ros2(m: &Manifest) -> anyhow::Result<depthflow_ros2_bridge::BridgeConfig> {
+    let table = m.ros2.as_ref();
+    depthflow_ros2_bridge::BridgeConfig::from_table(table).map_err(|e| {
+        let Some((key, known)) = unknown_field(&e) else {
+            return anyhow!("manifest {e}");
+        };
+        let path = table
+            .and_then(|t| key_path(t, &key))
+            .unwrap_or_else(|| key.clone());
+        anyhow!(
+            "manifest: unknown key `{path}` in [ros2] (known there: {})",
+            known.join(", ")
+        )
+    })
 }
 
 /// Turns serde's message into one that names the stage, the key (with its table path when

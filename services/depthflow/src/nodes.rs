@@ -1,9 +1,10 @@
 //! Nodes beside the six stages that `up` starts and supervises like stages: the Zenoh bridge
-//! (`--zenoh`, or a manifest's `[zenoh]` table) and the Foxglove server (`--foxglove`). Each
-//! reads edges latest-wins through its own taps, so none of them can slow the stages.
+//! (`--zenoh`, or a manifest's `[zenoh]` table), the Foxglove server (`--foxglove`) and the
+//! ROS 2 bridge (`--ros2`, or a manifest's `[ros2]` with `enabled = true`). Each reads edges
+//! latest-wins through its own taps, so none of them can slow the stages.
 
 use anyhow::{Context, anyhow, bail};
-use depthflow_contract::Edge;
+use depthflow_contract::{Edge, StageId};
 use depthflow_remote::{DEFAULT_EDGES, ZenohSpec};
 use depthflow_runtime::manifest::{Manifest, ZenohSection};
 use std::path::PathBuf;
@@ -24,6 +25,10 @@ pub struct NodeArgs {
     /// image in colour, the detections as image annotations, per-stage latency.
     #[arg(long, value_name = "ADDR")]
     pub foxglove: Option<std::net::SocketAddr>,
+    /// Publish detections, depth and camera info on ROS 2 topics (DDS domain from
+    /// ROS_DOMAIN_ID; topics and QoS in the manifest's [ros2]; needs the `ros2` feature).
+    #[arg(long)]
+    pub ros2: bool,
 }
 
 /// One extra node: its name in the stats and logs, its program and its own arguments (the
@@ -123,7 +128,47 @@ pub fn extra_nodes(manifest: &Manifest, args: &NodeArgs) -> anyhow::Result<Vec<N
             ],
         });
     }
+    if let Some(node) = ros2_node(manifest, args.ros2)? {
+        out.push(node);
+    }
     Ok(out)
+}
+
+/// The ROS 2 bridge (`depthflow-ros2`) when `--ros2` or the manifest's `[ros2] enabled` asks
+/// for it: it taps the detections edge (when the graph has a classify stage) and the cleaned
+/// depth (the raw depth when the graph has no preprocess stage) with the QoS the graph runs
+/// them with, and gets the `[ros2]` table as its configuration, checked here first.
+fn ros2_node(manifest: &Manifest, flag: bool) -> anyhow::Result<Option<NodeSpec>> {
+    let config = crate::configs::check_ros2(manifest)?;
+    if !(flag || config.enabled) {
+        return Ok(None);
+    }
+    let has = |s: StageId| manifest.stages.iter().any(|x| x.name == s.name());
+    let detections = if has(StageId::Classify) {
+        manifest.qos(Edge::Detections).to_string()
+    } else {
+        "off".into()
+    };
+    let depth_edge = if has(StageId::Preprocess) {
+        Edge::CleanDepth
+    } else {
+        Edge::RawDepth
+    };
+    let table = toml::to_string(&manifest.ros2.clone().unwrap_or_default()).context("[ros2]")?;
+    Ok(Some(NodeSpec {
+        name: "ros2",
+        program: program("depthflow-ros2", "ros2")?,
+        args: vec![
+            "--config".into(),
+            table,
+            "--detections-qos".into(),
+            detections,
+            "--depth-edge".into(),
+            depth_edge.name().into(),
+            "--depth-qos".into(),
+            manifest.qos(depth_edge).to_string(),
+        ],
+    }))
 }
 
 #[cfg(test)]
@@ -175,6 +220,69 @@ mod tests {
             ..Default::default()
         });
         assert!(extra_nodes(&bad, &NodeArgs::default()).is_err());
+    }
+
+    #[test]
+    fn ros2_table_typos_are_errors_with_or_without_the_flag() {
+        let m = manifest("[ros2]\n[ros2.depth]\ntopik = \"/x\"\n");
+        for flag in [false, true] {
+            let a = NodeArgs {
+                ros2: flag,
+                ..Default::default()
+            };
+            let e = extra_nodes(&m, &a).unwrap_err().to_string();
+            assert!(e.contains("depth.topik"), "{e}");
+        }
+        // A table that does not ask for the bridge starts nothing.
+        let m = manifest("[ros2]\nframe_id = \"head\"\n");
+        assert!(extra_nodes(&m, &NodeArgs::default()).unwrap().is_empty());
+    }
+
+    #[test]
+    fn ros2_taps_the_edges_the_graph_has() {
+        let m = manifest(
+            "[edges]\nclean_depth = \"latest\"\n[ros2]\nenabled = true\n\
+             [[stage]]\nname = \"preprocess\"\n[[stage]]\nname = \"classify\"\n",
+        );
+        // The program exists only in a build with the feature; the arguments are what matter.
+        match extra_nodes(&m, &NodeArgs::default()) {
+            Ok(nodes) => {
+                assert_eq!(nodes[0].name, "ros2");
+                let a = &nodes[0].args;
+                assert_eq!(a[0], "--config");
+                assert!(a[1].contains("enabled = true"), "{}", a[1]);
+                assert_eq!(
+                    a[2..],
+                    [
+                        "--detections-qos",
+                        "lossless",
+                        "--depth-edge",
+                        "clean_depth",
+                        "--depth-qos",
+                        "latest"
+                    ]
+                );
+            }
+            Err(e) => assert!(e.to_string().contains("`ros2` feature"), "{e}"),
+        }
+        let a = NodeArgs {
+            ros2: true,
+            ..Default::default()
+        };
+        match extra_nodes(&manifest(""), &a) {
+            Ok(nodes) => assert_eq!(
+                nodes[0].args[2..],
+                [
+                    "--detections-qos",
+                    "off",
+                    "--depth-edge",
+                    "raw_depth",
+                    "--depth-qos",
+                    "lossless"
+                ]
+            ),
+            Err(e) => assert!(e.to_string().contains("`ros2` feature"), "{e}"),
+        }
     }
 
     #[test]

@@ -18,6 +18,7 @@
 //! | `rosbag` | ROS 1 `.bag`, ROS 2 bag directory, `.mcap` or `.db3` | `topic fx fy cx cy` | 0.001 | as `mcap` |
 //! | `freenect` | a Kinect's index (libfreenect, feature `freenect`) | `fx fy cx cy` | 0.001 | the device's zero plane |
 //! | `zenoh` | `ENDPOINT` (another host's bridge, `tcp/HOST:7447`) or a `--zenoh` spec | `edge prefix` | sender's | sender's |
+//! | `ros2` (feature `ros2`) | a live ROS 2 image topic | `qos depth info fx fy cx cy` | 0.001 | its `camera_info` topic, or given |
 //! | `synthetic` | seed | `frames classes objects=N/MIN-MAX distance=A-B elevation=A-B cut=F close=G width height noise=0/1` | renderer's | renderer's |
 //!
 //! All file sources are finite, rewindable and ordered naturally (`2` before `10`); unknown
@@ -34,6 +35,8 @@ pub mod images;
 pub mod mat;
 pub mod mcap;
 pub mod nyu;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 pub mod rosbag;
 pub mod synthetic;
 pub mod tum;
@@ -229,8 +232,9 @@ impl std::fmt::Display for SourceSpec {
     }
 }
 
-/// The formats [`open`] knows, for help texts.
-pub const FORMATS: [&str; 10] = [
+/// The formats [`open`] knows, for help texts (`freenect`, `zenoh` and `ros2` need their cargo
+/// features).
+pub const FORMATS: [&str; 11] = [
     "tum",
     "washington-object",
     "washington-scenes",
@@ -241,6 +245,7 @@ pub const FORMATS: [&str; 10] = [
     "rosbag",
     "freenect",
     "zenoh",
+    "ros2",
 ];
 
 /// FNV-1a of the spec text: a stable [`FrameHeader::source_id`] (same spec, same id, on every
@@ -300,6 +305,17 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceE
         "nyu-raw" => nyu::open(&parsed, opts)?,
         "images" => images::open(&parsed, opts)?,
         "mcap" => mcap::open(&parsed, opts)?,
+        #[cfg(feature = "ros2")]
+        "ros2" => ros2::open(&parsed, opts)?,
+        #[cfg(not(feature = "ros2"))]
+        "ros2" => {
+            return Err(SourceError::Spec {
+                spec: spec.to_string(),
+                reason: "this build has no ROS 2: build with the `ros2` cargo feature \
+                         (`cargo build --release --workspace --bins --features ros2`)"
+                    .into(),
+            });
+        }
         "synthetic" => synthetic::open(&parsed, opts)?,
         "rosbag" => rosbag::open(&parsed, opts)?,
         "freenect" => freenect::open(&parsed, opts)?,
@@ -444,6 +460,14 @@ impl Label {
                 format!("label `{category}`: 1-64 letters, digits, `_` or `-`"),
             ));
         }
+        if spec.format == "ros2" {
+            return Err(bad(
+                spec,
+                "a live topic is not a training set: record it to MCAP first (`ros2 bag \
+                 record -s mcap`) and label that (`mcap:FILE?label=...`)"
+                    .into(),
+            ));
+        }
         if matches!(
             spec.format.as_str(),
             "washington-object" | "washington-scenes" | "synthetic"
@@ -497,6 +521,16 @@ mod tests {
         assert_ne!(source_id("tum:a"), source_id("tum:b"));
     }
 
+    #[cfg(not(feature = "ros2"))]
+    #[test]
+    fn ros2_sources_name_the_feature_they_need() {
+        let e = open("ros2:/camera/depth/image_raw", &SourceOptions::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("`ros2` cargo feature"), "{e}");
+    }
+
     #[test]
     fn label_options_name_every_frame() {
         let mut s =
@@ -519,6 +553,7 @@ mod tests {
             "tum:d?label=mug&video=x",
             "tum:d?video=1",
             "washington-object:d?label=mug",
+            "ros2:/camera/depth/image_raw?label=mug",
         ] {
             let mut s = SourceSpec::parse(bad).unwrap();
             assert!(Label::take(&mut s).is_err(), "{bad}");

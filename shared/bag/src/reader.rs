@@ -306,13 +306,11 @@ pub fn decode_image_depth(
     data: &[u8],
 ) -> Result<DepthFrame, String> {
     let img: Image = msgs::decode(data)?;
-    if img.header.stamp.sec < 0 || img.header.stamp.nanosec >= 1_000_000_000 {
-        return Err(format!(
-            "header.stamp {:?} is not a valid time",
-            img.header.stamp
-        ));
-    }
-    let stamp_ns = img.header.stamp.sec as u64 * 1_000_000_000 + img.header.stamp.nanosec as u64;
+    let stamp_ns = img
+        .header
+        .stamp
+        .to_ns()
+        .map_err(|e| format!("header.{e}"))?;
     let (out, unit) = image_depth(
         img.width,
         img.height,
@@ -393,20 +391,11 @@ pub fn image_depth(
                 } else {
                     f32::from_le_bytes(b)
                 };
-                metres_to_mm(m)
+                msgs::metres_to_mm(m)
             }));
         }
     }
     Ok((out, 0.001))
-}
-
-/// `32FC1` metres to millimetre counts; invalid or out-of-range readings are 0 ("no depth").
-fn metres_to_mm(m: f32) -> u16 {
-    if !(m.is_finite() && m > 0.0) {
-        return 0;
-    }
-    let mm = (m as f64 * 1000.0).round();
-    if mm <= 65_535.0 { mm as u16 } else { 0 }
 }
 
 /// A linear, streaming pass over an MCAP file (chunks decompressed one at a time).
@@ -500,6 +489,8 @@ impl Stream {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use crate::msgs::metres_to_mm;
 
     #[test]
     fn metres_convert_with_invalid_as_zero() {

@@ -21,6 +21,10 @@ pub struct Manifest {
     /// `[zenoh]`: republish edges on Zenoh (the `depthflow-zenoh` node; `--zenoh` overrides).
     #[serde(default)]
     pub zenoh: Option<ZenohSection>,
+    /// `[ros2]`: the ROS 2 bridge node's table (topics, QoS, frame id; see the README's
+    /// "ROS 2"), checked by the launcher before anything starts (`--ros2` starts the node).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros2: Option<toml::Table>,
 }
 
 /// A manifest's `[zenoh]` table: `listen`, `connect` (endpoint lists), `mode`
