@@ -215,6 +215,37 @@ struct SideCounts {
     failed: u64,
 }
 
+/// Counts what the publishing thread did with a frame: the primary edge's in the node's
+/// stats (with its latency), the other edge's in `side`.
+fn count_report(stage: &mut Stage, side: &mut SideCounts, primary: Edge, r: Report) {
+    match r {
+        Report::Published {
+            edge,
+            received_ns,
+            sent_ns,
+            capture_ns,
+        } => {
+            if edge == primary {
+                stage.record_output(received_ns, sent_ns, capture_ns);
+            } else {
+                side.published += 1;
+            }
+        }
+        Report::Failed {
+            edge,
+            sequence,
+            reason,
+        } => {
+            tracing::warn!("frame {sequence} not published: {reason}");
+            if edge == primary {
+                stage.stats_mut().rejected += 1;
+            } else {
+                side.failed += 1;
+            }
+        }
+    }
+}
+
 /// A ROS 2 node name from the service prefix: letters, digits and `_`, not starting with a
 /// digit.
 fn node_name(prefix: &str) -> String {
@@ -380,32 +411,7 @@ fn main() -> anyhow::Result<()> {
             }
         }
         for r in reports.try_iter() {
-            match r {
-                Report::Published {
-                    edge,
-                    received_ns,
-                    sent_ns,
-                    capture_ns,
-                } => {
-                    if edge == primary {
-                        stage.record_output(received_ns, sent_ns, capture_ns);
-                    } else {
-                        side.published += 1;
-                    }
-                }
-                Report::Failed {
-                    edge,
-                    sequence,
-                    reason,
-                } => {
-                    tracing::warn!("frame {sequence} not published: {reason}");
-                    if edge == primary {
-                        stage.stats_mut().rejected += 1;
-                    } else {
-                        side.failed += 1;
-                    }
-                }
-            }
+            count_report(stage, &mut side, primary, r);
         }
         Ok(())
     });
@@ -415,6 +421,12 @@ fn main() -> anyhow::Result<()> {
         shared.wake.notify_one();
     }
     let _ = worker.join();
+    // What the thread published after the loop's last look (the last frames before the
+    // stop) is counted too, in a last stats sample after the one the loop sent on stopping.
+    for r in reports.try_iter() {
+        count_report(&mut stage, &mut side, primary, r);
+    }
+    stage.publish_stats();
     let st = stage.stats();
     tracing::info!(
         "{}: {} taken, {} published, {} skipped (latest wins), {} rejected; {}: {side:?}",
