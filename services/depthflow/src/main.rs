@@ -37,7 +37,7 @@ struct Cli {
 #[derive(clap::Args, Debug, Clone)]
 struct GraphArgs {
     /// Source spec FORMAT:PATH[?k=v&...] (tum:, washington-object:, washington-scenes:,
-    /// nyu-raw:, images:, synthetic:, mcap:).
+    /// nyu-raw:, images:, synthetic:, mcap:, rosbag:, freenect:, zenoh:, ros2:).
     #[arg(long)]
     source: Option<String>,
     /// Run the graph only up to this stage.
