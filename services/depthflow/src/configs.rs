@@ -225,7 +225,10 @@ mod tests {
         }
         let text = std::fs::read_to_string(dir.join("default.toml"))
             .unwrap()
-            .replace("hole_fill = \"none\"", "hole_fil = \"none\"");
+            .replace(
+                "name = \"preprocess\"\n",
+                "name = \"preprocess\"\n[stage.config]\nhole_fil = \"none\"\n",
+            );
         let e = check_manifest(&Manifest::parse(&text).unwrap())
             .unwrap_err()
             .to_string();

@@ -242,7 +242,9 @@ mod tests {
     fn ros2_taps_the_edges_the_graph_has() {
         let m = manifest(
             "[edges]\nclean_depth = \"latest\"\n[ros2]\nenabled = true\n\
-             [[stage]]\nname = \"preprocess\"\n[[stage]]\nname = \"classify\"\n",
+             [[stage]]\nname = \"preprocess\"\n[[stage]]\nname = \"segment\"\n\
+             [[stage]]\nname = \"descriptor\"\n[[stage]]\nname = \"reduce\"\n\
+             [[stage]]\nname = \"classify\"\n",
         );
         // The program exists only in a build with the feature; the arguments are what matter.
         match extra_nodes(&m, &NodeArgs::default()) {
