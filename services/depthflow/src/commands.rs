@@ -932,9 +932,6 @@ pub fn demo(
     Ok(())
 }
 
-/// Formats whose frames come from outside as they happen: nothing to preload.
-const LIVE_FORMATS: [&str; 3] = ["freenect", "ros2", "zenoh"];
-
 /// The bench's source: a finite one decoded into memory before the clock starts
 /// (`?preload=1`), so it costs the graph what a sensor's driver would (a copy per frame),
 /// not the decoding of files or the rendering of synthetic scenes. A spec that says
@@ -945,7 +942,7 @@ fn bench_source(spec: &str) -> String {
     let says_preload = query
         .split('&')
         .any(|kv| kv.split('=').next() == Some("preload"));
-    if LIVE_FORMATS.contains(&format) || says_preload {
+    if depthflow_ingest::LIVE_FORMATS.contains(&format) || says_preload {
         return spec.to_string();
     }
     let sep = if spec.contains('?') { '&' } else { '?' };

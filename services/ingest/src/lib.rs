@@ -298,6 +298,16 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceE
     let mut parsed = SourceSpec::parse(spec)?;
     let label = Label::take(&mut parsed)?;
     let preload = take_preload(&mut parsed)?;
+    if preload.is_some() && LIVE_FORMATS.contains(&parsed.format.as_str()) {
+        // Reading a live stream to its end before the first frame would wait forever.
+        return Err(SourceError::Spec {
+            spec: spec.to_string(),
+            reason: format!(
+                "preload: `{}:` is a live source, it never ends",
+                parsed.format
+            ),
+        });
+    }
     let inner = match parsed.format.as_str() {
         "tum" => tum::open(&parsed, opts)?,
         "washington-object" => washington_object::open(&parsed, opts)?,
@@ -345,6 +355,9 @@ pub fn open(spec: &str, opts: &SourceOptions) -> Result<Box<dyn Source>, SourceE
         label,
     }))
 }
+
+/// Formats whose frames arrive as they happen (sensors, topics): never preloaded.
+pub const LIVE_FORMATS: [&str; 3] = ["freenect", "ros2", "zenoh"];
 
 /// Most bytes of depth a `?preload=1` source holds in memory.
 pub const PRELOAD_MAX_BYTES: usize = 4 << 30;
@@ -519,6 +532,21 @@ mod tests {
         assert!(open("bogus:x", &SourceOptions::default()).is_err());
         assert_eq!(source_id("a"), source_id("a"));
         assert_ne!(source_id("tum:a"), source_id("tum:b"));
+    }
+
+    #[test]
+    fn live_sources_refuse_preload() {
+        for spec in [
+            "freenect:0?preload=1",
+            "ros2:/depth?preload=1",
+            "zenoh:x?preload=1",
+        ] {
+            let e = open(spec, &SourceOptions::default())
+                .err()
+                .unwrap()
+                .to_string();
+            assert!(e.contains("live source"), "{spec}: {e}");
+        }
     }
 
     #[cfg(not(feature = "ros2"))]
