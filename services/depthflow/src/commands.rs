@@ -937,15 +937,16 @@ pub fn demo(
 /// not the decoding of files or the rendering of synthetic scenes. A spec that says
 /// `preload` itself, and live sensors, are left as they are.
 fn bench_source(spec: &str) -> String {
-    let format = spec.split(':').next().unwrap_or("");
-    let query = spec.split_once('?').map(|(_, q)| q).unwrap_or("");
-    let says_preload = query
-        .split('&')
-        .any(|kv| kv.split('=').next() == Some("preload"));
-    if depthflow_ingest::LIVE_FORMATS.contains(&format) || says_preload {
+    // A spec that does not parse is left for ingest to report.
+    let Ok(parsed) = depthflow_ingest::SourceSpec::parse(spec) else {
+        return spec.to_string();
+    };
+    if depthflow_ingest::LIVE_FORMATS.contains(&parsed.format.as_str())
+        || parsed.option("preload").is_some()
+    {
         return spec.to_string();
     }
-    let sep = if spec.contains('?') { '&' } else { '?' };
+    let sep = if parsed.options.is_empty() { '?' } else { '&' };
     format!("{spec}{sep}preload=1")
 }
 
