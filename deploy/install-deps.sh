@@ -8,7 +8,8 @@ set -euo pipefail
 # Debian packages, one group per feature or test that needs them.
 APT_PACKAGES=(
     pkg-config
-    # Feature `zenoh`: the two-host test (network namespaces, a veth pair, its own /dev/shm).
+    # Features `zenoh` and `ros2`: network namespaces (`ip netns`): the two-host test (a veth
+    # pair, its own /dev/shm) and the ROS 2 test's loopback-only namespace for DDS.
     iproute2
     util-linux
     # freenect: the Kinect v1 source links libfreenect; its tests replay dumps through
@@ -35,6 +36,9 @@ PIP_PACKAGES=(
     "eclipse-zenoh==1.10.2"
     # Feature `foxglove`: the WebSocket client of the Foxglove server test.
     websocket-client
+    # ros2 (tests/tests/ros2.rs): Eclipse Cyclone DDS, the DDS under rmw_cyclonedds_cpp, as
+    # an independent ROS 2 peer (the wheel bundles its C library).
+    "cyclonedds==11.0.1"
 )
 
 missing=()

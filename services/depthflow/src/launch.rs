@@ -317,6 +317,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         launched: Instant::now(),
         resources: Vec::new(),
         last_sample: None,
+        cpu_base: BTreeMap::new(),
     };
     let run = run_graph(
         &mut g,
@@ -378,6 +379,8 @@ struct Graph {
     launched: Instant,
     resources: Vec<crate::soak::ResourceSample>,
     last_sample: Option<Instant>,
+    /// Each process's CPU time (ns) when the frames started.
+    cpu_base: BTreeMap<u32, u64>,
 }
 
 impl Graph {
@@ -425,7 +428,7 @@ impl Graph {
                     .hops
                     .get(&(p.stage as u16, p.replica))
                     .map(|h| h.summary());
-                StageSummary::merge(&list, hops.as_ref(), with_resources)
+                StageSummary::merge(&list, hops.as_ref(), with_resources, &self.cpu_base)
             })
             .collect();
         stages.sort_by_key(|s| s.order_key());
@@ -435,6 +438,17 @@ impl Graph {
             wall_s: (wall_s * 1000.0).round() / 1000.0,
             fps: with_resources
                 .then(|| ((frames as f64 / wall_s.max(1e-9)) * 100.0).round() / 100.0),
+            cpu_ms_per_frame: with_resources.then(|| {
+                let ms: f64 = stages
+                    .iter()
+                    // The stages only: a node's (a bridge's) work is no frame's cost.
+                    .filter(|s| {
+                        StageId::from_name(&s.name).is_some_and(|i| i != StageId::External)
+                    })
+                    .filter_map(|s| s.cpu_ms_per_frame)
+                    .sum();
+                (ms * 1000.0).round() / 1000.0
+            }),
             stages,
             end_to_end_ms: LatencyMs::from(&self.e2e.summary()),
             sequences: self.sequences.summary(),
@@ -518,6 +532,15 @@ fn run_graph(
         last.name()
     );
     g.up_at = Some(Instant::now());
+    // Each process's CPU time when the frames start: startup (a model's loading) is no
+    // frame's cost.
+    g.book.drain(stats_sub);
+    g.cpu_base = g
+        .book
+        .by_pid
+        .iter()
+        .map(|(pid, s)| (*pid, s.stats.cpu_ns))
+        .collect();
 
     // Supervise: wake on the sink's events and every 100 ms for stats and child exits.
     let waitset = iceoryx2::prelude::WaitSetBuilder::new()

@@ -38,7 +38,7 @@ struct Cli {
 #[derive(clap::Args, Debug, Clone)]
 struct GraphArgs {
     /// Source spec FORMAT:PATH[?k=v&...] (tum:, washington-object:, washington-scenes:,
-    /// nyu-raw:, images:, synthetic:, mcap:).
+    /// nyu-raw:, images:, synthetic:, mcap:, rosbag:, freenect:, zenoh:, ros2:).
     #[arg(long)]
     source: Option<String>,
     /// Run the graph only up to this stage.
@@ -246,6 +246,11 @@ enum Cmd {
         /// Soak: seconds between resource readings.
         #[arg(long, default_value_t = 60.0)]
         sample_every: f64,
+        /// Read the source's files as they come, instead of decoding a finite source into
+        /// memory before the clock starts (the default: a replay then costs what a sensor
+        /// costs).
+        #[arg(long)]
+        no_preload: bool,
         #[command(flatten)]
         nodes: nodes::NodeArgs,
     },
@@ -444,6 +449,7 @@ fn main() -> anyhow::Result<()> {
             prefix,
             soak: Some(d),
             sample_every,
+            no_preload,
             ..
         } => {
             if !(sample_every.is_finite() && sample_every > 0.0) {
@@ -458,6 +464,7 @@ fn main() -> anyhow::Result<()> {
                 json.as_deref(),
                 prefix,
                 std::time::Duration::from_secs_f64(sample_every),
+                !no_preload,
             )?;
             soak::print(&r);
         }
@@ -470,6 +477,7 @@ fn main() -> anyhow::Result<()> {
             model,
             manifest,
             prefix,
+            no_preload,
             nodes,
             ..
         } => match what.as_deref() {
@@ -481,7 +489,17 @@ fn main() -> anyhow::Result<()> {
                 }
             }
             Some(o) => anyhow::bail!("unknown benchmark `{o}` (transport, or none for the graph)"),
-            None => commands::bench(&source, frames, &rate, json, model, manifest, prefix, nodes)?,
+            None => commands::bench(
+                &source,
+                frames,
+                &rate,
+                json,
+                model,
+                manifest,
+                prefix,
+                nodes,
+                !no_preload,
+            )?,
         },
         Cmd::Top { prefix, zenoh } => top::top(&prefix, zenoh.as_deref())?,
         Cmd::Stats {

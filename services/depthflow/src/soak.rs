@@ -175,7 +175,15 @@ pub fn soak(
     json: Option<&Path>,
     prefix: Option<String>,
     sample_every: Duration,
+    preload: bool,
 ) -> anyhow::Result<SoakReport> {
+    // As `bench`: a finite source decoded into memory first costs what a sensor would.
+    let spec = if preload {
+        crate::commands::bench_source(source)
+    } else {
+        source.to_string()
+    };
+    let source = spec.as_str();
     let manifest = match manifest {
         Some(p) => depthflow_runtime::manifest::Manifest::load(&p)?,
         None => launch::default_manifest()?,
@@ -197,6 +205,7 @@ pub fn soak(
         model,
         run_for: Some(duration),
         sample_every: Some(sample_every),
+        ready_timeout: Some(Duration::from_secs(if preload { 900 } else { 60 })),
         ..Default::default()
     };
     eprintln!(

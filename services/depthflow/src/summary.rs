@@ -42,6 +42,12 @@ pub struct StageSummary {
     pub cpu_percent: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rss_mb: Option<f64>,
+    /// The process's CPU time (user + system) from the graph's start to its stop, per frame
+    /// it handled: what a frame costs the stage, whatever the cores' contention did to its
+    /// latency. Startup (loading a model) is left out; a restarted replica's later processes
+    /// count whole (their start-up is what the restart cost).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cpu_ms_per_frame: Option<f64>,
     pub restarts: u32,
     /// Every process of this replica, first to newest.
     pub incarnations: Vec<Incarnation>,
@@ -72,6 +78,16 @@ pub struct Incarnation {
 }
 
 impl StageSummary {
+    /// Sets `cpu_ms_per_frame` from the CPU time the process had when the graph started
+    /// (`base_ns`, 0 for a process started later: a restart's startup counts then).
+    pub fn set_cpu_per_frame(&mut self, cpu_ns: u64, base_ns: u64) {
+        let frames = self.frames_in.max(self.frames_out);
+        self.cpu_ms_per_frame = (frames > 0).then(|| {
+            let ms = cpu_ns.saturating_sub(base_ns) as f64 / 1e6 / frames as f64;
+            (ms * 1000.0).round() / 1000.0
+        });
+    }
+
     pub fn from_stats(s: &StageStats, with_resources: bool) -> Self {
         let uptime_s = s.uptime_ns as f64 / 1e9;
         StageSummary {
@@ -92,6 +108,7 @@ impl StageSummary {
                 }
             }),
             rss_mb: with_resources.then(|| (s.rss_bytes as f64 / 1e6 * 10.0).round() / 10.0),
+            cpu_ms_per_frame: None,
             restarts: 0,
             incarnations: Vec::new(),
         }
@@ -102,10 +119,13 @@ impl StageSummary {
     /// newest process's. A process's latency histogram dies with it, so with more than one
     /// process the latency comes from `hops`: the processing times (sent minus received)
     /// this replica stamped on the frames that reached the graph's end, in every process.
+    /// `cpu_base` is each process's CPU time (ns) when the frames started; a process not in
+    /// it started later and counts whole.
     pub fn merge(
         stats: &[(Option<StageStats>, Incarnation)],
         hops: Option<&LatencySummary>,
         with_resources: bool,
+        cpu_base: &std::collections::BTreeMap<u32, u64>,
     ) -> Option<Self> {
         let newest = stats.iter().rev().find_map(|(s, _)| s.as_ref())?;
         let mut out = StageSummary::from_stats(newest, with_resources);
@@ -119,6 +139,17 @@ impl StageSummary {
             && let Some(h) = hops.filter(|h| h.count > 0)
         {
             out.latency_ms = h.into();
+        }
+        if with_resources {
+            let cpu_ns: u64 = stats
+                .iter()
+                .filter_map(|(s, _)| s.as_ref())
+                .map(|s| {
+                    s.cpu_ns
+                        .saturating_sub(cpu_base.get(&s.pid).copied().unwrap_or(0))
+                })
+                .sum();
+            out.set_cpu_per_frame(cpu_ns, 0);
         }
         out.incarnations = stats.iter().map(|(_, i)| i.clone()).collect();
         Some(out)
@@ -221,6 +252,9 @@ pub struct Summary {
     /// Every stage process's RSS, open fds and CPU time over the run (`bench --soak`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub resources: Option<Vec<crate::soak::ResourceSample>>,
+    /// The stages' `cpu_ms_per_frame` summed (replicas too): the graph's CPU per frame.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cpu_ms_per_frame: Option<f64>,
 }
 
 impl Summary {
@@ -236,12 +270,26 @@ impl Summary {
             }
         );
         eprintln!(
-            "{:<12} {:>3} {:>8} {:>4} {:>8} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9}",
-            "stage", "rep", "pid", "rst", "in", "out", "drop", "rej", "p50 ms", "p99 ms", "max ms"
+            "{:<12} {:>3} {:>8} {:>4} {:>8} {:>8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>9}",
+            "stage",
+            "rep",
+            "pid",
+            "rst",
+            "in",
+            "out",
+            "drop",
+            "rej",
+            "p50 ms",
+            "p99 ms",
+            "max ms",
+            "cpu ms/f"
         );
         for s in &self.stages {
+            let cpu = s
+                .cpu_ms_per_frame
+                .map_or_else(|| "-".to_string(), |c| format!("{c:.3}"));
             eprintln!(
-                "{:<12} {:>3} {:>8} {:>4} {:>8} {:>8} {:>7} {:>7} {:>9.3} {:>9.3} {:>9.3}",
+                "{:<12} {:>3} {:>8} {:>4} {:>8} {:>8} {:>7} {:>7} {:>9.3} {:>9.3} {:>9.3} {cpu:>9}",
                 s.name,
                 s.replica,
                 s.pid,
@@ -271,6 +319,9 @@ impl Summary {
             "end to end: p50 {:.3} ms, p90 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
             e.p50, e.p90, e.p99, e.max
         );
+        if let Some(c) = self.cpu_ms_per_frame {
+            eprintln!("stages' CPU: {c:.3} ms per frame");
+        }
     }
 }
 
@@ -324,6 +375,7 @@ mod tests {
             &[(Some(a), inc(&a, "exited")), (Some(b), inc(&b, "stopped"))],
             Some(&hops),
             false,
+            &Default::default(),
         )
         .unwrap();
         assert_eq!(
@@ -334,7 +386,13 @@ mod tests {
         assert_eq!(m.latency_ms.p50, 2.0);
         // one process: its own figures
         let one =
-            StageSummary::merge(&[(Some(b), inc(&b, "stopped"))], Some(&hops), false).unwrap();
+            StageSummary::merge(
+            &[(Some(b), inc(&b, "stopped"))],
+            Some(&hops),
+            false,
+            &Default::default(),
+        )
+        .unwrap();
         assert_eq!((one.restarts, one.latency_ms.p50), (0, 0.0));
     }
 }
