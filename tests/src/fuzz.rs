@@ -300,7 +300,28 @@ fn try_model(bytes: &[u8]) {
     if m.classifier.n_classes() != m.class_names.len() {
         return;
     }
-    let _ = depthflow_descriptor::Extractor::new(m.descriptor.clone());
+    // Building an extractor's kernel bases takes milliseconds, and most decodable mutations
+    // leave the descriptor part as it was: build it once per distinct descriptor model (the
+    // outcome is deterministic, so nothing goes untested).
+    thread_local! {
+        static BUILT: std::cell::RefCell<Vec<String>> =
+            const { std::cell::RefCell::new(Vec::new()) };
+    }
+    let key = format!("{:?}", m.descriptor);
+    let fresh = BUILT.with(|b| {
+        let mut b = b.borrow_mut();
+        if b.contains(&key) {
+            return false;
+        }
+        if b.len() >= 64 {
+            b.remove(0);
+        }
+        b.push(key);
+        true
+    });
+    if fresh {
+        let _ = depthflow_descriptor::Extractor::new(m.descriptor.clone());
+    }
     let mut frame = FrameHeader {
         width: 64,
         height: 48,

@@ -442,9 +442,7 @@ impl Graph {
                 let ms: f64 = stages
                     .iter()
                     // The stages only: a node's (a bridge's) work is no frame's cost.
-                    .filter(|s| {
-                        StageId::from_name(&s.name).is_some_and(|i| i != StageId::External)
-                    })
+                    .filter(|s| StageId::from_name(&s.name).is_some_and(|i| i != StageId::External))
                     .filter_map(|s| s.cpu_ms_per_frame)
                     .sum();
                 (ms * 1000.0).round() / 1000.0

@@ -385,8 +385,7 @@ mod tests {
         assert_eq!((m.restarts, m.incarnations.len()), (1, 2));
         assert_eq!(m.latency_ms.p50, 2.0);
         // one process: its own figures
-        let one =
-            StageSummary::merge(
+        let one = StageSummary::merge(
             &[(Some(b), inc(&b, "stopped"))],
             Some(&hops),
             false,

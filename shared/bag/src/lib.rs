@@ -67,6 +67,7 @@
 //! topic, the message's index on the topic and the reason, and the next call goes on with the
 //! next message.
 
+mod chunks;
 pub mod colors;
 pub mod msgs;
 mod reader;

@@ -66,6 +66,7 @@ impl BagReader {
     fn open_origin(origin: Origin, topic: Option<&str>) -> Result<Self, BagError> {
         let path = &origin.path();
         let mut stream = Stream::open(&origin)?;
+        stream.check_framing()?;
         let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
         let mut raw_channels: BTreeMap<u16, (String, u16, String)> = BTreeMap::new();
         let mut counts: BTreeMap<u16, u64> = BTreeMap::new();
@@ -442,6 +443,15 @@ impl Read for Input {
     }
 }
 
+impl std::io::Seek for Input {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        match self {
+            Input::File(f) => f.seek(pos),
+            Input::Memory(c) => c.seek(pos),
+        }
+    }
+}
+
 /// A linear, streaming pass over an MCAP file (chunks decompressed one at a time).
 struct Stream {
     path: PathBuf,
@@ -473,6 +483,23 @@ impl Stream {
             path,
             file,
             reader: LinearReader::new_with_options(options),
+        })
+    }
+
+    /// Rejects what the `mcap` crate would misread (see [`crate::chunks`]); the stream is
+    /// back at its start after it.
+    fn check_framing(&mut self) -> Result<(), BagError> {
+        use std::io::Seek;
+        let checked = crate::chunks::check_uncompressed_chunks(&mut self.file);
+        self.file
+            .seek(std::io::SeekFrom::Start(0))
+            .map_err(|source| BagError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+        checked.map_err(|reason| BagError::Mcap {
+            path: self.path.clone(),
+            reason,
         })
     }
 

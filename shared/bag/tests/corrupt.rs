@@ -260,3 +260,18 @@ fn random_corruption_never_panics() {
     println!("800 mutants: {opened} opened, {frames} frames decoded, {errors} errors");
     assert!(errors > 0 && opened > 0);
 }
+
+/// Found by the `mcap` fuzz target: an uncompressed chunk whose records run past its declared
+/// length made the `mcap` crate's reader subtract with overflow (a panic with overflow checks).
+#[test]
+fn fuzz_regression_chunk_record_past_its_chunk_is_an_error() {
+    let bytes = include_bytes!("fuzz_regressions/mcap_chunk_record_overrun.mcap").to_vec();
+    let Err(err) = BagReader::from_bytes(bytes, None) else {
+        panic!("a corrupt recording opened");
+    };
+    assert!(matches!(err, BagError::Mcap { .. }), "{err}");
+    assert!(
+        err.to_string().contains("runs past the chunk's records"),
+        "{err}"
+    );
+}
