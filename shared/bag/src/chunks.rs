@@ -31,21 +31,24 @@ pub(crate) fn check_uncompressed_chunks<R: Read + Seek>(r: &mut R) -> Result<(),
             return Ok(());
         };
         let body = pos + HEAD;
-        let Some(next) = body.checked_add(len).filter(|&n| n <= end) else {
-            return Ok(());
-        };
+        let next = body.saturating_add(len);
         if opcode == OP_FOOTER {
             return Ok(());
         }
         if opcode == OP_CHUNK {
+            // Also when the file ends inside the chunk: the reader goes through the records
+            // it has before it notices the end.
             check_chunk(r, pos, body, next)?;
+        }
+        if next > end {
+            return Ok(());
         }
         pos = next;
     }
     Ok(())
 }
 
-/// One chunk whose body spans `body..next`.
+/// One chunk whose body spans `body..next` (as declared: the file may end before).
 fn check_chunk<R: Read + Seek>(r: &mut R, at: u64, body: u64, next: u64) -> Result<(), String> {
     let Some(clen) = read_u32(r, body + CHUNK_FIXED) else {
         return Ok(());
@@ -75,6 +78,7 @@ fn check_chunk<R: Read + Seek>(r: &mut R, at: u64, body: u64, next: u64) -> Resu
             return bad("a record head");
         }
         let Some((_, len)) = read_head(r, p) else {
+            // The file ends first: the reader reports that.
             return Ok(());
         };
         if len > stop - p - HEAD {
@@ -148,6 +152,15 @@ mod tests {
         let f = file(&recs, 12 + 5);
         let e = check_uncompressed_chunks(&mut Cursor::new(f)).unwrap_err();
         assert!(e.contains("a record head"), "{e}");
+    }
+
+    #[test]
+    fn a_record_past_its_chunk_in_a_truncated_file_is_an_error() {
+        let recs = [record(0x05, &[1, 2, 3]), record(0x05, &[9; 10])].concat();
+        let mut f = file(&recs, recs.len() as u64 - 4);
+        f.truncate(f.len() - 20 - 9 - 2);
+        let e = check_uncompressed_chunks(&mut Cursor::new(f)).unwrap_err();
+        assert!(e.contains("a record at byte 69"), "{e}");
     }
 
     #[test]

@@ -265,13 +265,18 @@ fn random_corruption_never_panics() {
 /// length made the `mcap` crate's reader subtract with overflow (a panic with overflow checks).
 #[test]
 fn fuzz_regression_chunk_record_past_its_chunk_is_an_error() {
-    let bytes = include_bytes!("fuzz_regressions/mcap_chunk_record_overrun.mcap").to_vec();
-    let Err(err) = BagReader::from_bytes(bytes, None) else {
-        panic!("a corrupt recording opened");
-    };
-    assert!(matches!(err, BagError::Mcap { .. }), "{err}");
-    assert!(
-        err.to_string().contains("runs past the chunk's records"),
-        "{err}"
-    );
+    // The second: the same in a file that ends inside the chunk.
+    for bytes in [
+        &include_bytes!("fuzz_regressions/mcap_chunk_record_overrun.mcap")[..],
+        &include_bytes!("fuzz_regressions/mcap_chunk_record_overrun_truncated.mcap")[..],
+    ] {
+        let Err(err) = BagReader::from_bytes(bytes.to_vec(), None) else {
+            panic!("a corrupt recording opened");
+        };
+        assert!(matches!(err, BagError::Mcap { .. }), "{err}");
+        assert!(
+            err.to_string().contains("runs past the chunk's records"),
+            "{err}"
+        );
+    }
 }
