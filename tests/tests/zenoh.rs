@@ -194,9 +194,13 @@ fn output_within(mut c: Command, d: Duration) -> std::process::Output {
     out
 }
 
-/// `stats --json --once` on A (shared memory) or B (Zenoh).
+/// `stats --json --once` on A (shared memory) or B (Zenoh); no stage seen yet (it then exits
+/// 1 with nothing on stdout) is an empty list.
 fn stats_json(c: Command) -> serde_json::Value {
     let out = output_within(c, Duration::from_secs(30));
+    if !out.status.success() && out.stdout.is_empty() {
+        return serde_json::json!({ "stages": [] });
+    }
     serde_json::from_slice(&out.stdout).expect("stats JSON")
 }
 

@@ -9,7 +9,6 @@ use depthflow_classify::{ClassifierKind, TrainingInfo};
 use depthflow_contract::StageId;
 use depthflow_descriptor::{DescriptorModel, Extractor};
 use serde_json::json;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -114,24 +113,24 @@ pub fn features(
     let ex = Extractor::new(dm)?;
     let x = learn::pool_all(&ex, &refs)?;
     let dim = ex.model().dim();
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(out).with_context(|| format!("create {}", out.display()))?,
-    );
-    write!(f, "category,instance,video,frame,segment")?;
-    for i in 0..dim {
-        write!(f, ",f{i}")?;
-    }
-    writeln!(f)?;
+    // A class, instance or video name may hold a comma or a quote: the csv crate quotes it.
+    let mut f = csv::Writer::from_path(out).with_context(|| format!("create {}", out.display()))?;
+    let mut head: Vec<String> = ["category", "instance", "video", "frame", "segment"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    head.extend((0..dim).map(|i| format!("f{i}")));
+    f.write_record(&head)?;
     for (s, row) in samples.iter().zip(x.chunks(dim.max(1))) {
-        write!(
-            f,
-            "{},{},{},{},{}",
-            s.class, s.instance, s.video, s.frame, s.segment
-        )?;
-        for v in row {
-            write!(f, ",{v}")?;
-        }
-        writeln!(f)?;
+        let mut rec = vec![
+            s.class.clone(),
+            s.instance.clone(),
+            s.video.clone(),
+            s.frame.clone(),
+            s.segment.to_string(),
+        ];
+        rec.extend(row.iter().map(|v| v.to_string()));
+        f.write_record(&rec)?;
     }
     f.flush()?;
     eprintln!(

@@ -365,8 +365,10 @@ pub fn stats(prefix: &str, json: bool, once: bool, zenoh: Option<&str>) -> anyho
         drain(&feed, &mut view)?;
         if once && start.elapsed() >= window {
             if view.is_empty() {
-                eprintln!(
-                    "no stats received on `{prefix}/stats` (is a pipeline running with this prefix?)"
+                // A script asking "is it running?" gets its answer in the exit status.
+                anyhow::bail!(
+                    "no stats received on `{prefix}/stats` within {:.1} s (is a pipeline running with this prefix?)",
+                    window.as_secs_f64()
                 );
             }
             print(&view);

@@ -56,9 +56,17 @@ pub use stage::{
 };
 pub use stats::{LatencyHistogram, process_cpu_ns, process_rss_bytes};
 
-/// Starts `tracing` output on stderr, filtered by `DEPTHFLOW_LOG` (default `info`).
+/// Starts `tracing` output on stderr, filtered by `DEPTHFLOW_LOG`, else `RUST_LOG` (the
+/// Rust ecosystem's usual variable), else `info`. Colours only on a terminal (not into pipes,
+/// files or journald) and never with `NO_COLOR` set. A filter that does not parse is said so
+/// on stderr and `info` is used: logging must not stop a stage.
 pub fn init_tracing() {
-    let asked = std::env::var("DEPTHFLOW_LOG").unwrap_or_else(|_| "info".into());
+    use std::io::IsTerminal;
+    let (var, asked) = match (std::env::var("DEPTHFLOW_LOG"), std::env::var("RUST_LOG")) {
+        (Ok(v), _) => ("DEPTHFLOW_LOG", v),
+        (Err(_), Ok(v)) => ("RUST_LOG", v),
+        _ => ("", "info".to_string()),
+    };
     let mut directives = asked.clone();
     // Libraries whose `info` is per-packet chatter, or whose warnings are not ours to act on
     // (RustDDS warns of every datagram over 1,500 bytes, ros2-client of an unset
@@ -73,10 +81,14 @@ pub fn init_tracing() {
             directives.push_str(&format!(",{target}={level}"));
         }
     }
-    let filter = tracing_subscriber::EnvFilter::try_new(&directives)
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let filter = tracing_subscriber::EnvFilter::try_new(&directives).unwrap_or_else(|e| {
+        eprintln!("{var}={asked:?} is not a log filter ({e}); logging at info");
+        tracing_subscriber::EnvFilter::new("info")
+    });
+    let ansi = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(ansi)
         .with_writer(std::io::stderr)
         .with_target(false)
         .try_init();
