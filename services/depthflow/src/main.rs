@@ -41,13 +41,14 @@ struct GraphArgs {
     /// nyu-raw:, images:, synthetic:, mcap:, rosbag:, freenect:, zenoh:, ros2:).
     #[arg(long)]
     source: Option<String>,
-    /// Run the graph only up to this stage.
+    /// Run the graph only up to this stage (ingest, preprocess, segment, descriptor, reduce,
+    /// classify).
     #[arg(long)]
     until: Option<String>,
     /// Stop after this many frames have left the last stage.
     #[arg(long)]
     frames: Option<u64>,
-    /// QoS of every edge (overrides the manifest).
+    /// QoS of every edge, `lossless` or `latest` (overrides the manifest).
     #[arg(long)]
     qos: Option<Qos>,
     /// Write the last stage's outputs here (same files as `depthflow process --out`).
@@ -59,7 +60,7 @@ struct GraphArgs {
     /// Start the source again at its end.
     #[arg(long = "loop")]
     looping: bool,
-    /// `max` or frames per second.
+    /// Source pace: `max` (as fast as the graph takes, the default) or frames per second.
     #[arg(long)]
     rate: Option<String>,
     /// Pace by the recording's time stamps.
@@ -95,9 +96,10 @@ enum Cmd {
         /// Edge name (raw_depth, clean_depth, segments, descriptors, embeddings, detections,
         /// ground_truth) or stats.
         service: String,
+        /// Service name prefix of the graph to read (its `up --prefix` or manifest's).
         #[arg(long, env = "DEPTHFLOW_PREFIX", default_value = "depthflow")]
         prefix: String,
-        /// QoS the edge was started with.
+        /// QoS the edge was started with: `lossless` or `latest`.
         #[arg(long, default_value_t = Qos::Lossless)]
         qos: Qos,
         /// Exit after this many samples.
@@ -112,6 +114,7 @@ enum Cmd {
         /// Stop after N frames (default: run until Ctrl-C).
         #[arg(long)]
         frames: Option<u64>,
+        /// Write the run summary (counts, latencies per stage) as JSON to this file.
         #[arg(long)]
         summary_json: Option<PathBuf>,
         /// Serve Prometheus metrics on this address.
@@ -123,6 +126,7 @@ enum Cmd {
         /// Frames per second (default 15; `max` for as fast as the graph goes).
         #[arg(long, default_value = "15")]
         rate: String,
+        /// Service name prefix (default: the default manifest's, `depthflow`).
         #[arg(long)]
         prefix: Option<String>,
         #[command(flatten)]
@@ -131,14 +135,19 @@ enum Cmd {
     /// Run the graph in this process (same library code as the stages) and write the last
     /// stage's outputs per frame.
     Process {
+        /// Source spec FORMAT:PATH[?k=v&...] (the formats of `up --source`).
         #[arg(long)]
         source: String,
+        /// Last stage to run: ingest, preprocess, segment, descriptor, reduce or classify.
         #[arg(long, default_value = "classify")]
         until: String,
+        /// Folder for the per-frame files of the last stage (`<stem>_detections.json`, ...).
         #[arg(long)]
         out: PathBuf,
+        /// Trained model (needed when the graph runs past segment).
         #[arg(long)]
         model: Option<PathBuf>,
+        /// Stop after this many frames (default: the whole source).
         #[arg(long)]
         frames: Option<u64>,
         /// Manifest whose stage configurations to use (default: the default manifest).
@@ -147,25 +156,37 @@ enum Cmd {
     },
     /// One CSV row of descriptors per object segment of a dataset.
     Features {
+        /// Labelled data as a source spec (repeatable), e.g. `washington-object:DIR`.
         #[arg(long, required = true)]
         dataset: Vec<String>,
+        /// Model whose descriptor codebooks to use (default: learn them from the dataset).
         #[arg(long)]
         model: Option<PathBuf>,
+        /// CSV file to write (`category,instance,video,frame,segment,f0,...`).
         #[arg(long)]
         out: PathBuf,
+        /// Object outlines the rows are computed on: the dataset's masks, the segment stage's
+        /// objects, or `auto` (segments in whole scenes, masks on object crops).
         #[arg(long, value_enum, default_value_t = learn::MaskMode::Dataset)]
         mask: learn::MaskMode,
+        /// Only objects of these classes (comma-separated; default: all).
         #[arg(long, value_delimiter = ',')]
         classes: Option<Vec<String>>,
     },
     /// Train a model (descriptor codebooks, Isomap, classifier) from datasets.
     Train {
+        /// Labelled data as a source spec (repeatable), e.g. `washington-object:DIR`,
+        /// `synthetic:1`, `'mcap:mug.mcap?label=coffee_mug'`.
         #[arg(long, required = true)]
         dataset: Vec<String>,
+        /// Only objects of these classes (comma-separated; default: all).
         #[arg(long, value_delimiter = ',')]
         classes: Option<Vec<String>>,
+        /// Model file to write.
         #[arg(long)]
         out: PathBuf,
+        /// Classifier: `ksp` (kernel sliding perceptron, the paper's), `svm`, `rf` or `mlp`;
+        /// overrides the configuration's.
         #[arg(long, default_value = "ksp")]
         classifier: String,
         /// Training configuration (TOML: descriptor, isomap, classifier tables).
@@ -178,39 +199,51 @@ enum Cmd {
     },
     /// Evaluate a model, or cross-validate, and write a report.
     Eval {
+        /// Labelled data as a source spec (repeatable), e.g. `washington-scenes:DIR`.
         #[arg(long, required = true)]
         dataset: Vec<String>,
+        /// Model to evaluate (default: cross-validate, see `--folds`, `--leave-*-out`).
         #[arg(long)]
         model: Option<PathBuf>,
+        /// Cross-validate with this many folds (default 10 without `--model` or `--leave-*-out`).
         #[arg(long)]
         folds: Option<usize>,
+        /// Cross-validate leaving one object instance out at a time.
         #[arg(long)]
         leave_instance_out: bool,
+        /// Cross-validate leaving one video (recording) of an instance out at a time.
         #[arg(long)]
         leave_video_out: bool,
+        /// Classifier to train in cross-validation: `ksp`, `svm`, `rf` or `mlp`.
         #[arg(long, default_value = "ksp")]
         classifier: String,
+        /// Only objects of these classes (comma-separated; default: all).
         #[arg(long, value_delimiter = ',')]
         classes: Option<Vec<String>>,
-        /// e.g. `--sweep kernels=1,2,3 --sweep iterations=10,15,20,25`
+        /// Cross-validate every pair of descriptor kernels (1-5) and KSP iterations
+        /// (repeatable), e.g. `--sweep kernels=1,2,3 --sweep iterations=10,15,20,25`
         #[arg(long)]
         sweep: Vec<String>,
+        /// Training configuration for cross-validation (TOML, as `train --config`).
         #[arg(long)]
         config: Option<PathBuf>,
         /// Object outlines the labelled objects are classified (and cross-validation trains)
         /// with; `dataset` by default, the paper's protocol.
         #[arg(long, value_enum, default_value_t = learn::MaskMode::Dataset)]
         mask: learn::MaskMode,
+        /// Folder to write `report.json` and the SVG plots (confusion, ...) into.
         #[arg(long)]
         report: PathBuf,
     },
     /// Record what flows (depth, camera info, labels, detections) to MCAP.
     Record {
+        /// MCAP file to write.
         #[arg(long)]
         out: PathBuf,
+        /// Service name prefix of the graph to record (its `up --prefix` or manifest's).
         #[arg(long, env = "DEPTHFLOW_PREFIX", default_value = "depthflow")]
         prefix: String,
-        /// QoS the graph's edges run with.
+        /// QoS the graph's edges run with: `lossless` or `latest`.
         #[arg(long, default_value_t = Qos::Lossless)]
         qos: Qos,
         /// Stop after this many depth frames.
@@ -224,19 +257,26 @@ enum Cmd {
     Bench {
         /// `transport`: one hop through iceoryx2 against a Unix socket copy.
         what: Option<String>,
+        /// Source spec FORMAT:PATH[?k=v&...], looped; a finite one is decoded into memory first.
         #[arg(long, default_value = "synthetic:1?frames=1000")]
         source: String,
+        /// Stop after this many frames have left the last stage (not with `--soak`).
         #[arg(long, default_value_t = 900)]
         frames: u64,
+        /// `max` (as fast as the graph goes) or frames per second.
         #[arg(long, default_value = "max")]
         rate: String,
+        /// Write the run summary as JSON (with `--soak`: the soak report; with `transport`:
+        /// its rows).
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Trained model (default: the default model when the graph runs past segment).
         #[arg(long)]
         model: Option<PathBuf>,
         /// Manifest (default: the default graph).
         #[arg(long)]
         manifest: Option<PathBuf>,
+        /// Service name prefix (default: the manifest's; `soak<PID>` with `--soak`).
         #[arg(long)]
         prefix: Option<String>,
         /// Soak: run the graph this long (`90s`, `30m`, `2h`; lossless, the source looped),
@@ -261,6 +301,7 @@ enum Cmd {
     },
     /// Live terminal view of every stage's stats.
     Top {
+        /// Service name prefix of the graph to watch (its `up --prefix` or manifest's).
         #[arg(long, env = "DEPTHFLOW_PREFIX", default_value = "depthflow")]
         prefix: String,
         /// Watch a remote graph through its Zenoh bridge (`connect=tcp/HOST:7447`).
@@ -269,10 +310,13 @@ enum Cmd {
     },
     /// Every stage's stats (JSON for scripts).
     Stats {
+        /// Service name prefix of the graph to read (its `up --prefix` or manifest's).
         #[arg(long, env = "DEPTHFLOW_PREFIX", default_value = "depthflow")]
         prefix: String,
+        /// Print JSON instead of a table (a line each second; indented with `--once`).
         #[arg(long)]
         json: bool,
+        /// Print once after listening 1.5 s (2.5 s with `--zenoh`) and exit; an error if none came.
         #[arg(long)]
         once: bool,
         /// A remote graph's stats through its Zenoh bridge (`connect=tcp/HOST:7447`).
@@ -285,6 +329,7 @@ enum Cmd {
 enum DatasetCmd {
     /// Render synthetic scenes into the Washington layouts.
     Synth {
+        /// Seed of the synthetic stream (as in `synthetic:SEED`), with the default scenes.
         #[arg(long, required_unless_present = "source", conflicts_with = "source")]
         seed: Option<u64>,
         /// Frames to write (with `--source`, instead of the spec's `frames`).
@@ -294,8 +339,10 @@ enum DatasetCmd {
         /// as `train`, `eval` and `up` read them.
         #[arg(long)]
         source: Option<String>,
+        /// Folder to write the dataset into.
         #[arg(long)]
         out: PathBuf,
+        /// Folder layout to write (read back by `washington-object:` or `washington-scenes:`).
         #[arg(long, value_parser = ["washington-object", "washington-scenes"])]
         layout: String,
     },

@@ -14,10 +14,10 @@ pub struct StageArgs {
     /// Number of replicas of this stage.
     #[arg(long, default_value_t = 1)]
     pub replicas: u16,
-    /// QoS of the input edge(s).
+    /// QoS of the input edge(s): `lossless` or `latest`.
     #[arg(long, default_value_t = Qos::Lossless)]
     pub qos_in: Qos,
-    /// QoS of the output edge.
+    /// QoS of the output edge: `lossless` or `latest`.
     #[arg(long, default_value_t = Qos::Lossless)]
     pub qos_out: Qos,
     /// Stage configuration as inline TOML (the manifest's `[stage.config]` table).
@@ -26,7 +26,7 @@ pub struct StageArgs {
     /// Stage configuration file (TOML); `--config` entries override it.
     #[arg(long)]
     pub config_file: Option<PathBuf>,
-    /// Stats publication period.
+    /// Stats publication period in milliseconds.
     #[arg(long, default_value_t = 1000)]
     pub stats_interval_ms: u64,
     /// iceoryx2 configuration file (`deploy/iceoryx2.toml`); the built-in defaults otherwise.
