@@ -142,22 +142,10 @@ fn shm_files(tag: &str) -> Vec<String> {
         .unwrap_or_default()
 }
 
-fn model(dir: &Path) -> PathBuf {
-    let m = dir.join("m.dfm");
-    run_ok(depthflow(&[
-        "train",
-        "--dataset",
-        "synthetic:5?frames=40",
-        "--out",
-        m.to_str().unwrap(),
-    ]));
-    m
-}
-
 #[test]
 fn every_stage_killed_and_one_hung_the_graph_recovers() {
     let tmp = tempfile::tempdir().unwrap();
-    let model = model(tmp.path());
+    let model = small_model(tmp.path());
     let (source, what) = match depthflow_contract::data_or_skip("washington-scenes/desk") {
         Some(d) => (
             format!("washington-scenes:{}", d.display()),
@@ -405,7 +393,7 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
 
     // Nothing left behind.
     drop(stats);
-    let left = services_with_prefix_in(&prefix, &iox);
+    let left = depthflow_runtime::services_with_prefix(&prefix, Some(&iox)).unwrap();
     assert!(left.is_empty(), "services left: {left:?}");
     // iceoryx2 keeps one 16-byte node counter per domain (`<prefix>_..._node.*.global_mgmt`,
     // persistent by design: created on first use, never removed; the default domain has its
@@ -419,20 +407,4 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
     assert!(shm.is_empty(), "/dev/shm files left: {shm:?}");
     let files = files_under(&iox_root);
     assert!(files.is_empty(), "iceoryx2 files left: {files:?}");
-}
-
-fn services_with_prefix_in(prefix: &str, iox: &Path) -> Vec<String> {
-    use iceoryx2::prelude::*;
-    let p = iox.to_string_lossy();
-    let file = FilePath::new(p.as_bytes()).unwrap();
-    let config = Config::from_file(&file).unwrap();
-    let mut names = vec![];
-    let _ = ipc::Service::list(&config, |s| {
-        let n = s.static_details.name().to_string();
-        if n.starts_with(&format!("{prefix}/")) {
-            names.push(n);
-        }
-        CallbackProgression::Continue
-    });
-    names
 }

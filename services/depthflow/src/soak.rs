@@ -214,7 +214,7 @@ pub fn soak(
         sample_every.as_secs_f64()
     );
     let summary = launch::up(manifest, &opts)?;
-    let stale_services = services_with_prefix(&prefix, iox.as_deref());
+    let stale_services = depthflow_runtime::services_with_prefix(&prefix, iox.as_deref())?;
     let samples = summary.resources.clone().unwrap_or_default();
     let report = SoakReport {
         source: source.to_string(),
@@ -236,24 +236,6 @@ pub fn soak(
             .with_context(|| format!("write {}", p.display()))?;
     }
     Ok(report)
-}
-
-/// The iceoryx2 services named `<prefix>/...` (with the run's iceoryx2 configuration).
-fn services_with_prefix(prefix: &str, iox: Option<&Path>) -> Vec<String> {
-    use iceoryx2::prelude::*;
-    let config = iox
-        .and_then(|p| FilePath::new(p.to_string_lossy().as_bytes()).ok())
-        .and_then(|f| Config::from_file(&f).ok())
-        .unwrap_or_else(|| Config::global_config().clone());
-    let mut names = vec![];
-    let _ = ipc::Service::list(&config, |s| {
-        let n = s.static_details.name().to_string();
-        if n.starts_with(&format!("{prefix}/")) {
-            names.push(n);
-        }
-        CallbackProgression::Continue
-    });
-    names
 }
 
 pub fn print(r: &SoakReport) {

@@ -783,6 +783,35 @@ pub fn tool_node(
     Ok(node)
 }
 
+/// The iceoryx2 services named `<prefix>/...`, listed with the given iceoryx2 configuration
+/// (the global one without): what a graph of that prefix left behind once it has stopped.
+pub fn services_with_prefix(
+    prefix: &str,
+    iceoryx2_config: Option<&std::path::Path>,
+) -> anyhow::Result<Vec<String>> {
+    use iceoryx2::prelude::*;
+    let config = match iceoryx2_config {
+        Some(path) => {
+            let p = path.to_string_lossy();
+            let file = FilePath::new(p.as_bytes())
+                .map_err(|e| anyhow::anyhow!("iceoryx2 config path {p}: {e:?}"))?;
+            Config::from_file(&file).map_err(|e| anyhow::anyhow!("iceoryx2 config {p}: {e:?}"))?
+        }
+        None => Config::global_config().clone(),
+    };
+    let want = format!("{prefix}/");
+    let mut names = vec![];
+    ipc::Service::list(&config, |s| {
+        let n = s.static_details.name().to_string();
+        if n.starts_with(&want) {
+            names.push(n);
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow::anyhow!("list iceoryx2 services: {e:?}"))?;
+    Ok(names)
+}
+
 type ControlService = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
 
 fn open_control(node: &Node<Ipc>, prefix: &str) -> anyhow::Result<ControlService> {

@@ -47,7 +47,7 @@ pub use args::StageArgs;
 pub use clock::{mono_ns, wall_ns};
 pub use edge::{
     EdgeSizing, Input, Output, Received, SourceControl, Tap, open_start_gate,
-    open_stats_subscriber, send_end_of_stream, tool_node,
+    open_stats_subscriber, send_end_of_stream, services_with_prefix, tool_node,
 };
 pub use pacing::Pacer;
 pub use stage::{

@@ -136,16 +136,7 @@ pub fn pid_alive(pid: u32) -> bool {
 
 /// Services whose name starts with `prefix/`.
 pub fn services_with_prefix(prefix: &str) -> Vec<String> {
-    use iceoryx2::prelude::*;
-    let mut names = vec![];
-    let _ = ipc::Service::list(Config::global_config(), |s| {
-        let n = s.static_details.name().to_string();
-        if n.starts_with(&format!("{prefix}/")) {
-            names.push(n);
-        }
-        CallbackProgression::Continue
-    });
-    names
+    depthflow_runtime::services_with_prefix(prefix, None).unwrap()
 }
 
 /// A manifest of ingest + preprocess with the paper's hole filling and low-pass filter (work
