@@ -147,7 +147,7 @@ fn shm_files(tag: &str) -> Vec<String> {
 // 0x5eed8657) it rejected 64 held samples and 15 frames were lost around one event, the odd
 // sequences of the hung segment replica going missing for about two seconds after its
 // restart (docs/faults.md). Run it with `cargo test --release -p depthflow-tests --test chaos
-// -- --ignored`.
+// -- --ignored`, and that run's kill moments again with `CHAOS_SEED=0x5eed8657`.
 #[test]
 #[ignore = "loses up to 15 frames around a restart in about 1 of 5 runs; see the comment"]
 fn every_stage_killed_and_one_hung_the_graph_recovers() {
@@ -216,7 +216,11 @@ fn every_stage_killed_and_one_hung_the_graph_recovers() {
     assert_eq!(stats.pids().len(), keys.len(), "every process started");
     std::thread::sleep(Duration::from_secs(2));
 
-    let seed = 0x5eed_c4a0 ^ std::process::id() as u64;
+    // CHAOS_SEED=0x... replays a run's kill moments (the seed is printed).
+    let seed = std::env::var("CHAOS_SEED")
+        .ok()
+        .and_then(|v| u64::from_str_radix(v.trim_start_matches("0x"), 16).ok())
+        .unwrap_or(0x5eed_c4a0 ^ std::process::id() as u64);
     println!("kill moments from seed {seed:#x}");
     let mut rng = seed;
     let name = |k: (u16, u16)| {
