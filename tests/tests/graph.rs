@@ -160,19 +160,8 @@ fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
     let tap =
         Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8).unwrap();
     let stats = open_stats_subscriber(&node, &prefix).unwrap();
-    // Wait until preprocess is subscribed.
-    let start = Instant::now();
-    while depthflow_runtime_subscribers(&node, &prefix) == 0
-        && start.elapsed() < Duration::from_secs(20)
-    {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let mut good = FrameHeader {
-        width: 8,
-        height: 8,
-        ..Default::default()
-    };
-    good.set_intrinsics(Intrinsics::WASHINGTON);
+    wait_for_preprocess(&node, &prefix);
+    let good = tiny_frame();
     let frames: [(u64, usize); 3] = [(0, 64), (1, 50), (2, 64)];
     for (seq, len) in frames {
         let mut h = good;
@@ -242,18 +231,8 @@ fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
         let _tap =
             Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8)
                 .unwrap();
-        let start = Instant::now();
-        while depthflow_runtime_subscribers(&node, &prefix) == 0
-            && start.elapsed() < Duration::from_secs(20)
-        {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let mut h = FrameHeader {
-            width: 8,
-            height: 8,
-            ..Default::default()
-        };
-        h.set_intrinsics(Intrinsics::WASHINGTON);
+        wait_for_preprocess(&node, &prefix);
+        let mut h = tiny_frame();
         // 4 fill the tap's queue, preprocess holds one more, the rest wait in its input
         for seq in 0..8 {
             h.sequence = seq;
@@ -273,6 +252,30 @@ fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
             "round {round}: preprocess blocked in a send exited {status}"
         );
     }
+}
+
+/// Waits (at most 20 s) until preprocess has subscribed to the raw depth.
+fn wait_for_preprocess(
+    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    prefix: &str,
+) {
+    let start = Instant::now();
+    while depthflow_runtime_subscribers(node, prefix) == 0
+        && start.elapsed() < Duration::from_secs(20)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// An 8x8 frame header with Washington's intrinsics.
+fn tiny_frame() -> FrameHeader {
+    let mut h = FrameHeader {
+        width: 8,
+        height: 8,
+        ..Default::default()
+    };
+    h.set_intrinsics(Intrinsics::WASHINGTON);
+    h
 }
 
 fn depthflow_runtime_subscribers(
