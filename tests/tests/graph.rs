@@ -143,19 +143,14 @@ fn up_preprocess(
 
 #[test]
 fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
-    use depthflow_runtime::{Stage, StageArgs, Tap, mono_ns, open_stats_subscriber};
+    use depthflow_runtime::{Tap, mono_ns, open_stats_subscriber};
     let prefix = unique_prefix("bad");
     let mut child = std::process::Command::new(program("depthflow-preprocess"))
         .args(["--prefix", &prefix, "--stats-interval-ms", "100"])
         .env("DEPTHFLOW_LOG", "error")
         .spawn()
         .unwrap();
-    let args = StageArgs {
-        prefix: prefix.clone(),
-        ..Default::default()
-    };
-    let mut src = Stage::named(StageId::Ingest, "test-source", &args).unwrap();
-    let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
+    let (mut src, out) = test_source(&prefix);
     let node = depthflow_runtime::tool_node("test-bad-sink", None).unwrap();
     let tap =
         Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8).unwrap();
@@ -211,7 +206,7 @@ fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
 /// and `up` called the stop unclean (after kills, when queues are full, two stops in three).
 #[test]
 fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
-    use depthflow_runtime::{Stage, StageArgs, Tap, mono_ns};
+    use depthflow_runtime::{Tap, mono_ns};
     for round in 0..3 {
         let prefix = unique_prefix(&format!("blocked{round}"));
         let mut child = std::process::Command::new(program("depthflow-preprocess"))
@@ -220,12 +215,7 @@ fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
             .env("DEPTHFLOW_LOG", "error")
             .spawn()
             .unwrap();
-        let args = StageArgs {
-            prefix: prefix.clone(),
-            ..Default::default()
-        };
-        let mut src = Stage::named(StageId::Ingest, "test-source", &args).unwrap();
-        let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
+        let (mut src, out) = test_source(&prefix);
         let node = depthflow_runtime::tool_node(&format!("test-blocked-{round}"), None).unwrap();
         // a consumer that never reads: preprocess's queue to it fills, then it blocks
         let _tap =
@@ -252,6 +242,22 @@ fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
             "round {round}: preprocess blocked in a send exited {status}"
         );
     }
+}
+
+/// A stand-in source of `prefix`: a stage named `test-source` and its raw-depth output.
+fn test_source(
+    prefix: &str,
+) -> (
+    depthflow_runtime::Stage,
+    depthflow_runtime::Output<u16, FrameHeader>,
+) {
+    let args = depthflow_runtime::StageArgs {
+        prefix: prefix.to_string(),
+        ..Default::default()
+    };
+    let src = depthflow_runtime::Stage::named(StageId::Ingest, "test-source", &args).unwrap();
+    let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
+    (src, out)
 }
 
 /// Waits (at most 20 s) until preprocess has subscribed to the raw depth.
