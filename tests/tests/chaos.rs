@@ -142,14 +142,8 @@ fn shm_files(tag: &str) -> Vec<String> {
         .unwrap_or_default()
 }
 
-// Out of the default run until the descriptor's join loses no more than 10 frames around a
-// restart every time: in 1 of 5 runs on 2026-12-25 (a fresh clone's full test run, seed
-// 0x5eed8657) it rejected 64 held samples and 15 frames were lost around one event, the odd
-// sequences of the hung segment replica going missing for about two seconds after its
-// restart (docs/faults.md). Run it with `cargo test --release -p depthflow-tests --test chaos
-// -- --ignored`, and that run's kill moments again with `CHAOS_SEED=0x5eed8657`.
+// `CHAOS_SEED=0x...` replays a run's kill moments (each run prints its seed).
 #[test]
-#[ignore = "loses up to 15 frames around a restart in about 1 of 5 runs; see the comment"]
 fn every_stage_killed_and_one_hung_the_graph_recovers() {
     let tmp = tempfile::tempdir().unwrap();
     let model = small_model(tmp.path());

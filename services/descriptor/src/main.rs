@@ -1,12 +1,12 @@
-//! The descriptor process: joins clean depth and segments by frame sequence (neither is
-//! copied: both samples are held in shared memory until their partner arrives) and publishes
-//! one depth-kernel-descriptor vector per object segment.
+//! The descriptor process: joins clean depth and segments by frame sequence (both samples
+//! are held in shared memory until their partner arrives; a partner more than three frames
+//! late is copied out, so the join never stops taking either input) and publishes one
+//! depth-kernel-descriptor vector per object segment.
 
 use anyhow::Context;
 use clap::Parser;
 use depthflow_contract::{Edge, FrameHeader, SegmentsHeader, StageId, VectorsHeader};
-use depthflow_runtime::{Received, Stage, StageArgs, init_tracing};
-use std::collections::BTreeMap;
+use depthflow_runtime::{Held, Join, Stage, StageArgs, init_tracing};
 
 #[derive(Parser)]
 #[command(name = "depthflow-descriptor", about = "depthflow descriptor stage")]
@@ -15,17 +15,18 @@ struct Args {
     stage: StageArgs,
 }
 
-/// Clean-depth samples held while their segments are on the way. Must stay below the edge's
-/// `borrowed` limit (4).
-const MAX_HELD: usize = 3;
-
-/// A held sample whose partner was lost (a segment process killed with the frame in hand)
-/// waits for ever; enough of them fill the hold, the stage stops taking depth and the graph
-/// stands still. A full hold in which no pair has completed for this long is taken for such
-/// a stall: the held samples older than the newest completed pair (or the oldest one) are
-/// dropped and counted as rejected. (Replicas upstream deliver out of order, and a slow one
-/// may keep a partner waiting for a while: a time, not the order, tells a lost one.)
-const STALL_NS: u64 = 2_000_000_000;
+/// The join of segments and clean depth: see [`depthflow_runtime::Join`]. Three samples per
+/// input stay in shared memory (the edges' `borrowed` limit is 4), later partners are copied
+/// out; three ahead of the newest pair hold the input back. 64 frames bound each side when one input stops (8 replicas upstream, each a queue of
+/// 4 and a frame in hand, stay below). A partner lost with a killed upstream process is
+/// dropped once 32 pairs have completed since it came; a real one is never that far behind
+/// (a replica holding a frame stops its lossless publisher four frames later).
+const JOIN: depthflow_runtime::JoinLimits = depthflow_runtime::JoinLimits {
+    max_shared: 3,
+    max_ahead: 3,
+    max_held: 64,
+    overtaken: 32,
+};
 
 fn main() -> anyhow::Result<()> {
     init_tracing();
@@ -41,40 +42,26 @@ fn main() -> anyhow::Result<()> {
     let segments = stage.input::<u16, SegmentsHeader>(Edge::Segments)?;
     let depth = stage.side_input::<u16, FrameHeader>(Edge::CleanDepth)?;
     let output = stage.output::<f32, VectorsHeader>(Edge::Descriptors, 64 * dim)?;
-    let mut held_depth: BTreeMap<u64, Received<u16, FrameHeader>> = BTreeMap::new();
-    let mut held_segments: BTreeMap<u64, Received<u16, SegmentsHeader>> = BTreeMap::new();
-    let mut newest_done: Option<u64> = None;
-    let mut last_pair_ns = depthflow_runtime::mono_ns();
+    let mut join: Join<Held<u16, SegmentsHeader>, Held<u16, FrameHeader>> = Join::new(JOIN);
     let latest = args.stage.qos_in == depthflow_contract::Qos::Latest;
     stage.run(&[segments.listener(), depth.listener()], |stage| {
         loop {
             let mut progressed = false;
-            if held_depth.len() < MAX_HELD
-                && let Some(d) = depth.receive(stage)?
-            {
-                held_depth.insert(d.frame().sequence, d);
-                progressed = true;
-            }
-            if held_segments.len() < MAX_HELD
+            let mut dropped = Vec::new();
+            if join.wants_a()
                 && let Some(s) = segments.receive(stage)?
             {
-                held_segments.insert(s.frame().sequence, s);
+                dropped.extend(join.push_a(s.frame().sequence, s.into()));
                 progressed = true;
             }
-            // Process every complete pair.
-            let ready: Vec<u64> = held_segments
-                .keys()
-                .filter(|k| held_depth.contains_key(k))
-                .copied()
-                .collect();
-            for seq in ready {
-                let (Some(s), Some(d)) = (held_segments.remove(&seq), held_depth.remove(&seq))
-                else {
-                    continue;
-                };
+            if join.wants_b()
+                && let Some(d) = depth.receive(stage)?
+            {
+                dropped.extend(join.push_b(d.frame().sequence, d.into()));
                 progressed = true;
-                last_pair_ns = depthflow_runtime::mono_ns();
-                newest_done = Some(newest_done.map_or(seq, |d: u64| d.max(seq)));
+            }
+            while let Some((seq, s, d)) = join.next_pair() {
+                progressed = true;
                 let sh = *s.header();
                 if let Err(e) = sh.validate_labels(s.payload()) {
                     tracing::warn!(sequence = seq, stem = %sh.frame.stem(), "rejected segments: {e}");
@@ -93,46 +80,36 @@ fn main() -> anyhow::Result<()> {
                     s.payload(),
                     sh.segments(),
                 );
-                output.send_with(stage, &sh.frame, s.received_ns, vectors.len(), |out, v| {
+                output.send_with(stage, &sh.frame, s.received_ns(), vectors.len(), |out, v| {
                     out.set_records(&refs, dim, &layout);
                     v.copy_from_slice(&vectors);
                     Ok::<(), std::convert::Infallible>(())
                 })?;
             }
-            // On `latest` edges a frame lost on one edge leaves its partner behind forever:
-            // drop held samples older than the newest completed pair.
-            if latest
-                && let Some(done) = newest_done
-            {
-                let before = held_depth.len() + held_segments.len();
-                held_depth.retain(|&k, _| k > done);
-                held_segments.retain(|&k, _| k > done);
-                if held_depth.len() + held_segments.len() != before {
-                    progressed = true;
-                }
-            }
-            let full = held_depth.len() >= MAX_HELD || held_segments.len() >= MAX_HELD;
-            let now = depthflow_runtime::mono_ns();
-            if !latest && full && now.saturating_sub(last_pair_ns) > STALL_NS {
-                let before = held_depth.len() + held_segments.len();
-                let oldest = held_depth
-                    .keys()
-                    .chain(held_segments.keys())
-                    .min()
-                    .copied()
-                    .unwrap_or(0);
-                let done = newest_done.filter(|&d| d > oldest).unwrap_or(oldest + 1);
-                held_depth.retain(|&k, _| k >= done);
-                held_segments.retain(|&k, _| k >= done);
-                let dropped = before - held_depth.len() - held_segments.len();
+            if !dropped.is_empty() {
                 tracing::warn!(
-                    "no pair for {:.1} s with the hold full: {dropped} held sample(s) whose \
-                     partner never came dropped",
-                    now.saturating_sub(last_pair_ns) as f64 / 1e9
+                    sequences = ?dropped,
+                    "join full ({} held): the oldest waiting sample(s) dropped",
+                    JOIN.max_held
                 );
-                stage.stats_mut().rejected += dropped as u64;
-                last_pair_ns = now;
-                progressed = true;
+            }
+            // On `latest` edges a frame lost on one input leaves its partner behind for ever.
+            let overtaken = if latest {
+                join.drop_overtaken()
+            } else {
+                Vec::new()
+            };
+            let expired = join.expire();
+            if !expired.is_empty() {
+                tracing::warn!(
+                    sequences = ?expired,
+                    "no partner while {} newer frames paired: dropped",
+                    JOIN.overtaken
+                );
+            }
+            let lost = dropped.len() + overtaken.len() + expired.len();
+            if lost > 0 {
+                stage.stats_mut().rejected += lost as u64;
             }
             if !progressed {
                 return Ok(());

@@ -37,6 +37,7 @@ mod args;
 mod clock;
 mod edge;
 pub mod fastmath;
+mod join;
 pub mod manifest;
 mod pacing;
 pub mod relay;
@@ -49,6 +50,7 @@ pub use edge::{
     EdgeSizing, Input, Output, Received, SourceControl, Tap, open_start_gate,
     open_stats_subscriber, send_end_of_stream, services_with_prefix, tool_node,
 };
+pub use join::{Held, Join, JoinLimits, Spill};
 pub use pacing::Pacer;
 pub use stage::{
     Stage, node_wait, note_termination, note_waitset_result, termination_count,
