@@ -8,17 +8,37 @@ set -euo pipefail
 # Debian packages, one group per feature or test that needs them.
 APT_PACKAGES=(
     pkg-config
+    # Features `zenoh` and `ros2`: network namespaces (`ip netns`): the two-host test (a veth
+    # pair, its own /dev/shm) and the ROS 2 test's loopback-only namespace for DDS.
+    iproute2
+    util-linux
+    # freenect: the Kinect v1 source links libfreenect; its tests replay dumps through
+    # libfreenect-bin's fakenect player.
+    libfreenect-dev
+    libfreenect-bin
+    # rosbag-sqlite: ROS 2 bags in sqlite3 storage (rusqlite against the system SQLite).
+    libsqlite3-dev
 )
 
-# Python packages for the interop tests (official iceoryx2 client, ROS 2 MCAP writers) and
-# the peer scripts.
+# Python packages for the interop tests (official iceoryx2 and Zenoh clients, ROS 2 MCAP
+# writers, the independent ROS 1 / ROS 2 bag writer rosbags, a WebSocket client) and the
+# peer scripts.
 PIP_PACKAGES=(
     "iceoryx2==0.10.0"
     mcap
     mcap-ros2-support
+    rosbags
     lz4
     zstandard
     numpy
+    # Feature `zenoh`: the official Zenoh client (examples/python/zenoh_detections.py, the
+    # two-host test), the same release line as the zenoh crate.
+    "eclipse-zenoh==1.10.2"
+    # Feature `foxglove`: the WebSocket client of the Foxglove server test.
+    websocket-client
+    # ros2 (tests/tests/ros2.rs): Eclipse Cyclone DDS, the DDS under rmw_cyclonedds_cpp, as
+    # an independent ROS 2 peer (the wheel bundles its C library).
+    "cyclonedds==11.0.1"
     pillow    # examples/python/publish_depth.py reads 16-bit PNG
 )
 

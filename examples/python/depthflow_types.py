@@ -7,8 +7,9 @@ iceoryx2 compares type name, size and alignment when a process opens a service.
 import ctypes
 
 # shared/contract/src/lib.rs
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 MAX_DIMENSION = 8192
+MAX_SEGMENTS = 64
 MAX_HOPS = 8
 STEM_LEN = 64
 CLASS_NAME_LEN = 32
@@ -23,7 +24,7 @@ EVENT_PUBLISHER_CREATED = 1
 EVENT_START = 1
 EVENT_END_OF_STREAM = 2
 # shared/contract/src/stats.rs
-STATE_READY, STATE_RUNNING, STATE_FINISHED, STATE_STOPPED = 1, 2, 3, 4
+STATE_READY, STATE_RUNNING, STATE_FINISHED, STATE_STOPPED, STATE_BLOCKED = 1, 2, 3, 4, 5
 LATENCY_BUCKETS_MS = [0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 33.0, 50.0, 100.0, 250.0, 500.0, 1000.0, 5000.0]
 
 
@@ -61,7 +62,7 @@ class FrameHeader(ctypes.Structure):
         ("cy", ctypes.c_double),
         ("depth_unit_m", ctypes.c_double),
         ("hop_count", ctypes.c_uint32),
-        ("reserved", ctypes.c_uint32),
+        ("device_stamp", ctypes.c_uint32),
         ("hops", HopStamp * MAX_HOPS),
         ("stem", ctypes.c_uint8 * STEM_LEN),
     ]
@@ -100,6 +101,8 @@ class Detection(ctypes.Structure):
         ("centroid", ctypes.c_float * 3),
         ("extent", ctypes.c_float * 3),
         ("novelty", ctypes.c_float),
+        ("best_class", ctypes.c_int32),
+        ("raw_score", ctypes.c_float),
         ("class_name", ctypes.c_uint8 * CLASS_NAME_LEN),
     ]
 
@@ -163,6 +166,8 @@ class StageStats(ctypes.Structure):
         ("end_to_end", LatencySummary),
         ("cpu_ns", ctypes.c_uint64),
         ("rss_bytes", ctypes.c_uint64),
+        ("objects_out", ctypes.c_uint64),
+        ("objects_set_aside", ctypes.c_uint64),
     ]
 
     @staticmethod

@@ -13,7 +13,8 @@ folder of depth images as `images:DIR` does (16-bit grey PNG, binary PGM, in nat
     depthflow up MANIFEST --source images:DIR [--frames N] [--loop] [--rate HZ]
 
 `up` hands it the source options in its configuration (keys source, frames, loop, rate,
-realtime, depth_scale). By hand: `publish_depth.py --prefix P --config 'source = "images:DIR"'`.
+realtime, depth_scale; first_sequence when it restarts the source). By hand:
+`publish_depth.py --prefix P --config 'source = "images:DIR"'`.
 Like the Rust source it waits at the launcher's start gate (`wait_start`), ends its stream
 on the end-of-stream event (Ctrl-C to `up` drains the graph), publishes StageStats, reports
 `finished` when the folder is done and stays up until SIGTERM. An unreadable file is
@@ -28,9 +29,18 @@ import time
 from urllib.parse import parse_qsl
 
 from depthflow_graph import STATE_FINISHED, Graph, config, monotonic_ns, stage_args
-from depthflow_types import STAGE_IDS, STATE_RUNNING, STATE_STOPPED, FrameHeader, set_fixed_str
+from depthflow_types import FORMAT_VERSION, STAGE_IDS, STATE_RUNNING, STATE_STOPPED, FrameHeader, set_fixed_str
 
-DEFAULTS = {"source": "", "frames": None, "loop": False, "rate": None, "realtime": False, "depth_scale": None}
+DEFAULTS = {
+    "source": "",
+    "frames": None,
+    "loop": False,
+    "rate": None,
+    "realtime": False,
+    "depth_scale": None,
+    # Set by the launcher when it restarts a killed source: go on from there.
+    "first_sequence": 0,
+}
 KINECT = {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5}
 
 
@@ -138,13 +148,18 @@ def main() -> int:
     if args["wait_start"] and not control.wait_start(g):
         return 0
     source_id = fnv1a(cfg["source"])
-    sequence, last_stats, next_at = 0, time.monotonic(), time.monotonic()
+    # A restarted source goes on after its predecessor's last sequence, and from the same
+    # position in the folder (modulo its length when looping), as the Rust source does.
+    sequence = int(cfg["first_sequence"])
+    skip = sequence % len(files) if cfg["loop"] else sequence
+    last_stats, next_at = time.monotonic(), time.monotonic()
     interval = max(args["stats_interval_ms"], 10) / 1000
     while cfg["frames"] is None or sequence < cfg["frames"]:
         control.poll()
         if control.ended or not g.wait(0):
             break
-        for path in files:
+        todo, skip = files[skip:], 0
+        for path in todo:
             if (cfg["frames"] is not None and sequence >= cfg["frames"]) or control.ended:
                 break
             t0 = monotonic_ns()
@@ -160,7 +175,7 @@ def main() -> int:
                 next_at = max(next_at + period, time.monotonic())
             captured = monotonic_ns() - read_ns
             frame = FrameHeader()
-            frame.version, frame.sequence, frame.source_id = 2, sequence, source_id
+            frame.version, frame.sequence, frame.source_id = FORMAT_VERSION, sequence, source_id
             frame.capture_mono_ns, frame.capture_wall_ns = captured, time.time_ns()
             frame.width, frame.height, frame.depth_unit_m = w, h, unit
             frame.fx, frame.fy, frame.cx, frame.cy = k["fx"], k["fy"], k["cx"], k["cy"]

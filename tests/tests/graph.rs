@@ -9,10 +9,11 @@ use depthflow_preprocess::{PreprocessConfig, Preprocessor};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-/// Every `<stem>_clean.png` in `out` equals the preprocess library's output for that frame.
+/// Every `<stem>_clean.png` in `out` equals the preprocess library's output for that frame
+/// (the paper's preprocessing, as [`preprocess_manifest`] configures it).
 fn assert_bit_exact(spec: &str, out: &Path) -> usize {
     let mut source = depthflow_ingest::open(spec, &Default::default()).expect("open source");
-    let mut pre = Preprocessor::new(PreprocessConfig::default());
+    let mut pre = Preprocessor::new(PreprocessConfig::paper());
     let mut checked = 0;
     while let Some(frame) = source.next_frame() {
         let frame = frame.expect("frame");
@@ -142,36 +143,20 @@ fn up_preprocess(
 
 #[test]
 fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
-    use depthflow_runtime::{StageArgs, StageProcess, Tap, mono_ns, open_stats_subscriber};
+    use depthflow_runtime::{Tap, mono_ns, open_stats_subscriber};
     let prefix = unique_prefix("bad");
     let mut child = std::process::Command::new(program("depthflow-preprocess"))
         .args(["--prefix", &prefix, "--stats-interval-ms", "100"])
         .env("DEPTHFLOW_LOG", "error")
         .spawn()
         .unwrap();
-    let args = StageArgs {
-        prefix: prefix.clone(),
-        ..Default::default()
-    };
-    let mut src = StageProcess::named(StageId::Ingest, "test-source", &args).unwrap();
-    let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
+    let (mut src, out) = test_source(&prefix);
     let node = depthflow_runtime::tool_node("test-bad-sink", None).unwrap();
     let tap =
         Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8).unwrap();
     let stats = open_stats_subscriber(&node, &prefix).unwrap();
-    // Wait until preprocess is subscribed.
-    let start = Instant::now();
-    while depthflow_runtime_subscribers(&node, &prefix) == 0
-        && start.elapsed() < Duration::from_secs(20)
-    {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let mut good = FrameHeader {
-        width: 8,
-        height: 8,
-        ..Default::default()
-    };
-    good.set_intrinsics(Intrinsics::WASHINGTON);
+    wait_for_preprocess(&node, &prefix);
+    let good = tiny_frame();
     let frames: [(u64, usize); 3] = [(0, 64), (1, 50), (2, 64)];
     for (seq, len) in frames {
         let mut h = good;
@@ -213,6 +198,91 @@ fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
     let status = wait_timeout(&mut child, Duration::from_secs(10)).expect("preprocess stops");
     assert!(status.success(), "preprocess exit {status}");
     assert_eq!(rejected, Some((1, 2)), "1 rejected, 2 processed");
+}
+
+/// A stage blocked on a full lossless queue (its consumer reads nothing) that gets SIGTERM
+/// exits 0. Before, the signal interrupted iceoryx2's sleep inside the blocked send, which
+/// reported `InternalError`: the stage exited 1 with `send on clean_depth: InternalError`
+/// and `up` called the stop unclean (after kills, when queues are full, two stops in three).
+#[test]
+fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
+    use depthflow_runtime::{Tap, mono_ns};
+    for round in 0..3 {
+        let prefix = unique_prefix(&format!("blocked{round}"));
+        let mut child = std::process::Command::new(program("depthflow-preprocess"))
+            .args(["--prefix", &prefix, "--stats-interval-ms", "100"])
+            .args(["--config", "hole_fill = \"none\"\ncutoff = 1.0"])
+            .env("DEPTHFLOW_LOG", "error")
+            .spawn()
+            .unwrap();
+        let (mut src, out) = test_source(&prefix);
+        let node = depthflow_runtime::tool_node(&format!("test-blocked-{round}"), None).unwrap();
+        // a consumer that never reads: preprocess's queue to it fills, then it blocks
+        let _tap =
+            Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8)
+                .unwrap();
+        wait_for_preprocess(&node, &prefix);
+        let mut h = tiny_frame();
+        // 4 fill the tap's queue, preprocess holds one more, the rest wait in its input
+        for seq in 0..8 {
+            h.sequence = seq;
+            h.capture_mono_ns = mono_ns();
+            out.send_with(&mut src, &h, mono_ns(), 64, |_, p| {
+                p.fill(900);
+                Ok::<(), std::convert::Infallible>(())
+            })
+            .unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(800 + 300 * round));
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        let status = wait_timeout(&mut child, Duration::from_secs(10)).expect("preprocess stops");
+        assert!(
+            status.success(),
+            "round {round}: preprocess blocked in a send exited {status}"
+        );
+    }
+}
+
+/// A stand-in source of `prefix`: a stage named `test-source` and its raw-depth output.
+fn test_source(
+    prefix: &str,
+) -> (
+    depthflow_runtime::StageProcess,
+    depthflow_runtime::Output<u16, FrameHeader>,
+) {
+    let args = depthflow_runtime::StageArgs {
+        prefix: prefix.to_string(),
+        ..Default::default()
+    };
+    let src =
+        depthflow_runtime::StageProcess::named(StageId::Ingest, "test-source", &args).unwrap();
+    let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
+    (src, out)
+}
+
+/// Waits (at most 20 s) until preprocess has subscribed to the raw depth.
+fn wait_for_preprocess(
+    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    prefix: &str,
+) {
+    let start = Instant::now();
+    while depthflow_runtime_subscribers(node, prefix) == 0
+        && start.elapsed() < Duration::from_secs(20)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// An 8x8 frame header with Washington's intrinsics.
+fn tiny_frame() -> FrameHeader {
+    let mut h = FrameHeader {
+        width: 8,
+        height: 8,
+        ..Default::default()
+    };
+    h.set_intrinsics(Intrinsics::WASHINGTON);
+    h
 }
 
 fn depthflow_runtime_subscribers(
@@ -508,4 +578,29 @@ fn ros2_bag_from_the_official_python_writer_replays_through_the_graph() {
     let (out, s) = up_preprocess(tmp.path(), &spec, "bag", 1, &lossless);
     check_counts(&s, 8);
     assert_eq!(assert_bit_exact(&spec, &out), 8);
+}
+
+/// A typo in the manifest's `[ros2]` table stops `up` before anything starts, naming the key
+/// (the bridge's configuration is checked by the launcher, in every build).
+#[test]
+fn ros2_table_typo_is_an_error_before_anything_starts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let m = tmp.path().join("m.toml");
+    std::fs::write(
+        &m,
+        "[pipeline]\nsource = \"synthetic:1?frames=2\"\n[ros2]\nenabled = true\n\
+         [ros2.depth]\ntopik = \"/x\"\n[[stage]]\nname = \"ingest\"\n",
+    )
+    .unwrap();
+    let out = depthflow(&[
+        "up",
+        m.to_str().unwrap(),
+        "--prefix",
+        &unique_prefix("r2typo"),
+    ])
+    .output()
+    .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("topik"), "{err}");
 }

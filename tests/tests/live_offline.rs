@@ -354,3 +354,86 @@ fn size_ranges_only_for_classes_with_synthetic_objects() {
     let g = size_gate(&m);
     assert!(g.ranges.iter().all(open), "{:?}", g.ranges);
 }
+
+/// Every shipped manifest runs the default graph's stage settings (a manifest that says
+/// nothing gets the library defaults, which are the default graph's): the same detections,
+/// byte for byte, offline on each, and live on `live.toml` (lossless here, so every frame
+/// is compared; the sensor's latest-wins edges only drop frames, they change none). A
+/// manifest that swaps a stage for another program (`python-preprocess.toml`) cannot run
+/// offline (the offline commands run the library's stages): it is run live, when its
+/// program can run here.
+#[test]
+fn shipped_manifests_give_the_default_graphs_detections() {
+    let pipelines = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/pipelines");
+    let tmp = tempfile::tempdir().unwrap();
+    let m = model().to_str().unwrap().to_string();
+    let spec = "synthetic:24?frames=5";
+    let offline = |manifest: &Path, out: &Path| {
+        run_ok(depthflow(&[
+            "process",
+            "--source",
+            spec,
+            "--manifest",
+            manifest.to_str().unwrap(),
+            "--model",
+            &m,
+            "--out",
+            out.to_str().unwrap(),
+        ]));
+    };
+    let reference = tmp.path().join("default");
+    offline(&pipelines.join("default.toml"), &reference);
+    let mut manifests: Vec<_> = std::fs::read_dir(&pipelines)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    manifests.sort();
+    assert!(manifests.len() >= 3, "{manifests:?}");
+    let live = |manifest: &Path, out: &Path| {
+        let prefix = unique_prefix("livetoml");
+        run_ok(depthflow(&[
+            "up",
+            manifest.to_str().unwrap(),
+            "--source",
+            spec,
+            "--frames",
+            "5",
+            "--qos",
+            "lossless",
+            "--prefix",
+            &prefix,
+            "--model",
+            &m,
+            "--out",
+            out.to_str().unwrap(),
+        ]));
+    };
+    let python = std::process::Command::new("python3")
+        .args(["-c", "import iceoryx2"])
+        .status()
+        .is_ok_and(|s| s.success());
+    for p in &manifests {
+        let out = tmp.path().join(p.file_stem().unwrap());
+        if out == reference {
+            continue;
+        }
+        let swapped = depthflow_runtime::manifest::Manifest::load(p)
+            .unwrap()
+            .stages
+            .iter()
+            .any(|s| s.command.is_some());
+        if !swapped {
+            offline(p, &out);
+        } else if python {
+            live(p, &out);
+        } else {
+            println!("{}: skipped (python3 with iceoryx2 not found)", p.display());
+            continue;
+        }
+        assert_same(&reference, &out, 5);
+    }
+    let out = tmp.path().join("live-up");
+    live(&pipelines.join("live.toml"), &out);
+    assert_same(&reference, &out, 5);
+}

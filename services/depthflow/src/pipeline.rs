@@ -5,7 +5,7 @@
 
 use crate::outputs;
 use anyhow::{Context, anyhow};
-use depthflow_classify::ClassifyStage;
+use depthflow_classify::{ClassifyConfig, ClassifyStage};
 use depthflow_contract::{
     Detection, DetectionsHeader, Edge, FrameHeader, SegmentRecord, SegmentsHeader, StageId,
     VectorsHeader,
@@ -18,7 +18,7 @@ use depthflow_runtime::manifest::Manifest;
 use depthflow_runtime::port::{
     CleanDepth, Descriptors, Detections, Embeddings, RawDepth, Segments,
 };
-use depthflow_runtime::{EdgeStore, OfflineStage, Stage, StageArgs};
+use depthflow_runtime::{EdgeStore, OfflineStage, Stage};
 use depthflow_segment::SegmentStage;
 use std::path::Path;
 use std::time::Instant;
@@ -30,7 +30,8 @@ pub type DepthflowModel = depthflow_model::Model<
     depthflow_classify::Classifier,
 >;
 
-/// A stage's `[stage.config]` table parsed exactly as the stage process parses it.
+/// A stage's `[stage.config]` table parsed as the stage process parses it (unknown keys are
+/// errors naming the key and the stage's keys).
 pub fn stage_config<T: serde::de::DeserializeOwned>(
     manifest: &Manifest,
     stage: StageId,
@@ -41,12 +42,7 @@ pub fn stage_config<T: serde::de::DeserializeOwned>(
         .find(|s| s.name == stage.name())
         .map(|s| s.config.clone())
         .unwrap_or_default();
-    StageArgs {
-        config: toml::to_string(&table)?,
-        ..Default::default()
-    }
-    .stage_config()
-    .with_context(|| format!("{} config", stage.name()))
+    crate::configs::parse(stage, &table)
 }
 
 /// Outputs of one frame, as far as the graph was run.
@@ -63,6 +59,8 @@ pub struct Offline {
     /// Preprocess and segment; with a model also descriptor, reduce and classify.
     stages: Vec<Box<dyn OfflineStage>>,
     edges: EdgeStore,
+    /// The classify stage's published-score threshold for the model (0 without one).
+    pub score_min: f32,
     /// Time in each stage's step, summed over the frames [`Offline::run`] ran.
     pub times: StageTimes,
 }
@@ -154,6 +152,7 @@ impl Offline {
     /// them; descriptor, reduce and classify from `model` (the stage processes load the same
     /// parts from its file).
     pub fn new(manifest: &Manifest, model: Option<DepthflowModel>) -> anyhow::Result<Offline> {
+        crate::configs::check_manifest(manifest)?;
         if let Some(s) = manifest.stages.iter().find(|s| s.command.is_some()) {
             return Err(anyhow!(
                 "stage `{}` of this manifest is the program {:?}: the offline commands run the \
@@ -166,8 +165,11 @@ impl Offline {
             .context("preprocess stage")?;
         let seg = SegmentStage::new(stage_config(manifest, StageId::Segment)?)
             .context("segment stage")?;
+        let cls: ClassifyConfig = stage_config(manifest, StageId::Classify)?;
         let mut stages: Vec<Box<dyn OfflineStage>> = vec![Box::new(pre), Box::new(seg)];
+        let mut score_min = 0.0;
         if let Some(m) = model {
+            score_min = cls.score_min(&m.classifier).context("classify config")?;
             stages.push(Box::new(
                 DescriptorStage::from_model(m.descriptor).context("descriptor stage")?,
             ));
@@ -175,12 +177,14 @@ impl Offline {
                 ReduceStage::from_model(m.isomap).context("reduce stage")?,
             ));
             stages.push(Box::new(
-                ClassifyStage::from_model(m.classifier, m.class_names).context("classify stage")?,
+                ClassifyStage::from_model(m.classifier, m.class_names, score_min)
+                    .context("classify stage")?,
             ));
         }
         Ok(Offline {
             stages,
             edges: EdgeStore::default(),
+            score_min,
             times: StageTimes::default(),
         })
     }

@@ -2,21 +2,15 @@
 //! commands.
 
 use crate::{DescriptorModel, Extractor, describe_segments};
-use depthflow_contract::{
-    FrameHeader, SEGMENT_OBJECT, SegmentRecord, SegmentRef, StageId, VectorsHeader,
-};
+use depthflow_contract::{FrameHeader, SegmentRecord, SegmentRef, StageId, VectorsHeader};
 use depthflow_model::{Part, StageModelConfig};
 use depthflow_runtime::port::{CleanDepth, Descriptors, Segments};
-use depthflow_runtime::{InputFrames, Join, Stage};
-
-/// Object segments whose 3-D box is longer than this on any side are scene structure (wall
-/// pieces, table edges, chairs), not the hand-sized objects of the Washington categories
-/// (the largest, a cereal box, is about 0.3 m): they are not described or classified.
-pub const MAX_OBJECT_EXTENT_M: f32 = 0.6;
+use depthflow_runtime::{InputFrames, Joined, Stage};
 
 /// Descriptors of every object segment of a frame: the segment references and the vectors
-/// (row-major, `model.dim()` each). A segment whose descriptor fails (too small, no valid
-/// depth) is left out and logged.
+/// (row-major, `model.dim()` each). Planes and structure (what the segment stage's support
+/// test set aside, and segments larger than an object) are not described. A segment whose
+/// descriptor fails (too small, no valid depth) is left out and logged.
 pub fn describe_frame(
     ex: &Extractor,
     frame: &FrameHeader,
@@ -25,20 +19,6 @@ pub fn describe_frame(
     segments: &[SegmentRecord],
 ) -> (Vec<SegmentRef>, Vec<f32>) {
     let dim = ex.model().dim();
-    // Planes and oversized segments are turned into planes for the descriptor's purposes
-    // (skipped); labels keep their numbers.
-    let candidates: Vec<SegmentRecord> = segments
-        .iter()
-        .map(|s| {
-            let big = s.extent.iter().any(|&e| e > MAX_OBJECT_EXTENT_M);
-            let mut s = *s;
-            if s.kind == SEGMENT_OBJECT && big {
-                s.kind = depthflow_contract::SEGMENT_PLANE;
-            }
-            s
-        })
-        .collect();
-    let segments = &candidates[..];
     let mut refs = Vec::new();
     let mut data = Vec::with_capacity(segments.len() * dim);
     for (r, v) in describe_segments(ex, frame, depth, labels, segments) {
@@ -61,8 +41,11 @@ pub fn describe_frame(
     (refs, data)
 }
 
-/// The descriptor stage: segments joined with their clean depth by frame sequence, one
-/// depth-kernel-descriptor vector per object segment out. The same value runs in the stage
+/// The descriptor stage: segments joined with their clean depth by frame sequence (the
+/// runtime's [`depthflow_runtime::Join`]: a partner more than three frames late is copied
+/// out of shared memory, so the join never stops taking either input, and one lost upstream
+/// is dropped after 32 newer pairs), one depth-kernel-descriptor vector per object segment
+/// out. The same value runs in the stage
 /// process and in the offline commands.
 pub struct DescriptorStage {
     extractor: Extractor,
@@ -88,7 +71,7 @@ impl DescriptorStage {
 impl Stage for DescriptorStage {
     const ID: StageId = StageId::Descriptor;
     type Config = StageModelConfig;
-    type Input = Join<Segments, CleanDepth>;
+    type Input = Joined<Segments, CleanDepth>;
     type Output = Descriptors;
 
     fn new(config: StageModelConfig) -> anyhow::Result<Self> {

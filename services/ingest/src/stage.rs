@@ -11,7 +11,9 @@ use depthflow_runtime::{Output, Pacer, SourceStage, StageProcess, mono_ns, wall_
 
 /// The ingest stage's configuration. `depthflow up` fills it from the manifest's
 /// `[stage.config]`, `pipeline.source` and its own flags (`--source`, `--frames`, `--loop`,
-/// `--rate`, `--realtime`, `--depth-scale`).
+/// `--rate`, `--realtime`, `--depth-scale`), and sets `first_sequence` when it restarts a
+/// killed source. Unknown keys are errors (`up` checks the manifest's table before anything
+/// starts), so a key put there by mistake is not ignored.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct IngestConfig {
@@ -29,6 +31,9 @@ pub struct IngestConfig {
     pub realtime: bool,
     /// Metres per count for `images:` sources.
     pub depth_scale: Option<f64>,
+    /// The first frame's sequence: the launcher restarting a killed source passes the next
+    /// one, and a recording goes on from that position too (modulo its length).
+    pub first_sequence: u64,
 }
 
 /// `rate = "max"`, `rate = "30"` and `rate = 30` alike.
@@ -68,16 +73,20 @@ impl SourceStage for IngestStage {
         let opts = SourceOptions {
             depth_scale: config.depth_scale,
         };
-        let source = crate::open(&config.source, &opts)
+        let mut source = crate::open(&config.source, &opts)
             .with_context(|| format!("open source {}", config.source))?;
+        let output = process.output::<u16, FrameHeader>(Edge::RawDepth, 640 * 480)?;
+        let truth = process.output::<u16, GroundTruthHeader>(Edge::GroundTruth, 640 * 480)?;
         let pacer = Pacer::new(config.rate.as_deref(), config.realtime)?;
+        let sequence = config.first_sequence;
+        let in_pass = crate::resume(source.as_mut(), sequence, config.looping);
         Ok(IngestStage {
             source,
-            output: process.output::<u16, FrameHeader>(Edge::RawDepth, 640 * 480)?,
-            truth: process.output::<u16, GroundTruthHeader>(Edge::GroundTruth, 640 * 480)?,
+            output,
+            truth,
             pacer,
-            sequence: 0,
-            in_pass: 0,
+            sequence,
+            in_pass,
             config,
         })
     }
@@ -96,6 +105,7 @@ impl SourceStage for IngestStage {
                 }
                 return Ok(false);
             }
+            Some(Err(crate::SourceError::Idle)) => return Ok(true),
             Some(Err(e)) => {
                 tracing::warn!("skipped: {e}");
                 stage.stats_mut().rejected += 1;
@@ -117,9 +127,14 @@ impl SourceStage for IngestStage {
         if !self.pacer.wait(stage, frame.meta.timestamp_ns) {
             return Ok(false);
         }
-        let t0 = mono_ns().saturating_sub(read_ns);
+        // A live sensor knows when the frame arrived; a file is captured when it is read.
+        let t0 = match header.capture_mono_ns {
+            0 => mono_ns().saturating_sub(read_ns),
+            arrived => arrived,
+        };
         header.sequence = self.sequence;
-        header.capture_mono_ns = t0;
+        // A frame from another host was captured before it arrived here.
+        header.capture_mono_ns = t0.saturating_sub(frame.meta.capture_age_ns.unwrap_or(0));
         if header.capture_wall_ns == 0 {
             header.capture_wall_ns = wall_ns();
         }

@@ -28,7 +28,9 @@ pub struct ImageMsg {
 
 /// Replays the depth images of one topic of a ROS 2 MCAP bag.
 pub struct BagReader {
+    /// The file, or `<memory>`: what errors name.
     path: PathBuf,
+    origin: Origin,
     topic: String,
     channel_ids: Vec<u16>,
     topics: Vec<(String, String, u64)>,
@@ -53,7 +55,18 @@ impl BagReader {
     /// first (by channel id) `sensor_msgs/msg/Image` topic whose first message is `16UC1` or
     /// `32FC1`. A file that is truncated or otherwise unreadable fails here.
     pub fn open(path: &Path, topic: Option<&str>) -> Result<Self, BagError> {
-        let mut stream = Stream::open(path)?;
+        Self::open_origin(Origin::File(path.to_path_buf()), topic)
+    }
+
+    /// [`BagReader::open`] on a recording held in memory (errors name it `<memory>`).
+    pub fn from_bytes(bytes: Vec<u8>, topic: Option<&str>) -> Result<Self, BagError> {
+        Self::open_origin(Origin::Memory(bytes.into()), topic)
+    }
+
+    fn open_origin(origin: Origin, topic: Option<&str>) -> Result<Self, BagError> {
+        let path = &origin.path();
+        let mut stream = Stream::open(&origin)?;
+        stream.check_framing()?;
         let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
         let mut raw_channels: BTreeMap<u16, (String, u16, String)> = BTreeMap::new();
         let mut counts: BTreeMap<u16, u64> = BTreeMap::new();
@@ -181,27 +194,19 @@ impl BagReader {
             .filter_map(|(id, c)| firsts.get(id).map(|b| (c.topic.as_str(), b)))
             .collect();
         cams.sort_by(|a, b| a.0.cmp(b.0));
-        let camera_info = cams.into_iter().find_map(|(_, b)| {
-            let ci = msgs::decode::<CameraInfo>(b).ok()?;
-            let k = Intrinsics {
-                fx: ci.k[0],
-                fy: ci.k[4],
-                cx: ci.k[2],
-                cy: ci.k[5],
-            };
-            // An uncalibrated camera publishes K = 0.
-            let usable = k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0;
-            (usable && k.cx.is_finite() && k.cy.is_finite()).then_some(k)
-        });
+        let camera_info = cams
+            .into_iter()
+            .find_map(|(_, b)| intrinsics_from_k(&msgs::decode::<CameraInfo>(b).ok()?.k));
 
         Ok(Self {
             path: path.to_path_buf(),
+            stream: Stream::open(&origin)?,
+            origin,
             topic,
             channel_ids,
             topics,
             count,
             camera_info,
-            stream: Stream::open(path)?,
             index: 0,
             done: false,
         })
@@ -256,7 +261,7 @@ impl BagReader {
 
     /// Back to the first message of the topic.
     pub fn rewind(&mut self) {
-        match Stream::open(&self.path) {
+        match Stream::open(&self.origin) {
             Ok(s) => {
                 self.stream = s;
                 self.index = 0;
@@ -283,20 +288,81 @@ impl BagReader {
     }
 }
 
-fn namespace(topic: &str) -> &str {
+/// The intrinsics in a `CameraInfo`'s row-major K, if usable (an uncalibrated camera
+/// publishes K = 0).
+pub fn intrinsics_from_k(k: &[f64; 9]) -> Option<Intrinsics> {
+    let k = Intrinsics {
+        fx: k[0],
+        fy: k[4],
+        cx: k[2],
+        cy: k[5],
+    };
+    let usable = k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0;
+    (usable && k.cx.is_finite() && k.cy.is_finite()).then_some(k)
+}
+
+/// `/cam/depth/image_raw` -> `/cam/depth`: a CameraInfo pairs with the images of its
+/// namespace.
+pub fn namespace(topic: &str) -> &str {
     topic.rsplit_once('/').map_or("", |(ns, _)| ns)
 }
 
 /// Decodes one `sensor_msgs/msg/Image` into depth counts; every length is checked first.
 fn decode_depth(topic: &str, header: &MessageHeader, data: &[u8]) -> Result<DepthFrame, String> {
+    decode_image_depth(topic, header.log_time, data)
+}
+
+/// One CDR `sensor_msgs/msg/Image` (as MCAP and sqlite3 bags store it) into depth counts;
+/// `log_time_ns` is when the recorder received it.
+pub fn decode_image_depth(
+    topic: &str,
+    log_time_ns: u64,
+    data: &[u8],
+) -> Result<DepthFrame, String> {
     let img: Image = msgs::decode(data)?;
-    let (w, h) = (img.width, img.height);
+    let stamp_ns = img
+        .header
+        .stamp
+        .to_ns()
+        .map_err(|e| format!("header.{e}"))?;
+    let (out, unit) = image_depth(
+        img.width,
+        img.height,
+        &img.encoding,
+        img.is_bigendian != 0,
+        img.step,
+        &img.data,
+    )?;
+    let meta = ImageMsg {
+        topic: topic.to_string(),
+        stamp_ns,
+        log_time_ns,
+        width: img.width,
+        height: img.height,
+        encoding: img.encoding,
+        frame_id: img.header.frame_id,
+    };
+    Ok((meta, out, unit))
+}
+
+/// The pixels of a `sensor_msgs/Image` (ROS 1 or 2, the fields are the same) as depth counts
+/// with their unit in metres: `16UC1`/`mono16` as-is with unit 0.001; `32FC1` metres to
+/// millimetres (NaN, inf, <= 0 and > 65.535 m become 0). Size, step and data length are
+/// checked before anything is read.
+pub fn image_depth(
+    w: u32,
+    h: u32,
+    encoding: &str,
+    big: bool,
+    step: u32,
+    data: &[u8],
+) -> Result<(Vec<u16>, f64), String> {
     if w == 0 || h == 0 || w > MAX_DIMENSION || h > MAX_DIMENSION {
         return Err(format!(
             "image size {w}x{h} is out of range (1..={MAX_DIMENSION})"
         ));
     }
-    let bpp: usize = match img.encoding.as_str() {
+    let bpp: usize = match encoding {
         "16UC1" | "mono16" => 2,
         "32FC1" => 4,
         other => {
@@ -306,29 +372,21 @@ fn decode_depth(topic: &str, header: &MessageHeader, data: &[u8]) -> Result<Dept
         }
     };
     let row = w as usize * bpp;
-    let step = img.step as usize;
+    let step = step as usize;
     if step < row {
         return Err(format!(
             "step {step} is shorter than a row ({w} x {bpp} bytes)"
         ));
     }
     let expected = step * h as usize;
-    if img.data.len() != expected {
+    if data.len() != expected {
         return Err(format!(
             "data has {} bytes, step {step} x height {h} = {expected}",
-            img.data.len()
+            data.len()
         ));
     }
-    if img.header.stamp.sec < 0 || img.header.stamp.nanosec >= 1_000_000_000 {
-        return Err(format!(
-            "header.stamp {:?} is not a valid time",
-            img.header.stamp
-        ));
-    }
-    let stamp_ns = img.header.stamp.sec as u64 * 1_000_000_000 + img.header.stamp.nanosec as u64;
-    let big = img.is_bigendian != 0;
     let mut out = Vec::with_capacity(w as usize * h as usize);
-    for r in img.data.chunks_exact(step) {
+    for r in data.chunks_exact(step) {
         let pixels = r.get(..row).unwrap_or_default();
         if bpp == 2 {
             out.extend(pixels.chunks_exact(2).map(|b| {
@@ -347,35 +405,57 @@ fn decode_depth(topic: &str, header: &MessageHeader, data: &[u8]) -> Result<Dept
                 } else {
                     f32::from_le_bytes(b)
                 };
-                metres_to_mm(m)
+                msgs::metres_to_mm(m)
             }));
         }
     }
-    let meta = ImageMsg {
-        topic: topic.to_string(),
-        stamp_ns,
-        log_time_ns: header.log_time,
-        width: w,
-        height: h,
-        encoding: img.encoding,
-        frame_id: img.header.frame_id,
-    };
-    Ok((meta, out, 0.001))
+    Ok((out, 0.001))
 }
 
-/// `32FC1` metres to millimetre counts; invalid or out-of-range readings are 0 ("no depth").
-fn metres_to_mm(m: f32) -> u16 {
-    if !(m.is_finite() && m > 0.0) {
-        return 0;
+/// Where a recording's bytes are: a file (opened again to rewind) or memory.
+#[derive(Clone)]
+enum Origin {
+    File(PathBuf),
+    Memory(std::sync::Arc<[u8]>),
+}
+
+impl Origin {
+    fn path(&self) -> PathBuf {
+        match self {
+            Origin::File(p) => p.clone(),
+            Origin::Memory(_) => PathBuf::from("<memory>"),
+        }
     }
-    let mm = (m as f64 * 1000.0).round();
-    if mm <= 65_535.0 { mm as u16 } else { 0 }
+}
+
+/// The bytes of an [`Origin`] as one readable stream.
+enum Input {
+    File(File),
+    Memory(std::io::Cursor<std::sync::Arc<[u8]>>),
+}
+
+impl Read for Input {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        match self {
+            Input::File(f) => f.read(buf),
+            Input::Memory(c) => c.read(buf),
+        }
+    }
+}
+
+impl std::io::Seek for Input {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        match self {
+            Input::File(f) => f.seek(pos),
+            Input::Memory(c) => c.seek(pos),
+        }
+    }
 }
 
 /// A linear, streaming pass over an MCAP file (chunks decompressed one at a time).
 struct Stream {
     path: PathBuf,
-    file: File,
+    file: Input,
     reader: LinearReader,
 }
 
@@ -387,18 +467,39 @@ const RECORD_LIMIT: usize = 8192 * 8192 * 4 + (1 << 20);
 const READ_CAP: usize = 8 << 20;
 
 impl Stream {
-    fn open(path: &Path) -> Result<Self, BagError> {
-        let file = File::open(path).map_err(|source| BagError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+    fn open(origin: &Origin) -> Result<Self, BagError> {
+        let path = origin.path();
+        let file = match origin {
+            Origin::File(p) => Input::File(File::open(p).map_err(|source| BagError::Io {
+                path: path.clone(),
+                source,
+            })?),
+            Origin::Memory(b) => Input::Memory(std::io::Cursor::new(b.clone())),
+        };
         let options = LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
             .with_record_length_limit(RECORD_LIMIT);
         Ok(Self {
-            path: path.to_path_buf(),
+            path,
             file,
             reader: LinearReader::new_with_options(options),
+        })
+    }
+
+    /// Rejects what the `mcap` crate would misread (see [`crate::chunks`]); the stream is
+    /// back at its start after it.
+    fn check_framing(&mut self) -> Result<(), BagError> {
+        use std::io::Seek;
+        let checked = crate::chunks::check_uncompressed_chunks(&mut self.file);
+        self.file
+            .seek(std::io::SeekFrom::Start(0))
+            .map_err(|source| BagError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+        checked.map_err(|reason| BagError::Mcap {
+            path: self.path.clone(),
+            reason,
         })
     }
 
@@ -463,6 +564,8 @@ impl Stream {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use crate::msgs::metres_to_mm;
 
     #[test]
     fn metres_convert_with_invalid_as_zero() {

@@ -10,8 +10,8 @@
 //! ```
 //!
 //! The runner parses the stage's arguments (`--stage-args`, as `depthflow up` passes them, or
-//! the flags of [`StageArgs`]), opens its input edge(s) (one [`port::Port`], or a [`Join`] of
-//! two by frame sequence) and its output, and for every frame loans the output sample, lets
+//! the flags of [`StageArgs`]), opens its input edge(s) (one [`port::Port`], or [`Joined`]: two
+//! by frame sequence, paired by [`Join`]) and its output, and for every frame loans the output sample, lets
 //! the stage fill it in place and publishes it. The offline commands hold the same values as
 //! [`OfflineStage`] trait objects and run them in turn on each frame, so offline results
 //! equal live results by construction. A source (ingest) implements [`SourceStage`] and runs with
@@ -39,9 +39,11 @@ mod args;
 mod clock;
 mod edge;
 pub mod fastmath;
+mod join;
 pub mod manifest;
 mod pacing;
 pub mod port;
+pub mod relay;
 mod stage;
 mod stats;
 mod task;
@@ -50,8 +52,9 @@ pub use args::{STAGE_ARGS_ENV, StageArgs, StageCli};
 pub use clock::{mono_ns, wall_ns};
 pub use edge::{
     EdgeSizing, Input, Output, Received, SourceControl, Tap, open_start_gate,
-    open_stats_subscriber, send_end_of_stream, tool_node,
+    open_stats_subscriber, send_end_of_stream, services_with_prefix, tool_node,
 };
+pub use join::{Held, Join, JoinLimits, Spill};
 pub use pacing::Pacer;
 pub use stage::{
     StageProcess, node_wait, note_termination, note_waitset_result, termination_count,
@@ -59,16 +62,43 @@ pub use stage::{
 };
 pub use stats::{LatencyHistogram, process_cpu_ns, process_rss_bytes};
 pub use task::{
-    EachInput, EdgeStore, InputFrames, Inputs, Join, JoinLive, OfflineStage, SourceStage, Stage,
-    run, run_source, serve,
+    EachInput, EdgeStore, InputFrames, Inputs, JOIN_LIMITS, JoinLive, Joined, OfflineStage,
+    SourceStage, Stage, run, run_source, serve,
 };
 
-/// Starts `tracing` output on stderr, filtered by `DEPTHFLOW_LOG` (default `info`).
+/// Starts `tracing` output on stderr, filtered by `DEPTHFLOW_LOG`, else `RUST_LOG` (the
+/// Rust ecosystem's usual variable), else `info`. Colours only on a terminal (not into pipes,
+/// files or journald) and never with `NO_COLOR` set. A filter that does not parse is said so
+/// on stderr and `info` is used: logging must not stop a stage.
 pub fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("DEPTHFLOW_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    use std::io::IsTerminal;
+    let (var, asked) = match (std::env::var("DEPTHFLOW_LOG"), std::env::var("RUST_LOG")) {
+        (Ok(v), _) => ("DEPTHFLOW_LOG", v),
+        (Err(_), Ok(v)) => ("RUST_LOG", v),
+        _ => ("", "info".to_string()),
+    };
+    let mut directives = asked.clone();
+    // Libraries whose `info` is per-packet chatter, or whose warnings are not ours to act on
+    // (RustDDS warns of every datagram over 1,500 bytes, ros2-client of an unset
+    // ROS_DISTRO), are quieter unless DEPTHFLOW_LOG names them (`rustdds=info`).
+    for (target, level) in [
+        ("rustdds", "warn"),
+        ("rustdds::network::udp_sender", "error"),
+        ("ros2_client", "warn"),
+        ("ros2_client::distributions", "error"),
+    ] {
+        if !asked.contains(target.split("::").next().unwrap_or(target)) {
+            directives.push_str(&format!(",{target}={level}"));
+        }
+    }
+    let filter = tracing_subscriber::EnvFilter::try_new(&directives).unwrap_or_else(|e| {
+        eprintln!("{var}={asked:?} is not a log filter ({e}); logging at info");
+        tracing_subscriber::EnvFilter::new("info")
+    });
+    let ansi = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(ansi)
         .with_writer(std::io::stderr)
         .with_target(false)
         .try_init();

@@ -27,6 +27,57 @@ pub struct Manifest {
     /// manifest was not read from a file.
     #[serde(skip)]
     pub dir: PathBuf,
+    #[serde(default)]
+    pub watchdog: WatchdogPolicy,
+    /// `[zenoh]`: republish edges on Zenoh (the `depthflow-zenoh` node; `--zenoh` overrides).
+    #[serde(default)]
+    pub zenoh: Option<ZenohSection>,
+    /// `[ros2]`: the ROS 2 bridge node's table (topics, QoS, frame id; see the README's
+    /// "ROS 2"), checked by the launcher before anything starts (`--ros2` starts the node).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros2: Option<toml::Table>,
+}
+
+/// The launcher's watchdog: a stage process that has reported running and then gives no
+/// sign of life (its stats; a stage waiting on its output reports `blocked`) for
+/// `timeout_ms` while frames wait for it (SIGSTOP, a deadlock, an endless loop) is taken for
+/// hung: killed and restarted under the restart policy, as a failure. 0 turns it off.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WatchdogPolicy {
+    pub timeout_ms: u64,
+}
+
+impl Default for WatchdogPolicy {
+    fn default() -> Self {
+        Self { timeout_ms: 10_000 }
+    }
+}
+
+impl WatchdogPolicy {
+    pub fn timeout(&self) -> Option<std::time::Duration> {
+        (self.timeout_ms > 0).then(|| std::time::Duration::from_millis(self.timeout_ms))
+    }
+}
+
+/// A manifest's `[zenoh]` table: `listen`, `connect` (endpoint lists), `mode`
+/// (`peer`, `client`, `router`), `multicast`, `config` (a Zenoh JSON5 file, relative to the
+/// manifest) and `edges` (default `["detections", "stats"]`).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohSection {
+    #[serde(default)]
+    pub listen: Vec<String>,
+    #[serde(default)]
+    pub connect: Vec<String>,
+    #[serde(default)]
+    pub mode: Option<String>,
+    #[serde(default)]
+    pub multicast: bool,
+    #[serde(default)]
+    pub config: Option<PathBuf>,
+    #[serde(default)]
+    pub edges: Option<Vec<String>>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -283,6 +334,9 @@ impl Manifest {
         if let Some(c) = &m.pipeline.model {
             m.pipeline.model = Some(base.join(c));
         }
+        if let Some(c) = m.zenoh.as_mut().and_then(|z| z.config.as_mut()) {
+            *c = base.join(&*c);
+        }
         m.check()
             .with_context(|| format!("manifest {}", path.display()))?;
         Ok(m)
@@ -324,6 +378,14 @@ impl Manifest {
             if Edge::from_name(k).is_none() {
                 return Err(anyhow!("unknown edge `{k}` in [edges]"));
             }
+        }
+        let t = self.watchdog.timeout_ms;
+        if t > 0 && t < 3 * self.pipeline.stats_interval_ms.max(10) {
+            return Err(anyhow!(
+                "[watchdog] timeout_ms {t} is shorter than three stats intervals ({} ms each): \
+                 a healthy stage would be taken for hung",
+                self.pipeline.stats_interval_ms
+            ));
         }
         for s in &self.stages {
             if s.ready == Some(Ready::Services) {
@@ -609,5 +671,20 @@ env = { RUST_LOG = "debug" }
         m.check().unwrap();
         assert_eq!(m.nodes[0].ready(), Ready::Stats);
         assert_eq!(m.nodes[0].command[0], "{bin_dir}/depthflow-zenoh");
+    }
+
+    #[test]
+    fn watchdog_defaults_parses_and_checks() {
+        let m = Manifest::parse(TEXT).unwrap();
+        assert_eq!(
+            m.watchdog.timeout(),
+            Some(std::time::Duration::from_secs(10))
+        );
+        let m = Manifest::parse(&format!("{TEXT}[watchdog]\ntimeout_ms = 0\n")).unwrap();
+        assert_eq!(m.watchdog.timeout(), None);
+        let m = Manifest::parse(&format!("{TEXT}[watchdog]\ntimeout_ms = 4000\n")).unwrap();
+        assert_eq!(m.watchdog.timeout_ms, 4000);
+        assert!(Manifest::parse(&format!("{TEXT}[watchdog]\ntimeout_ms = 1500\n")).is_err());
+        assert!(Manifest::parse(&format!("{TEXT}[watchdog]\ntimeot_ms = 4000\n")).is_err());
     }
 }

@@ -2,7 +2,8 @@
 //! runner (every stage in one process): one implementation, two runtimes.
 
 use crate::args::StageCli;
-use crate::edge::{Input, Received};
+use crate::edge::Input;
+use crate::join::{Held, Join, JoinLimits};
 use crate::port::{Frame, Port};
 use crate::stage::StageProcess;
 use anyhow::{Context, anyhow};
@@ -10,8 +11,8 @@ use depthflow_contract::{Edge, EdgeHeader, FrameHeader, StageId};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::ipc;
 use std::any::Any;
-use std::cell::{Cell, RefCell};
-use std::collections::{BTreeMap, HashMap};
+use std::cell::RefCell;
+use std::collections::HashMap;
 use std::marker::PhantomData;
 
 type Ipc = ipc::Service;
@@ -83,7 +84,7 @@ pub trait Stage: Sized + 'static {
     /// The stage's `[stage.config]` table (unknown keys should be errors:
     /// `#[serde(deny_unknown_fields)]`).
     type Config: serde::de::DeserializeOwned;
-    /// One edge ([`Port`]) or a join of two ([`Join`]).
+    /// One edge ([`Port`]) or a join of two ([`Joined`]).
     type Input: Inputs;
     type Output: Port;
 
@@ -119,11 +120,8 @@ pub type InputFrames<'a, S> = <<S as Stage>::Input as Inputs>::Frames<'a>;
 pub type EachInput<'e, I> =
     dyn for<'a> FnMut(&mut StageProcess, <I as Inputs>::Frames<'a>, u64) -> anyhow::Result<()> + 'e;
 
-/// Samples of one edge held by sequence until their partners arrive.
-type Held<P> = RefCell<BTreeMap<u64, Received<<P as Port>::Elem, <P as Port>::Header>>>;
-
 /// A stage's input as the runtime opens it live and finds it offline: one edge (every
-/// [`Port`] is one) or a [`Join`] of two.
+/// [`Port`] is one) or a [`Joined`] pair.
 pub trait Inputs: 'static {
     /// What the stage gets per frame.
     type Frames<'a>;
@@ -174,25 +172,42 @@ impl<P: Port> Inputs for P {
 }
 
 /// Two edges joined by frame sequence: `A` is the primary input (counted in `frames_in`,
-/// split among replicas, its header starts the output's), `B` a side input. Live, neither is
-/// copied: a sample is held in shared memory until its partner arrives.
-pub struct Join<A, B>(PhantomData<(A, B)>);
+/// split among replicas, its header starts the output's), `B` a side input. Live, the pairing
+/// is [`Join`]'s: samples wait in shared memory while a side holds at
+/// most [`JOIN_LIMITS`]`.max_shared`, later partners are copied out, a side ahead of the
+/// newest pair is held back, and a partner lost upstream is dropped once
+/// [`JOIN_LIMITS`]`.overtaken` newer pairs have completed (each dropped sample is logged and
+/// counted as rejected). Offline, both edges are in the runner's buffers.
+pub struct Joined<A, B>(PhantomData<(A, B)>);
 
-/// Samples held per edge while their partners are on the way; below the edges' `borrowed`
-/// limit (4, see [`crate::EdgeSizing`]).
-const MAX_HELD: usize = 3;
+/// The limits of every [`Joined`] input. Three samples per input stay in shared memory (the
+/// edges' `borrowed` limit is 4, see [`crate::EdgeSizing`]), later partners are copied out;
+/// three ahead of the newest pair hold the input back. 64 frames bound each side when one
+/// input stops (8 replicas upstream, each a queue of 4 and a frame in hand, stay below). A
+/// partner lost with a killed upstream process is dropped once 32 pairs have completed since
+/// it came; a real one is never that far behind (a replica holding a frame stops its lossless
+/// publisher four frames later).
+pub const JOIN_LIMITS: JoinLimits = JoinLimits {
+    max_shared: 3,
+    max_ahead: 3,
+    max_held: 64,
+    overtaken: 32,
+};
 
-/// A stage process's end of a [`Join`].
+type JoinOf<A, B> = Join<
+    Held<<A as Port>::Elem, <A as Port>::Header>,
+    Held<<B as Port>::Elem, <B as Port>::Header>,
+>;
+
+/// A stage process's end of a [`Joined`] input: the two subscribers and the join.
 pub struct JoinLive<A: Port, B: Port> {
     a: Input<A::Elem, A::Header>,
     b: Input<B::Elem, B::Header>,
-    held_a: Held<A>,
-    held_b: Held<B>,
-    newest_done: Cell<Option<u64>>,
+    join: RefCell<JoinOf<A, B>>,
     latest: bool,
 }
 
-impl<A: Port, B: Port> Inputs for Join<A, B> {
+impl<A: Port, B: Port> Inputs for Joined<A, B> {
     type Frames<'a> = (Frame<'a, A>, Frame<'a, B>);
     type Live = JoinLive<A, B>;
 
@@ -200,9 +215,7 @@ impl<A: Port, B: Port> Inputs for Join<A, B> {
         Ok(JoinLive {
             a: process.input::<A::Elem, A::Header>(A::EDGE)?,
             b: process.side_input::<B::Elem, B::Header>(B::EDGE)?,
-            held_a: RefCell::default(),
-            held_b: RefCell::default(),
-            newest_done: Cell::new(None),
+            join: RefCell::new(Join::new(JOIN_LIMITS)),
             latest: process.args().qos_in == depthflow_contract::Qos::Latest,
         })
     }
@@ -214,49 +227,54 @@ impl<A: Port, B: Port> Inputs for Join<A, B> {
         process: &mut StageProcess,
         each: &mut EachInput<'_, Self>,
     ) -> anyhow::Result<()> {
-        let (mut held_a, mut held_b) = (live.held_a.borrow_mut(), live.held_b.borrow_mut());
+        let mut join = live.join.borrow_mut();
         loop {
             let mut progressed = false;
-            if held_b.len() < MAX_HELD
-                && let Some(s) = live.b.receive(process)?
-            {
-                held_b.insert(s.frame().sequence, s);
-                progressed = true;
-            }
-            if held_a.len() < MAX_HELD
+            let mut dropped = Vec::new();
+            if join.wants_a()
                 && let Some(s) = live.a.receive(process)?
             {
-                held_a.insert(s.frame().sequence, s);
+                dropped.extend(join.push_a(s.frame().sequence, s.into()));
                 progressed = true;
             }
-            let ready: Vec<u64> = held_a
-                .keys()
-                .filter(|k| held_b.contains_key(k))
-                .copied()
-                .collect();
-            for seq in ready {
-                let (Some(a), Some(b)) = (held_a.remove(&seq), held_b.remove(&seq)) else {
-                    continue;
-                };
+            if join.wants_b()
+                && let Some(s) = live.b.receive(process)?
+            {
+                dropped.extend(join.push_b(s.frame().sequence, s.into()));
                 progressed = true;
-                let done = live.newest_done.get().map_or(seq, |d| d.max(seq));
-                live.newest_done.set(Some(done));
+            }
+            while let Some((_, a, b)) = join.next_pair() {
+                progressed = true;
                 let frames = (
                     Frame::new(a.header(), a.payload()),
                     Frame::new(b.header(), b.payload()),
                 );
-                each(process, frames, a.received_ns)?;
+                each(process, frames, a.received_ns())?;
             }
-            // On `latest` edges a frame lost on one edge leaves its partner behind forever:
-            // drop held samples older than the newest completed pair. (On lossless edges
-            // every partner arrives, so nothing is dropped.)
-            if live.latest
-                && let Some(done) = live.newest_done.get()
-            {
-                let before = held_a.len() + held_b.len();
-                held_a.retain(|&k, _| k > done);
-                held_b.retain(|&k, _| k > done);
-                progressed |= held_a.len() + held_b.len() != before;
+            if !dropped.is_empty() {
+                tracing::warn!(
+                    sequences = ?dropped,
+                    "join full ({} held): the oldest waiting sample(s) dropped",
+                    JOIN_LIMITS.max_held
+                );
+            }
+            // On `latest` edges a frame lost on one input leaves its partner behind for ever.
+            let overtaken = if live.latest {
+                join.drop_overtaken()
+            } else {
+                Vec::new()
+            };
+            let expired = join.expire();
+            if !expired.is_empty() {
+                tracing::warn!(
+                    sequences = ?expired,
+                    "no partner while {} newer frames paired: dropped",
+                    JOIN_LIMITS.overtaken
+                );
+            }
+            let lost = dropped.len() + overtaken.len() + expired.len();
+            if lost > 0 {
+                process.stats_mut().rejected += lost as u64;
             }
             if !progressed {
                 return Ok(());

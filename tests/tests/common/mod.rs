@@ -3,6 +3,8 @@
 //! part of the README's test command).
 #![allow(dead_code)]
 
+pub mod bags;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
@@ -134,28 +136,33 @@ pub fn pid_alive(pid: u32) -> bool {
 
 /// Services whose name starts with `prefix/`.
 pub fn services_with_prefix(prefix: &str) -> Vec<String> {
-    use iceoryx2::prelude::*;
-    let mut names = vec![];
-    let _ = ipc::Service::list(Config::global_config(), |s| {
-        let n = s.static_details.name().to_string();
-        if n.starts_with(&format!("{prefix}/")) {
-            names.push(n);
-        }
-        CallbackProgression::Continue
-    });
-    names
+    depthflow_runtime::services_with_prefix(prefix, None).unwrap()
 }
 
-/// A manifest of ingest + preprocess with the preprocess library's default configuration
-/// (the paper's hole filling and low-pass filter), `replicas` preprocess processes.
+/// A manifest of ingest + preprocess with the paper's hole filling and low-pass filter (work
+/// to share among replicas), `replicas` preprocess processes.
 pub fn preprocess_manifest(dir: &Path, replicas: u16) -> PathBuf {
     let p = dir.join(format!("pre{replicas}.toml"));
     std::fs::write(
         &p,
         format!(
-            "[pipeline]\nqos = \"lossless\"\n[[stage]]\nname = \"ingest\"\n[[stage]]\nname = \"preprocess\"\nreplicas = {replicas}\n"
+            "[pipeline]\nqos = \"lossless\"\n[[stage]]\nname = \"ingest\"\n[[stage]]\nname = \"preprocess\"\nreplicas = {replicas}\n[stage.config]\nhole_fill = \"push_pull\"\ncutoff = 0.3\n"
         ),
     )
     .unwrap();
     p
+}
+
+/// A small model (`train` on 40 synthetic frames, about 10 s) in `dir`, for tests that run
+/// the whole graph.
+pub fn small_model(dir: &Path) -> PathBuf {
+    let m = dir.join("m.dfm");
+    run_ok(depthflow(&[
+        "train",
+        "--dataset",
+        "synthetic:5?frames=40",
+        "--out",
+        m.to_str().unwrap(),
+    ]));
+    m
 }
