@@ -391,6 +391,18 @@ class Graph:
             return False
 
 
+def event_value(e) -> int:
+    """The id of an event as an int: `timed_wait` gives EventActivations (`.id`), whose
+    EventId has `as_value` as a property in the 0.10 binding (a method in others)."""
+    for obj in (getattr(e, "id", None), e):
+        v = getattr(obj, "as_value", None)
+        if v is not None:
+            return v() if callable(v) else v
+        if isinstance(obj, int):
+            return obj
+    raise TypeError(f"not an event: {e!r}")
+
+
 class Control:
     """The start gate and end of stream of a source, as shared/runtime's SourceControl."""
 
@@ -401,7 +413,7 @@ class Control:
 
     def _take(self, events) -> None:
         for e in events:
-            v = e.as_value() if hasattr(e, "as_value") else e.id.as_value()
+            v = event_value(e)
             self.started |= v == EVENT_START
             self.ended |= v == EVENT_END_OF_STREAM
 

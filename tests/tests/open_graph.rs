@@ -134,7 +134,11 @@ fn python_preprocess_stage_gives_the_default_graphs_segments() {
         assert_eq!(counts(&s_py, "preprocess"), (n, n, 0, 0), "{s_py:#}");
         assert_eq!(counts(&s_py, "segment"), (n, n, 0, 0), "{s_py:#}");
         let files = assert_same_files(&rs, &py);
-        assert_eq!(files as u64, 2 * n, "labels and segments per frame");
+        assert_eq!(
+            files as u64,
+            3 * n,
+            "labels, labels in colour and segments per frame"
+        );
         println!("{spec}: {n} frames, {files} files identical (Python preprocess vs Rust)");
     }
 }
