@@ -17,13 +17,16 @@ struct Args {
 
 /// The join of segments and clean depth: see [`depthflow_runtime::Join`]. Three samples per
 /// input stay in shared memory (the edges' `borrowed` limit is 4), later partners are copied
-/// out; three ahead of the newest pair hold the input back. 64 frames bound each side when one input stops (8 replicas upstream, each a queue of
-/// 4 and a frame in hand, stay below). A partner lost with a killed upstream process is
-/// dropped once 32 pairs have completed since it came; a real one is never that far behind
-/// (a replica holding a frame stops its lossless publisher four frames later).
+/// out. Two depth frames ahead of the newest pair hold the input back: the descriptor is the
+/// slowest stage, so that (and the queue of 4) keeps its segments queue full, and a killed
+/// descriptor loses no more than what it holds and its queues. 64 frames bound each side when
+/// one input stops (8 replicas upstream, each a queue of 4 and a frame in hand, stay below).
+/// A partner lost with a killed upstream process is dropped once 32 pairs have completed
+/// since it came; a real one is never that far behind (a replica holding a frame stops its
+/// lossless publisher four frames later).
 const JOIN: depthflow_runtime::JoinLimits = depthflow_runtime::JoinLimits {
     max_shared: 3,
-    max_ahead: 3,
+    max_ahead: 2,
     max_held: 64,
     overtaken: 32,
 };

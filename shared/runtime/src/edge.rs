@@ -165,6 +165,10 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> Received<T, H> {
     }
 }
 
+/// Queue of a lossless side input (the descriptor's clean depth): with the join's two frames
+/// ahead of the newest pair it still keeps the primary input's queue fed.
+const SIDE_INPUT_BUFFER: usize = 2;
+
 /// One input edge: subscriber, listener, replica filter, validation, drop detection.
 pub struct Input<T: Debug + ZeroCopySend + 'static, H: EdgeHeader> {
     edge: Edge,
@@ -185,10 +189,14 @@ impl<T: Debug + ZeroCopySend + 'static, H: EdgeHeader + Default> Input<T, H> {
         let sizing = EdgeSizing::for_edge(edge, args.max_subscribers);
         let pubsub = open_pubsub::<T, H>(stage.node(), &args.prefix, edge, args.qos_in, sizing)?;
         let event = open_event(stage.node(), &args.prefix, edge, sizing)?;
+        // A side input's samples wait in the join for their partners anyway; a short queue
+        // keeps fewer frames in the joining process, which a kill of it loses.
         let buffer = if args.qos_in == Qos::Latest {
             1
-        } else {
+        } else if primary {
             sizing.buffer
+        } else {
+            SIDE_INPUT_BUFFER.min(sizing.buffer)
         };
         // Named after the stage replica: a lossless publisher holds its frames while a named
         // consumer is missing (killed, restarting) instead of sending them to no one. Taps
