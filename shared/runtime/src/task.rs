@@ -181,15 +181,18 @@ impl<P: Port> Inputs for P {
 pub struct Joined<A, B>(PhantomData<(A, B)>);
 
 /// The limits of every [`Joined`] input. Three samples per input stay in shared memory (the
-/// edges' `borrowed` limit is 4, see [`crate::EdgeSizing`]), later partners are copied out;
-/// three ahead of the newest pair hold the input back. 64 frames bound each side when one
-/// input stops (8 replicas upstream, each a queue of 4 and a frame in hand, stay below). A
-/// partner lost with a killed upstream process is dropped once 32 pairs have completed since
-/// it came; a real one is never that far behind (a replica holding a frame stops its lossless
-/// publisher four frames later).
+/// edges' `borrowed` limit is 4, see [`crate::EdgeSizing`]), later partners are copied out.
+/// Two frames ahead of the newest pair hold an input back: with the side input's queue of 2
+/// that keeps the primary queue fed (the descriptor is the slowest stage), and a killed
+/// joining stage loses no more than what it holds and its queues (everything between the
+/// fan-out upstream and it: its side input comes with the frame its primary's producers get).
+/// 64 frames bound each side when one input stops (8 replicas upstream, each a queue of 4 and
+/// a frame in hand, stay below). A partner lost with a killed upstream process is dropped once
+/// 32 pairs have completed since it came; a real one is never that far behind (a replica
+/// holding a frame stops its lossless publisher four frames later).
 pub const JOIN_LIMITS: JoinLimits = JoinLimits {
     max_shared: 3,
-    max_ahead: 3,
+    max_ahead: 2,
     max_held: 64,
     overtaken: 32,
 };
