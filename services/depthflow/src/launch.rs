@@ -137,6 +137,43 @@ struct Run {
 }
 
 impl Proc {
+    /// A process not started yet, with a stage's defaults (ready on its stats, the manifest's
+    /// restart mode, required, no environment or services of its own); a node overrides them.
+    fn new(
+        stage: StageId,
+        role: Role,
+        name: &str,
+        args: StageArgs,
+        launch: Launch,
+        manifest: &Manifest,
+    ) -> Proc {
+        Proc {
+            stage,
+            role,
+            name: name.to_string(),
+            replica: args.replica,
+            replicas: args.replicas,
+            args,
+            launch,
+            env: BTreeMap::new(),
+            manifest_dir: manifest.dir.clone(),
+            ready: Ready::Stats,
+            publishes: vec![],
+            restart_mode: manifest.restart.mode,
+            required: true,
+            child: None,
+            pid: 0,
+            spawned_ns: 0,
+            restarts: 0,
+            restart_at: None,
+            backoff: Duration::from_millis(manifest.restart.backoff_ms),
+            incarnations: Vec::new(),
+            kill_reason: None,
+            first_sequence: 0,
+            ended: None,
+        }
+    }
+
     /// The value of a command placeholder (see [`NodeSpec::command`]).
     fn placeholder(&self, key: &str) -> Option<String> {
         Some(match key {
@@ -398,7 +435,6 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
         iceoryx2_config: iox.clone(),
         ..Default::default()
     };
-    let backoff = Duration::from_millis(manifest.restart.backoff_ms);
     let mut procs: Vec<Proc> = Vec::new();
     for (i, spec) in manifest.stages.iter().enumerate() {
         let stage = StageId::from_name(&spec.name).ok_or_else(|| anyhow!("stage {}", spec.name))?;
@@ -439,33 +475,13 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                 wait_start: stage == StageId::Ingest,
                 ..base_args.clone()
             };
+            let launch = match &command {
+                Some(c) => Launch::Command(c.clone()),
+                None => Launch::Own(stage),
+            };
             procs.push(Proc {
-                stage,
-                role: Role::Stage,
-                name: stage.name().to_string(),
-                replica,
-                replicas: spec.replicas,
-                args,
-                launch: match &command {
-                    Some(c) => Launch::Command(c.clone()),
-                    None => Launch::Own(stage),
-                },
-                env: BTreeMap::new(),
-                manifest_dir: manifest.dir.clone(),
                 ready: spec.ready.unwrap_or(Ready::Stats),
-                publishes: vec![],
-                restart_mode: manifest.restart.mode,
-                required: true,
-                child: None,
-                pid: 0,
-                spawned_ns: 0,
-                restarts: 0,
-                restart_at: None,
-                backoff,
-                incarnations: Vec::new(),
-                kill_reason: None,
-                first_sequence: 0,
-                ended: None,
+                ..Proc::new(stage, Role::Stage, stage.name(), args, launch, &manifest)
             });
         }
     }
@@ -477,15 +493,7 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
             ..base_args.clone()
         };
         procs.push(Proc {
-            stage: StageId::External,
-            role: Role::Node,
-            name: n.name.clone(),
-            replica: 0,
-            replicas: 1,
-            args,
-            launch: Launch::Command(n.command.clone()),
             env: n.env.clone(),
-            manifest_dir: manifest.dir.clone(),
             ready: n.ready(),
             publishes: n
                 .publishes
@@ -494,16 +502,14 @@ pub fn up(mut manifest: Manifest, opts: &UpOptions) -> anyhow::Result<Summary> {
                 .collect(),
             restart_mode: n.restart.unwrap_or(manifest.restart.mode),
             required: n.required,
-            child: None,
-            pid: 0,
-            spawned_ns: 0,
-            restarts: 0,
-            restart_at: None,
-            backoff,
-            incarnations: Vec::new(),
-            kill_reason: None,
-            first_sequence: 0,
-            ended: None,
+            ..Proc::new(
+                StageId::External,
+                Role::Node,
+                &n.name,
+                args,
+                Launch::Command(n.command.clone()),
+                &manifest,
+            )
         });
     }
 
@@ -993,35 +999,19 @@ fn add_nodes(
             argv.push(c.display().to_string());
         }
         argv.extend(node.args);
-        procs.push(Proc {
-            stage: StageId::External,
-            role: Role::Bridge,
-            name: node.name.to_string(),
-            replica: 0,
-            replicas: 1,
-            args: StageArgs {
-                name: Some(node.name.to_string()),
-                qos_in: manifest.pipeline.qos,
-                ..base.clone()
-            },
-            launch: Launch::Argv(argv),
-            env: BTreeMap::new(),
-            manifest_dir: manifest.dir.clone(),
-            ready: Ready::Stats,
-            publishes: vec![],
-            restart_mode: manifest.restart.mode,
-            required: true,
-            child: None,
-            pid: 0,
-            spawned_ns: 0,
-            restarts: 0,
-            restart_at: None,
-            backoff: Duration::from_millis(manifest.restart.backoff_ms),
-            incarnations: Vec::new(),
-            kill_reason: None,
-            first_sequence: 0,
-            ended: None,
-        });
+        let args = StageArgs {
+            name: Some(node.name.to_string()),
+            qos_in: manifest.pipeline.qos,
+            ..base.clone()
+        };
+        procs.push(Proc::new(
+            StageId::External,
+            Role::Bridge,
+            node.name,
+            args,
+            Launch::Argv(argv),
+            manifest,
+        ));
     }
     Ok(())
 }
