@@ -776,10 +776,29 @@ pub(crate) fn kpca_spectrum(
         }
     }
     let m = faer::MatRef::from_column_major_slice(&data, n, n);
-    let vals = m
-        .self_adjoint_eigenvalues(faer::Side::Lower)
-        .map_err(|e| DescriptorError::Numeric(format!("kernel PCA: {e:?}")))?;
+    // Sequential, as the reduce stage's decompositions: the segments are already described
+    // in parallel, and faer's default (its global thread pool) would make the result depend
+    // on the thread count. Same values on desk_1's 49 frames.
+    let par = faer::Par::Seq;
+    let mut vals = faer::diag::Diag::<f32>::zeros(n);
+    let mut mem =
+        faer::dyn_stack::MemBuffer::new(faer::linalg::evd::self_adjoint_evd_scratch::<f32>(
+            n,
+            faer::linalg::evd::ComputeEigenvectors::No,
+            par,
+            Default::default(),
+        ));
+    faer::linalg::evd::self_adjoint_evd(
+        m,
+        vals.as_mut(),
+        None,
+        par,
+        faer::dyn_stack::MemStack::new(&mut mem),
+        Default::default(),
+    )
+    .map_err(|e| DescriptorError::Numeric(format!("kernel PCA: {e:?}")))?;
     let mut out: Vec<f32> = vals
+        .column_vector()
         .iter()
         .rev()
         .take(count)

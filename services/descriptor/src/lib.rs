@@ -186,6 +186,18 @@ pub struct DescriptorConfig {
     /// 2026-12-18, `docs/measurements.md`). Not in the paper (its shape family is the spin images and
     /// the compactness); false gives the paper's layout.
     pub curvature: bool,
+    /// Object pixels above which a segment is described on a coarser pixel lattice: every
+    /// `s`-th pixel of every `s`-th row, `s` the least integer that leaves at most this many
+    /// (the points keep their exact frame positions; slopes and areas are measured per
+    /// lattice pixel). 0: every pixel, whatever the size. KDES 2.0 likewise resizes images
+    /// larger than `maxsize` (300 px) before describing them; the paper says nothing.
+    ///
+    /// Why: the dense families' cost is proportional to the pixels described, and on a real
+    /// desk the largest segments are the nearest things: on Scenes desk_1 the 101 of 611
+    /// object segments longer than 30 cm held half of all object pixels. Bounding them
+    /// makes the descriptor's work per frame depend on how many segments there are, not on
+    /// how close the sensor stands to them (issue 38; figures in `docs/real-time.md`).
+    pub max_pixels: usize,
 }
 
 impl Default for DescriptorConfig {
@@ -208,6 +220,7 @@ impl Default for DescriptorConfig {
             global_weight: 4.0,
             border_px: 0,
             curvature: true,
+            max_pixels: 12_000,
         }
     }
 }
@@ -260,6 +273,12 @@ impl DescriptorConfig {
         }
         if !(self.global_weight.is_finite() && self.global_weight > 0.0) {
             return bad(format!("global_weight {} must be > 0", self.global_weight));
+        }
+        if self.max_pixels != 0 && self.max_pixels < 1_000 {
+            return bad(format!(
+                "max_pixels {} (0 for off, or at least 1000)",
+                self.max_pixels
+            ));
         }
         if self.border_px > 16 {
             return bad(format!("border_px {} > 16", self.border_px));
@@ -511,7 +530,7 @@ impl Extractor {
     /// Patch-level descriptors and global values (for codebook learning).
     pub fn patch_features(&self, obj: &ObjectView) -> Result<PatchFeatures, DescriptorError> {
         let cfg = &self.model.config;
-        let p = prep::prepare(obj, cfg.min_valid_pixels, cfg.border_px)?;
+        let p = prep::prepare(obj, cfg.min_valid_pixels, cfg.border_px, cfg.max_pixels)?;
         extract::patch_features(&p, &self.kernels, cfg)
     }
 

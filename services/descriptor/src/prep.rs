@@ -46,11 +46,25 @@ pub(crate) fn prepare(
     v: &ObjectView,
     min_valid: usize,
     border_px: u32,
+    max_pixels: usize,
 ) -> Result<Prepared, DescriptorError> {
     crate::extract::simd(
         #[inline(always)]
-        || prepare_body(v, min_valid, border_px),
+        || prepare_body(v, min_valid, border_px, max_pixels),
     )
+}
+
+/// The lattice step that brings `count` object pixels to at most `max_pixels` (every
+/// `step`-th pixel of every `step`-th row; 1 when `max_pixels` is 0 or not exceeded).
+pub(crate) fn lattice_step(count: usize, max_pixels: usize) -> usize {
+    if max_pixels == 0 {
+        return 1;
+    }
+    let mut s = 1usize;
+    while count > max_pixels.saturating_mul(s * s) {
+        s += 1;
+    }
+    s
 }
 
 #[inline(always)]
@@ -58,6 +72,7 @@ fn prepare_body(
     v: &ObjectView,
     min_valid: usize,
     border_px: u32,
+    max_pixels: usize,
 ) -> Result<Prepared, DescriptorError> {
     let (fw, fh) = (v.width as usize, v.height as usize);
     let n = fw
@@ -103,24 +118,44 @@ fn prepare_body(
         Mask::Labels { labels, label } => trim_border_sides(b, labels, label, fw, fh),
         Mask::Bytes(_) => b,
     };
-    let (w, h) = (b.width() as usize, b.height() as usize);
+    let unit = v.depth_unit_m as f32;
+    let inside = |fi: usize| match v.mask {
+        Mask::Labels { labels, label } => labels[fi] == label,
+        Mask::Bytes(m) => m[fi] != 0,
+    };
+    let usable = |fi: usize| {
+        let d = v.depth[fi] as f32 * unit;
+        inside(fi) && d > 0.0 && d <= MAX_DEPTH_M
+    };
+    // A large segment is described on a coarser lattice (see `DescriptorConfig::max_pixels`).
+    let step = if max_pixels == 0 {
+        1
+    } else {
+        let count = (b.y0 as usize..b.y1 as usize)
+            .map(|r| {
+                (b.x0 as usize..b.x1 as usize)
+                    .filter(|&c| usable(r * fw + c))
+                    .count()
+            })
+            .sum();
+        lattice_step(count, max_pixels)
+    };
+    let (w, h) = (
+        (b.width() as usize).div_ceil(step),
+        (b.height() as usize).div_ceil(step),
+    );
     let mut obj = vec![false; w * h];
     let mut z = vec![0f32; w * h];
     let mut pts = vec![[0f32; 3]; w * h];
     let mut valid = Vec::new();
-    let unit = v.depth_unit_m as f32;
     let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
     for r in 0..h {
-        let fr = b.y0 as usize + r;
+        let fr = b.y0 as usize + r * step;
         for c in 0..w {
-            let fc = b.x0 as usize + c;
+            let fc = b.x0 as usize + c * step;
             let fi = fr * fw + fc;
-            let inside = match v.mask {
-                Mask::Labels { labels, label } => labels[fi] == label,
-                Mask::Bytes(m) => m[fi] != 0,
-            };
             let d = v.depth[fi] as f32 * unit;
-            if inside && d > 0.0 && d <= MAX_DEPTH_M {
+            if usable(fi) {
                 let i = r * w + c;
                 obj[i] = true;
                 z[i] = d;
@@ -139,6 +174,9 @@ fn prepare_body(
         valid.clear();
         valid.extend((0..w * h).filter(|&i| obj[i]).map(|i| i as u32));
     }
+    // Focal lengths in lattice pixels: what the per-pixel slopes and areas below are
+    // measured in (the points above keep the frame's own).
+    let (fx, fy) = (fx / step as f32, fy / step as f32);
     fill_outside(&mut z, &obj, w, h, &valid);
     let (gx, gy) = gradients(&z, w, h);
     let mut gmag = vec![0f32; w * h];

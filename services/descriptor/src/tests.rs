@@ -159,7 +159,7 @@ fn gradient_items(
     let (w, h) = (16, 16);
     let d = synth_depth(w, h, 900.0 + offset_mm, seed);
     let m = vec![1u8; w * h];
-    let p = prep::prepare(&view(w, h, &d, &m), 3, 0).unwrap();
+    let p = prep::prepare(&view(w, h, &d, &m), 3, 0, 0).unwrap();
     let k = Kernels::new(16).unwrap();
     let (gx, gy) = prep::gradients(&p.z, w, h);
     let norm = p
@@ -287,7 +287,7 @@ fn dense_family_matches_the_per_patch_sum() {
             )
         })
         .collect();
-    let p = prep::prepare(&view(w, h, &d, &m), 3, 0).unwrap();
+    let p = prep::prepare(&view(w, h, &d, &m), 3, 0, 0).unwrap();
     let k = Kernels::new(16).unwrap();
     for stride in [8usize, 6, 16] {
         let fast = dense_family(
@@ -650,8 +650,8 @@ fn rotating_by_180_degrees_flips_orientations() {
     let d = synth_depth(w, h, 1000.0, 5);
     let rot: Vec<u16> = (0..w * h).map(|i| d[w * h - 1 - i]).collect();
     let m = vec![1u8; w * h];
-    let p = prep::prepare(&view(w, h, &d, &m), 3, 0).unwrap();
-    let q = prep::prepare(&view(w, h, &rot, &m), 3, 0).unwrap();
+    let p = prep::prepare(&view(w, h, &d, &m), 3, 0, 0).unwrap();
+    let q = prep::prepare(&view(w, h, &rot, &m), 3, 0, 0).unwrap();
     let half = kn::ANGLE_BINS / 2;
     for i in 0..w * h {
         let j = w * h - 1 - i;
@@ -976,7 +976,7 @@ fn compactness_of_simple_masks() {
     let check = |w: usize, h: usize, f: &dyn Fn(usize, usize) -> bool| {
         let d = vec![1000u16; w * h];
         let m: Vec<u8> = (0..w * h).map(|i| f(i % w, i / w) as u8).collect();
-        let p = prep::prepare(&view(w, h, &d, &m), 3, 0).unwrap();
+        let p = prep::prepare(&view(w, h, &d, &m), 3, 0, 0).unwrap();
         extract::compactness(&p)
     };
     let rect = check(30, 20, &|_, _| true);
@@ -1095,7 +1095,7 @@ fn curvatures_tell_convex_from_concave_at_any_scale() {
         // Pixels are r_m / 33 apart at z0.
         v.intrinsics.fx = 33.0 * z0 / r_m;
         v.intrinsics.fy = v.intrinsics.fx;
-        let p = prep::prepare(&v, 3, 0).unwrap();
+        let p = prep::prepare(&v, 3, 0, 0).unwrap();
         extract::curvatures(&p).unwrap()
     };
     let disk = |x: f64, y: f64| (x * x + y * y <= 1.0).then_some(x * x + y * y);
@@ -1142,8 +1142,8 @@ fn curvature_fit_skips_the_outline_rings() {
             behind[i] += 300;
         }
     }
-    let pa = prep::prepare(&view(w, h, d, m), 3, 0).unwrap();
-    let pb = prep::prepare(&view(w, h, &behind, m), 3, 0).unwrap();
+    let pa = prep::prepare(&view(w, h, d, m), 3, 0, 0).unwrap();
+    let pb = prep::prepare(&view(w, h, &behind, m), 3, 0, 0).unwrap();
     let (ka, kb) = (
         extract::curvatures(&pa).unwrap(),
         extract::curvatures(&pb).unwrap(),
@@ -1157,4 +1157,81 @@ fn curvature_fit_skips_the_outline_rings() {
     let end = (shape.start + shape.len) as usize;
     let gw = ex.model().config.global_weight;
     assert_eq!(&v[end - 2..end], &[ka[0] * gw, ka[1] * gw]);
+}
+
+#[test]
+fn lattice_step_bounds_the_pixels() {
+    assert_eq!(prep::lattice_step(50_000, 0), 1);
+    assert_eq!(prep::lattice_step(12_000, 12_000), 1);
+    assert_eq!(prep::lattice_step(12_001, 12_000), 2);
+    assert_eq!(prep::lattice_step(48_000, 12_000), 2);
+    assert_eq!(prep::lattice_step(48_001, 12_000), 3);
+    assert_eq!(prep::lattice_step(307_200, 12_000), 6);
+}
+
+/// A large segment on the coarser lattice keeps its metric size: the same extents and
+/// area as with every pixel, within a lattice pixel's share.
+#[test]
+fn coarse_lattice_keeps_metric_size() {
+    let (w, h) = (240, 200);
+    let d = synth_depth(w, h, 700.0, 3);
+    // A disc of 27,000-odd pixels: above the bound, so every third pixel of every third row.
+    let m: Vec<u8> = (0..w * h)
+        .map(|i| {
+            let (x, y) = ((i % w) as f64 - 120.0, (i / w) as f64 - 100.0);
+            u8::from(x * x + y * y < 93.0 * 93.0)
+        })
+        .collect();
+    let full = prep::prepare(&view(w, h, &d, &m), 3, 0, 0).unwrap();
+    let coarse = prep::prepare(&view(w, h, &d, &m), 3, 0, 3_500).unwrap();
+    let n = full.valid.len();
+    assert!(n > 27_000, "{n} pixels");
+    assert_eq!(prep::lattice_step(n, 3_500), 3);
+    assert!(
+        coarse.valid.len() <= 3_500 && coarse.valid.len() > 2_900,
+        "{}",
+        coarse.valid.len()
+    );
+    assert_eq!((coarse.w, coarse.h), (80, 67));
+    let area = |p: &prep::Prepared| -> f64 {
+        p.valid
+            .iter()
+            .map(|&i| (p.z[i as usize] as f64).powi(2) / (p.fx as f64 * p.fy as f64))
+            .sum()
+    };
+    let (af, ac) = (area(&full), area(&coarse));
+    assert!(
+        (ac / af - 1.0).abs() < 0.01,
+        "area {af} m2 full, {ac} coarse"
+    );
+    let ef = crate::extract::extents(&crate::extract::sample_points(&full, 1600)).unwrap();
+    let ec = crate::extract::extents(&crate::extract::sample_points(&coarse, 1600)).unwrap();
+    for k in 0..3 {
+        assert!(
+            (ec[k] - ef[k]).abs() <= 0.02 * ef[k].max(0.01),
+            "extents {ef:?} full, {ec:?} coarse"
+        );
+    }
+    // Slopes are per lattice pixel with the lattice's focal length: the same smooth surface
+    // (a tilted dome, no ripple finer than the lattice) gives the same gradient magnitudes.
+    let d: Vec<u16> = (0..w * h)
+        .map(|i| {
+            let (x, y) = ((i % w) as f64 - 120.0, (i / w) as f64 - 100.0);
+            (700.0 + 0.8 * x + 0.3 * y - 60.0 * (-(x * x + y * y) / 5000.0).exp()).round() as u16
+        })
+        .collect();
+    let full = prep::prepare(&view(w, h, &d, &m), 3, 0, 0).unwrap();
+    let coarse = prep::prepare(&view(w, h, &d, &m), 3, 0, 3_500).unwrap();
+    let mean = |p: &prep::Prepared| -> f64 {
+        p.valid
+            .iter()
+            .map(|&i| p.gmag[i as usize] as f64)
+            .sum::<f64>()
+            / p.valid.len() as f64
+    };
+    let (gf, gc) = (mean(&full), mean(&coarse));
+    assert!(
+        (gc / gf - 1.0).abs() < 0.05,
+        "mean gradient {gf} full, {gc} coarse"
+    );
 }

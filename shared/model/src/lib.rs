@@ -47,8 +47,9 @@ pub const MAGIC: [u8; 8] = *b"DFMODEL\0";
 /// part has a novelty radius. 5: the descriptor configuration has `border_px`. 6: the
 /// descriptor configuration has `curvature` (two more global values in the shape block).
 /// 7: the gated classifier's background gate is optional and it has the classes' size
-/// ranges. 8: the gated classifier has the score calibration.
-pub const FORMAT_VERSION: u32 = 8;
+/// ranges. 8: the gated classifier has the score calibration. 9: the descriptor
+/// configuration has `max_pixels` (large segments described on a coarser lattice).
+pub const FORMAT_VERSION: u32 = 9;
 /// Largest model file accepted (also the bincode decode limit).
 pub const MAX_MODEL_BYTES: usize = 512 * 1024 * 1024;
 const HEADER_LEN: usize = 24;
