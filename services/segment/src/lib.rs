@@ -21,6 +21,7 @@ mod cloud;
 mod mask;
 mod plane;
 mod segmenter;
+mod simd;
 mod stage;
 mod support;
 

@@ -372,7 +372,7 @@ pub fn fit_plane<R: Rng + ?Sized>(
     rng: &mut R,
 ) -> Result<PlaneFit, SegmentError> {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if crate::simd::avx2() {
         // SAFETY: the CPU has AVX2 (checked just above).
         return unsafe { fit_plane_avx2(cloud, method, params, rng) };
     }
