@@ -11,7 +11,7 @@
 //! and the label images and tables must be bit for bit those of any other CPU.
 
 /// Whether this CPU runs the AVX2 copies (std caches the CPUID answer; this is a load and
-/// a test). In unit tests, [`baseline_only`] can turn them off for the current thread.
+/// a test). In unit tests, `baseline_only` can turn them off for the current thread.
 #[inline]
 pub(crate) fn avx2() -> bool {
     #[cfg(test)]

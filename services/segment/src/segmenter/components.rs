@@ -107,9 +107,9 @@ pub(super) struct Field<'a> {
 }
 
 /// The first pixel from `from` on whose label `seed` accepts and that no component has
-/// taken yet (`comp == 0`), in index order. Sixteen pixels at a time without a branch: the
-/// scan with a branch per pixel, in the large segment function, kept its counter on the
-/// stack and took 0.6 ms of a desk_1 frame.
+/// taken yet (`comp == 0`), in index order. Sixteen pixels at a time without a branch: a
+/// scan with a branch per pixel kept its counter on the stack and took 0.6 ms of a desk_1
+/// frame.
 #[inline(always)]
 pub(super) fn next_seed(
     labels: &[u16],

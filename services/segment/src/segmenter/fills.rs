@@ -12,7 +12,7 @@ kernel! {
     /// Gives runs (rows, then columns) of up to [`MAX_HOLE`] pixels without depth to the object
     /// on both ends when both ends are the same object (Kinect shadows and specular dropouts
     /// inside an object's silhouette).
-    // A kernel (AVX2 copy): its row loops then run in AVX2 lanes (0.53 -> 0.36 ms on desk_1).
+    // Its AVX2 copy runs the row loops 8-16 lanes wide (0.53 -> 0.36 ms on desk_1).
     pub(super) fn fill_holes(labels: &mut [u16], depth: &[u16], w: usize, h: usize, np: usize) {
         let n = w * h;
         let (labels, depth) = (&mut labels[..n], &depth[..n]);
@@ -60,7 +60,8 @@ kernel! {
             let row = v * w;
             let (lrow, drow) = (&labels[row..row + w], &depth[row..row + w]);
             let mut any = 0u8;
-            for ((((f, &k), &a), &l), &d) in fire.iter_mut().zip(&len).zip(&above).zip(lrow).zip(drow) {
+            let cols = fire.iter_mut().zip(&len).zip(&above).zip(lrow).zip(drow);
+            for ((((f, &k), &a), &l), &d) in cols {
                 let hole = (l == 0) & (d == 0);
                 *f = u8::from(!hole & (k >= 1) & (k <= MAX_HOLE as u16) & (a == l) & is_obj(l));
                 any |= *f;
@@ -103,7 +104,7 @@ kernel! {
     /// regions inside the objects' boxes (an enclosed region lies inside its object's box)
     /// gave the same labels (test `enclosed_runs_equal_the_flood_fill`) in twice the time on
     /// the desk_1 frames, a fifth of whose pixels have no depth.
-    // A kernel (AVX2 copy): its row scans then run in AVX2 lanes.
+    // Its AVX2 copy runs the row scans in AVX2 lanes.
     pub(super) fn fill_enclosed(
         labels: &mut [u16],
         depth: &[u16],

@@ -200,9 +200,9 @@ pub(super) fn merge_near(
 impl Segmenter {
     /// Grows sizeable object components into adjacent plane-band pixels that are depth
     /// continuous with them and more than one noise sigma ([`kinect_sigma`]) above their
-    /// plane, at most [`RECLAIM_STEPS`] pixels deep. The plane's band is symmetric, but
-    /// next to an object a pixel above the plane is far more likely the object's bottom rim
-    /// (or a thin object such as a phone) than table noise.
+    /// plane, at most [`SegmentConfig::reclaim_steps`] pixels deep. The plane's band is
+    /// symmetric, but next to an object a pixel above the plane is far more likely the
+    /// object's bottom rim (or a thin object such as a phone) than table noise.
     pub(super) fn reclaim(
         &mut self,
         objs: &mut [Acc],
@@ -344,7 +344,7 @@ kernel! {
     /// belongs to a neighbour: a bowl's rim cut off by self-occlusion, whose inside stands on a
     /// turntable top found as a plane. Stacked parts (a bowl on the turntable) touch but do not
     /// overlap in height.
-    // A kernel (AVX2 copy): its run loops then run in AVX2 lanes.
+    // Its AVX2 copy runs the run loops in AVX2 lanes.
     pub(super) fn merge_overlapping(
         objs: &mut [Acc],
         parts: (&[u32], &mut [u32]),
@@ -538,7 +538,14 @@ kernel! {
                             && 2 * objs[small].count < objs[large].count
                             && lo[small][2] >= lo[large][2] + FRAGMENT_LIFT_M
                             && hi[small][2] <= hi[large][2] + pads[small].max(pads[large])
-                            && parts_touch((comp, root), w, h, objs, &members[small], &members[large])
+                            && parts_touch(
+                                (comp, root),
+                                w,
+                                h,
+                                objs,
+                                &members[small],
+                                &members[large],
+                            )
                     };
                     let rim = || {
                         diag <= MIXED_MAX_M

@@ -43,7 +43,7 @@ pub struct SegmentStats {
     pub narrow_planes: usize,
     /// Components below `min_cluster_pixels`.
     pub small_clusters: usize,
-    /// Components that are a plane's own surface outside its band ([`records::plane_skin`]).
+    /// Components that are a plane's own surface outside its band (`records::plane_skin`).
     pub plane_skins: usize,
     /// Segments that did not fit in the table (`MAX_SEGMENTS`; objects first, then the
     /// largest are kept).
@@ -60,7 +60,8 @@ pub struct Segmenter {
     keep: Vec<bool>,
     comp: Vec<u32>,
     zbuf: Vec<f32>,
-    /// Per pixel: the depth-continuity tolerance of a step from it ([`components::continuity_tol`]).
+    /// Per pixel: the depth-continuity tolerance of a step from it
+    /// ([`components::continuity_tol`]).
     tol: Vec<f32>,
     /// Per pixel, for [`SegmentConfig::thin_close_px`]: `classify::RAISED`, `LOW`, `TALL` or 0.
     raised: Vec<u8>,
