@@ -42,25 +42,34 @@ pub(crate) fn baseline_only<R>(f: impl FnOnce() -> R) -> R {
     r
 }
 
-/// Declares a kernel: a function whose body is compiled for the baseline target and for
-/// AVX2, dispatched at each call ([`avx2`]). Parameters are plain identifiers (no patterns,
-/// no generics): the macro forwards them to both copies.
+/// Declares a kernel `name`, dispatching at each call ([`avx2`]) to `body` compiled for
+/// AVX2 or for the baseline target. `body` has the kernel's signature and is
+/// `#[inline(always)]`, so that each copy compiles all of it (and rustfmt formats it, which
+/// it does not do inside a macro's braces). Parameters are plain identifiers (no patterns,
+/// no generics): the macro forwards them.
+///
+/// ```ignore
+/// kernel! {
+///     /// Docs of the kernel.
+///     pub(super) fn sum_sq(x: &[f32]) -> f32 => sum_sq_body;
+/// }
+/// #[inline(always)]
+/// fn sum_sq_body(x: &[f32]) -> f32 {
+///     x.iter().fold(0.0, |a, &v| a + v * v)
+/// }
+/// ```
 macro_rules! kernel {
     (
         $(#[$attr:meta])*
-        $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block
+        $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $body:path;
     ) => {
         $(#[$attr])*
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
-            #[inline(always)]
-            #[allow(clippy::too_many_arguments)]
-            fn baseline($($arg: $ty),*) $(-> $ret)? $body
-
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2")]
             #[allow(clippy::too_many_arguments)]
             fn avx2($($arg: $ty),*) $(-> $ret)? {
-                baseline($($arg),*)
+                $body($($arg),*)
             }
 
             #[cfg(target_arch = "x86_64")]
@@ -68,7 +77,7 @@ macro_rules! kernel {
                 // SAFETY: the CPU has AVX2 (checked just above).
                 return unsafe { avx2($($arg),*) };
             }
-            baseline($($arg),*)
+            $body($($arg),*)
         }
     };
 }
@@ -80,9 +89,12 @@ mod tests {
 
     kernel! {
         /// Sums in order (the vectorised copies must not reassociate it).
-        fn sum_sq(x: &[f32]) -> f32 {
-            x.iter().fold(0.0, |a, &v| a + v * v)
-        }
+        fn sum_sq(x: &[f32]) -> f32 => sum_sq_body;
+    }
+
+    #[inline(always)]
+    fn sum_sq_body(x: &[f32]) -> f32 {
+        x.iter().fold(0.0, |a, &v| a + v * v)
     }
 
     #[test]

@@ -54,80 +54,92 @@ kernel! {
         pf: &[[f32; 4]],
         rays: &Rays<'_>,
         cfg: &SegmentConfig,
-    ) {
-        let (ax, ay, unit) = (rays.ax, rays.ay, rays.unit);
-        let w = ax.len();
-        let thin_on = !raised.is_empty();
-        // Row by row, plane by plane, so each loop runs across the row in vector lanes: the
-        // nearest plane (the first on ties) takes the pixel if it lies within the pixel's
-        // threshold (one threshold for all planes, so this is the nearest within it).
-        let mut band = vec![0f32; w];
-        let mut best = vec![0f32; w];
-        let mut nearest = vec![0u32; w];
-        let mut height = vec![0f32; w];
-        let mut thin = vec![0f32; w];
-        for ((v, drow), (zrow, lrow)) in depth.chunks_exact(w).enumerate().zip(
-            zbuf
-                .chunks_exact_mut(w)
-                .zip(labels.chunks_exact_mut(w)),
-        ) {
-            let ay = ay[v];
-            for ((((&d, zf), (b, k)), t), e) in drow
-                .iter()
-                .zip(zrow.iter_mut())
-                .zip(band.iter_mut().zip(nearest.iter_mut()))
-                .zip(thin.iter_mut())
-                .zip(best.iter_mut())
+    ) => classify_pixels_body;
+}
+
+/// The body of [`classify_pixels`], compiled into both of its copies.
+#[inline(always)]
+fn classify_pixels_body(
+    depth: &[u16],
+    labels: &mut [u16],
+    zbuf: &mut [f32],
+    raised: &mut [u8],
+    pf: &[[f32; 4]],
+    rays: &Rays<'_>,
+    cfg: &SegmentConfig,
+) {
+    let (ax, ay, unit) = (rays.ax, rays.ay, rays.unit);
+    let w = ax.len();
+    let thin_on = !raised.is_empty();
+    // Row by row, plane by plane, so each loop runs across the row in vector lanes: the
+    // nearest plane (the first on ties) takes the pixel if it lies within the pixel's
+    // threshold (one threshold for all planes, so this is the nearest within it).
+    let mut band = vec![0f32; w];
+    let mut best = vec![0f32; w];
+    let mut nearest = vec![0u32; w];
+    let mut height = vec![0f32; w];
+    let mut thin = vec![0f32; w];
+    for ((v, drow), (zrow, lrow)) in depth
+        .chunks_exact(w)
+        .enumerate()
+        .zip(zbuf.chunks_exact_mut(w).zip(labels.chunks_exact_mut(w)))
+    {
+        let ay = ay[v];
+        for ((((&d, zf), (b, k)), t), e) in drow
+            .iter()
+            .zip(zrow.iter_mut())
+            .zip(band.iter_mut().zip(nearest.iter_mut()))
+            .zip(thin.iter_mut())
+            .zip(best.iter_mut())
+        {
+            let z = d as f64 * unit;
+            let ok = d != 0 && z <= cfg.max_range_m;
+            // A valid depth is > 0 in f32 too, so `zbuf == 0` marks the invalid pixels.
+            *zf = if ok { z as f32 } else { 0.0 };
+            *b = threshold_at(z, cfg.threshold_m, cfg.noise_sigmas) as f32;
+            *t = threshold_at(z, cfg.thin_threshold_m, cfg.thin_sigmas) as f32;
+            *k = 0;
+            *e = f32::INFINITY;
+        }
+        nearest_plane(
+            pf,
+            ax,
+            ay,
+            zrow,
+            &band,
+            &mut best,
+            &mut nearest,
+            &mut height,
+        );
+        if thin_on {
+            let rrow = &mut raised[v * w..(v + 1) * w];
+            for ((((r, &hg), &t), &k), &zf) in rrow
+                .iter_mut()
+                .zip(&height)
+                .zip(&thin)
+                .zip(&nearest)
+                .zip(zrow.iter())
             {
-                let z = d as f64 * unit;
-                let ok = d != 0 && z <= cfg.max_range_m;
-                // A valid depth is > 0 in f32 too, so `zbuf == 0` marks the invalid pixels.
-                *zf = if ok { z as f32 } else { 0.0 };
-                *b = threshold_at(z, cfg.threshold_m, cfg.noise_sigmas) as f32;
-                *t = threshold_at(z, cfg.thin_threshold_m, cfg.thin_sigmas) as f32;
-                *k = 0;
-                *e = f32::INFINITY;
-            }
-            nearest_plane(
-                pf,
-                ax,
-                ay,
-                zrow,
-                &band,
-                &mut best,
-                &mut nearest,
-                &mut height,
-            );
-            if thin_on {
-                let rrow = &mut raised[v * w..(v + 1) * w];
-                for ((((r, &hg), &t), &k), &zf) in rrow
-                    .iter_mut()
-                    .zip(&height)
-                    .zip(&thin)
-                    .zip(&nearest)
-                    .zip(zrow.iter())
-                {
-                    let above = k == 0 && zf > 0.0 && hg > 0.0;
-                    *r = if k != 0 && hg > t {
-                        RAISED
-                    } else if above && hg < THIN_MAX_M {
-                        LOW
-                    } else if above {
-                        TALL
-                    } else {
-                        0
-                    };
-                }
-            }
-            for ((lab, &zf), &k) in lrow.iter_mut().zip(zrow.iter()).zip(nearest.iter()) {
-                *lab = if zf <= 0.0 {
-                    0
-                } else if k == 0 {
-                    CANDIDATE
+                let above = k == 0 && zf > 0.0 && hg > 0.0;
+                *r = if k != 0 && hg > t {
+                    RAISED
+                } else if above && hg < THIN_MAX_M {
+                    LOW
+                } else if above {
+                    TALL
                 } else {
-                    k as u16
+                    0
                 };
             }
+        }
+        for ((lab, &zf), &k) in lrow.iter_mut().zip(zrow.iter()).zip(nearest.iter()) {
+            *lab = if zf <= 0.0 {
+                0
+            } else if k == 0 {
+                CANDIDATE
+            } else {
+                k as u16
+            };
         }
     }
 }
@@ -223,103 +235,115 @@ kernel! {
         pf: &[[f32; 4]],
         rays: &Rays<'_>,
         cfg: &SegmentConfig,
-    ) {
-        let ((comp, stack), (zbuf, tol)) = (scratch, field);
-        let (ax, ay) = (rays.ax, rays.ay);
-        let (w, h) = (frame.width as usize, frame.height as usize);
-        let npix = w * h;
-        let px = 1.0 / (frame.fx * frame.fy);
-        comp.clear();
-        comp.resize(npix, 0);
-        // Area of each patch (index: patch id), capped at `min_plane_patch_m2` (below), and
-        // its runs `[v, l, r]`: patch `c`'s are `runs[first[c]..first[c + 1]]`.
-        let mut area: Vec<f64> = vec![0.0];
-        let mut runs: Vec<[u32; 3]> = Vec::new();
-        let mut first: Vec<usize> = vec![0, 0];
-        let mut from = 0;
-        let plane = |l: u16| l != 0 && l != CANDIDATE;
-        while let Some(seed) = next_seed(labels, comp, from, plane) {
-            from = seed + 1;
-            let l = labels[seed];
-            // Only `area < min_plane_patch_m2` is used, and the terms are >= 0, so the sum
-            // stops growing once it reaches that: the big planes then carry no serial
-            // dependency through `a`.
-            let cap = cfg.min_plane_patch_m2;
-            let mut a = 0.0f64;
-            fill_runs(
-                pixel_at(seed, w),
-                (w, h),
-                area.len() as u32,
-                comp,
-                stack,
-                &Field {
-                    labels,
-                    want: l,
-                    z: zbuf,
-                    tol,
-                },
-                |v, (u0, u1)| {
-                    runs.push([v as u32, u0 as u32, u1 as u32]);
-                    // Per run: past `cap` within a run, `a` still only grows.
-                    if a < cap {
-                        for &z in &zbuf[v * w + u0..=v * w + u1] {
-                            let z = f64::from(z);
-                            a += z * z * px;
-                        }
-                    }
-                },
-            );
-            area.push(a);
-            first.push(runs.len());
-        }
-        // A small patch goes to the candidates unless it is coplanar (the mean of |height| /
-        // band half-width over its pixels) or lifted. Each small patch's runs are sorted
-        // into row-major order, the order of a row-major pass over the image, so the sums
-        // are bit for bit those of such a pass (which cost a scan of every pixel, and
-        // visiting each patch's box would cost patches x box area at worst).
-        let mut release: Vec<usize> = Vec::new();
-        for c in 1..area.len() {
-            if area[c] >= cfg.min_plane_patch_m2 {
-                continue;
-            }
-            let Some(pr) = runs.get_mut(first[c]..first[c + 1]) else {
-                continue;
-            };
-            pr.sort_unstable();
-            // A patch is one plane's pixels (the fill took one label).
-            let Some(&[v0, l0, _]) = pr.first() else {
-                continue;
-            };
-            let l = labels[v0 as usize * w + l0 as usize];
-            let Some(&p) = (l as usize).checked_sub(1).and_then(|k| pf.get(k)) else {
-                continue;
-            };
-            let (d, secondary) = (pf[0], l > 1);
-            let (mut sum, mut count, mut above) = (0.0f64, 0u32, 0.0f64);
-            for &[v, u0, u1] in pr.iter() {
-                let (v, u0, u1) = (v as usize, u0 as usize, u1 as usize);
-                let ayv = ay[v];
-                for (&z, &a) in zbuf[v * w + u0..=v * w + u1].iter().zip(&ax[u0..=u1]) {
-                    let hg = p[0] * a * z + p[1] * ayv * z + p[2] * z + p[3];
-                    let t = threshold_at(f64::from(z), cfg.threshold_m, cfg.noise_sigmas);
-                    sum += f64::from(hg.abs()) / t;
-                    count += 1;
-                    if secondary {
-                        above += f64::from(d[0] * a * z + d[1] * ayv * z + d[2] * z + d[3]);
+    ) => release_small_plane_patches_body;
+}
+
+/// The body of [`release_small_plane_patches`], compiled into both of its copies.
+#[inline(always)]
+fn release_small_plane_patches_body(
+    labels: &mut [u16],
+    scratch: (&mut Vec<u32>, &mut Vec<[u32; 2]>),
+    field: (&[f32], &[f32]),
+    frame: &FrameHeader,
+    pf: &[[f32; 4]],
+    rays: &Rays<'_>,
+    cfg: &SegmentConfig,
+) {
+    let ((comp, stack), (zbuf, tol)) = (scratch, field);
+    let (ax, ay) = (rays.ax, rays.ay);
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let npix = w * h;
+    let px = 1.0 / (frame.fx * frame.fy);
+    comp.clear();
+    comp.resize(npix, 0);
+    // Area of each patch (index: patch id), capped at `min_plane_patch_m2` (below), and
+    // its runs `[v, l, r]`: patch `c`'s are `runs[first[c]..first[c + 1]]`.
+    let mut area: Vec<f64> = vec![0.0];
+    let mut runs: Vec<[u32; 3]> = Vec::new();
+    let mut first: Vec<usize> = vec![0, 0];
+    let mut from = 0;
+    let plane = |l: u16| l != 0 && l != CANDIDATE;
+    while let Some(seed) = next_seed(labels, comp, from, plane) {
+        from = seed + 1;
+        let l = labels[seed];
+        // Only `area < min_plane_patch_m2` is used, and the terms are >= 0, so the sum
+        // stops growing once it reaches that: the big planes then carry no serial
+        // dependency through `a`.
+        let cap = cfg.min_plane_patch_m2;
+        let mut a = 0.0f64;
+        fill_runs(
+            pixel_at(seed, w),
+            (w, h),
+            area.len() as u32,
+            comp,
+            stack,
+            &Field {
+                labels,
+                want: l,
+                z: zbuf,
+                tol,
+            },
+            |v, (u0, u1)| {
+                runs.push([v as u32, u0 as u32, u1 as u32]);
+                // Per run: past `cap` within a run, `a` still only grows.
+                if a < cap {
+                    for &z in &zbuf[v * w + u0..=v * w + u1] {
+                        let z = f64::from(z);
+                        a += z * z * px;
                     }
                 }
-            }
-            let n = f64::from(count.max(1));
-            let lifted = secondary && (RAISED_PATCH_M..=MAX_OBJECT_M as f64).contains(&(above / n));
-            if lifted || sum >= COPLANAR_PATCH_REL * n {
-                release.push(c);
+            },
+        );
+        area.push(a);
+        first.push(runs.len());
+    }
+    // A small patch goes to the candidates unless it is coplanar (the mean of |height| /
+    // band half-width over its pixels) or lifted. Each small patch's runs are sorted
+    // into row-major order, the order of a row-major pass over the image, so the sums
+    // are bit for bit those of such a pass (which cost a scan of every pixel, and
+    // visiting each patch's box would cost patches x box area at worst).
+    let mut release: Vec<usize> = Vec::new();
+    for c in 1..area.len() {
+        if area[c] >= cfg.min_plane_patch_m2 {
+            continue;
+        }
+        let Some(pr) = runs.get_mut(first[c]..first[c + 1]) else {
+            continue;
+        };
+        pr.sort_unstable();
+        // A patch is one plane's pixels (the fill took one label).
+        let Some(&[v0, l0, _]) = pr.first() else {
+            continue;
+        };
+        let l = labels[v0 as usize * w + l0 as usize];
+        let Some(&p) = (l as usize).checked_sub(1).and_then(|k| pf.get(k)) else {
+            continue;
+        };
+        let (d, secondary) = (pf[0], l > 1);
+        let (mut sum, mut count, mut above) = (0.0f64, 0u32, 0.0f64);
+        for &[v, u0, u1] in pr.iter() {
+            let (v, u0, u1) = (v as usize, u0 as usize, u1 as usize);
+            let ayv = ay[v];
+            for (&z, &a) in zbuf[v * w + u0..=v * w + u1].iter().zip(&ax[u0..=u1]) {
+                let hg = p[0] * a * z + p[1] * ayv * z + p[2] * z + p[3];
+                let t = threshold_at(f64::from(z), cfg.threshold_m, cfg.noise_sigmas);
+                sum += f64::from(hg.abs()) / t;
+                count += 1;
+                if secondary {
+                    above += f64::from(d[0] * a * z + d[1] * ayv * z + d[2] * z + d[3]);
+                }
             }
         }
-        for c in release {
-            for &[v, u0, u1] in &runs[first[c]..first[c + 1]] {
-                let row = v as usize * w;
-                labels[row + u0 as usize..=row + u1 as usize].fill(CANDIDATE);
-            }
+        let n = f64::from(count.max(1));
+        let lifted = secondary && (RAISED_PATCH_M..=MAX_OBJECT_M as f64).contains(&(above / n));
+        if lifted || sum >= COPLANAR_PATCH_REL * n {
+            release.push(c);
+        }
+    }
+    for c in release {
+        for &[v, u0, u1] in &runs[first[c]..first[c + 1]] {
+            let row = v as usize * w;
+            labels[row + u0 as usize..=row + u1 as usize].fill(CANDIDATE);
         }
     }
 }
@@ -328,16 +352,25 @@ kernel! {
     /// Step 3c: the raised plane pixels (`raised`, [`RAISED`]) in the closing by `r` pixels
     /// of the low candidates ([`LOW`]) and away from the taller ones ([`TALL`]) become
     /// candidates.
-    pub(super) fn close_thin(labels: &mut [u16], raised: &[u8], wh: (usize, usize), r: usize) {
-        let (w, h) = wh;
-        // LOW and TALL pixels are candidates (3b only adds candidates).
-        let cand = BitMask::from_fn(labels, w, h, |l| l == CANDIDATE);
-        let mut closed = BitMask::from_fn(raised, w, h, |c| c == LOW);
-        closed.close(r);
-        closed.and(&BitMask::from_fn(raised, w, h, |c| c == RAISED));
-        let mut tall = BitMask::from_fn(raised, w, h, |c| c == TALL);
-        tall.dilate(r);
-        closed.and_not(&tall);
-        closed.added_over(&cand, |i| labels[i] = CANDIDATE);
-    }
+    pub(super) fn close_thin(
+        labels: &mut [u16],
+        raised: &[u8],
+        wh: (usize, usize),
+        r: usize,
+    ) => close_thin_body;
+}
+
+/// The body of [`close_thin`], compiled into both of its copies.
+#[inline(always)]
+fn close_thin_body(labels: &mut [u16], raised: &[u8], wh: (usize, usize), r: usize) {
+    let (w, h) = wh;
+    // LOW and TALL pixels are candidates (3b only adds candidates).
+    let cand = BitMask::from_fn(labels, w, h, |l| l == CANDIDATE);
+    let mut closed = BitMask::from_fn(raised, w, h, |c| c == LOW);
+    closed.close(r);
+    closed.and(&BitMask::from_fn(raised, w, h, |c| c == RAISED));
+    let mut tall = BitMask::from_fn(raised, w, h, |c| c == TALL);
+    tall.dilate(r);
+    closed.and_not(&tall);
+    closed.added_over(&cand, |i| labels[i] = CANDIDATE);
 }

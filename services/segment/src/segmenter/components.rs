@@ -17,56 +17,75 @@ kernel! {
         field: (&[f32], &[f32]),
         pf: &[[f32; 4]],
         rays: &Rays<'_>,
-    ) -> Vec<Acc> {
-        let (zbuf, tol) = field;
-        let (ax, ay) = (rays.ax, rays.ay);
-        let (w, h, np) = (ax.len(), ay.len(), pf.len());
-        let mut objs: Vec<Acc> = Vec::new();
-        // Runs `[v, l, r]` of the component being filled.
-        let mut runs: Vec<[u32; 3]> = Vec::new();
-        let mut from = 0;
-        while let Some(seed) = next_seed(labels, comp, from, |l| l == CANDIDATE) {
-            from = seed + 1;
-            let id = objs.len() as u32 + 1;
-            // The fill only records its runs; they are summed here, in the fill's order. Work
-            // in the callback ran in a function of its own, outside the kernel's AVX2 copy.
-            runs.clear();
-            fill_runs(
-                pixel_at(seed, w),
-                (w, h),
-                id,
-                comp,
-                stack,
-                &Field {
-                    labels,
-                    want: CANDIDATE,
-                    z: zbuf,
-                    tol,
-                },
-                |v, (l, r)| runs.push([v as u32, l as u32, r as u32]),
-            );
-            let mut acc = Acc::new(np);
-            for &[v, l, r] in &runs {
-                let (v, l, r) = (v as usize, l as usize, r as usize);
-                let zrow = &zbuf[v * w..(v + 1) * w];
-                acc.add_run::<false>(v, (l, r), zrow, ax, ay[v]);
-                for ((lo, hi), c) in acc.min_h.iter_mut().zip(acc.max_h.iter_mut()).zip(pf) {
-                    (*lo, *hi) = run_height_range(c, &zrow[l..=r], &ax[l..=r], ay[v], (*lo, *hi));
-                }
+    ) -> Vec<Acc> => components_body;
+}
+
+/// The body of [`components`], compiled into both of its copies.
+#[inline(always)]
+fn components_body(
+    labels: &[u16],
+    comp: &mut [u32],
+    stack: &mut Vec<[u32; 2]>,
+    field: (&[f32], &[f32]),
+    pf: &[[f32; 4]],
+    rays: &Rays<'_>,
+) -> Vec<Acc> {
+    let (zbuf, tol) = field;
+    let (ax, ay) = (rays.ax, rays.ay);
+    let (w, h, np) = (ax.len(), ay.len(), pf.len());
+    let mut objs: Vec<Acc> = Vec::new();
+    // Runs `[v, l, r]` of the component being filled.
+    let mut runs: Vec<[u32; 3]> = Vec::new();
+    let mut from = 0;
+    while let Some(seed) = next_seed(labels, comp, from, |l| l == CANDIDATE) {
+        from = seed + 1;
+        let id = objs.len() as u32 + 1;
+        // The fill only records its runs; they are summed here, in the fill's order. Work
+        // in the callback ran in a function of its own, outside the kernel's AVX2 copy.
+        runs.clear();
+        fill_runs(
+            pixel_at(seed, w),
+            (w, h),
+            id,
+            comp,
+            stack,
+            &Field {
+                labels,
+                want: CANDIDATE,
+                z: zbuf,
+                tol,
+            },
+            |v, (l, r)| runs.push([v as u32, l as u32, r as u32]),
+        );
+        let mut acc = Acc::new(np);
+        for &[v, l, r] in &runs {
+            let (v, l, r) = (v as usize, l as usize, r as usize);
+            let zrow = &zbuf[v * w..(v + 1) * w];
+            acc.add_run::<false>(v, (l, r), zrow, ax, ay[v]);
+            for ((lo, hi), c) in acc.min_h.iter_mut().zip(acc.max_h.iter_mut()).zip(pf) {
+                (*lo, *hi) = run_height_range(c, &zrow[l..=r], &ax[l..=r], ay[v], (*lo, *hi));
             }
-            objs.push(acc);
         }
-        objs
+        objs.push(acc);
     }
+    objs
 }
 
 kernel! {
     /// Per pixel of `zbuf`, the depth-continuity tolerance of a step from it
     /// ([`continuity_tol`]), into `tol` (cleared first).
-    pub(super) fn continuity_tols(zbuf: &[f32], continuity_m: f64, tol: &mut Vec<f32>) {
-        tol.clear();
-        tol.extend(zbuf.iter().map(|&z| continuity_tol(z, continuity_m)));
-    }
+    pub(super) fn continuity_tols(
+        zbuf: &[f32],
+        continuity_m: f64,
+        tol: &mut Vec<f32>,
+    ) => continuity_tols_body;
+}
+
+/// The body of [`continuity_tols`], compiled into both of its copies.
+#[inline(always)]
+fn continuity_tols_body(zbuf: &[f32], continuity_m: f64, tol: &mut Vec<f32>) {
+    tol.clear();
+    tol.extend(zbuf.iter().map(|&z| continuity_tol(z, continuity_m)));
 }
 
 /// 4-neighbours of pixel `(u, v)` in a `w x h` image, left, right, up, down, as `[u, v]`;

@@ -13,75 +13,85 @@ kernel! {
     /// on both ends when both ends are the same object (Kinect shadows and specular dropouts
     /// inside an object's silhouette).
     // Its AVX2 copy runs the row loops 8-16 lanes wide (0.53 -> 0.36 ms on desk_1).
-    pub(super) fn fill_holes(labels: &mut [u16], depth: &[u16], w: usize, h: usize, np: usize) {
-        let n = w * h;
-        let (labels, depth) = (&mut labels[..n], &depth[..n]);
-        let is_obj = |l: u16| l as usize > np;
-        for (lrow, drow) in labels.chunks_exact_mut(w).zip(depth.chunks_exact(w)) {
-            let mut b = 1;
-            while b < w {
-                // Sixteen pixels with a depth or a label at a time.
-                if b + 16 <= w {
-                    let (l16, d16) = (&lrow[b..b + 16], &drow[b..b + 16]);
-                    let holes = l16
-                        .iter()
-                        .zip(d16)
-                        .fold(false, |o, (&l, &d)| o | ((l == 0) & (d == 0)));
-                    if !holes {
-                        b += 16;
-                        continue;
-                    }
-                }
-                if drow[b] != 0 || lrow[b] != 0 {
-                    b += 1;
+    pub(super) fn fill_holes(
+        labels: &mut [u16],
+        depth: &[u16],
+        w: usize,
+        h: usize,
+        np: usize,
+    ) => fill_holes_body;
+}
+
+/// The body of [`fill_holes`], compiled into both of its copies.
+#[inline(always)]
+fn fill_holes_body(labels: &mut [u16], depth: &[u16], w: usize, h: usize, np: usize) {
+    let n = w * h;
+    let (labels, depth) = (&mut labels[..n], &depth[..n]);
+    let is_obj = |l: u16| l as usize > np;
+    for (lrow, drow) in labels.chunks_exact_mut(w).zip(depth.chunks_exact(w)) {
+        let mut b = 1;
+        while b < w {
+            // Sixteen pixels with a depth or a label at a time.
+            if b + 16 <= w {
+                let (l16, d16) = (&lrow[b..b + 16], &drow[b..b + 16]);
+                let holes = l16
+                    .iter()
+                    .zip(d16)
+                    .fold(false, |o, (&l, &d)| o | ((l == 0) & (d == 0)));
+                if !holes {
+                    b += 16;
                     continue;
                 }
-                let start = b;
-                while b < w && drow[b] == 0 && lrow[b] == 0 {
-                    b += 1;
+            }
+            if drow[b] != 0 || lrow[b] != 0 {
+                b += 1;
+                continue;
+            }
+            let start = b;
+            while b < w && drow[b] == 0 && lrow[b] == 0 {
+                b += 1;
+            }
+            if b < w && b - start <= MAX_HOLE {
+                let (l0, l1) = (lrow[start - 1], lrow[b]);
+                if l0 == l1 && is_obj(l0) {
+                    lrow[start..b].fill(l0);
                 }
-                if b < w && b - start <= MAX_HOLE {
-                    let (l0, l1) = (lrow[start - 1], lrow[b]);
-                    if l0 == l1 && is_obj(l0) {
-                        lrow[start..b].fill(l0);
+            }
+        }
+    }
+    // Columns, walked row by row in vector lanes (a walk down each column missed the cache):
+    // per column, the length of the run of holes ending in the row above (up to
+    // `MAX_HOLE + 1`) and the label above that run. A run from the top row has label 0
+    // above it, so it is never filled, as in the row pass.
+    let cap = MAX_HOLE as u16 + 1;
+    let mut len = vec![0u16; w];
+    let mut above = vec![0u16; w];
+    let mut fire = vec![0u8; w];
+    for v in 0..h {
+        let row = v * w;
+        let (lrow, drow) = (&labels[row..row + w], &depth[row..row + w]);
+        let mut any = 0u8;
+        let cols = fire.iter_mut().zip(&len).zip(&above).zip(lrow).zip(drow);
+        for ((((f, &k), &a), &l), &d) in cols {
+            let hole = (l == 0) & (d == 0);
+            *f = u8::from(!hole & (k >= 1) & (k <= MAX_HOLE as u16) & (a == l) & is_obj(l));
+            any |= *f;
+        }
+        if any != 0 {
+            for u in 0..w {
+                if fire[u] != 0 {
+                    let l = labels[row + u];
+                    for r in v - len[u] as usize..v {
+                        labels[r * w + u] = l;
                     }
                 }
             }
         }
-        // Columns, walked row by row in vector lanes (a walk down each column missed the cache):
-        // per column, the length of the run of holes ending in the row above (up to
-        // `MAX_HOLE + 1`) and the label above that run. A run from the top row has label 0
-        // above it, so it is never filled, as in the row pass.
-        let cap = MAX_HOLE as u16 + 1;
-        let mut len = vec![0u16; w];
-        let mut above = vec![0u16; w];
-        let mut fire = vec![0u8; w];
-        for v in 0..h {
-            let row = v * w;
-            let (lrow, drow) = (&labels[row..row + w], &depth[row..row + w]);
-            let mut any = 0u8;
-            let cols = fire.iter_mut().zip(&len).zip(&above).zip(lrow).zip(drow);
-            for ((((f, &k), &a), &l), &d) in cols {
-                let hole = (l == 0) & (d == 0);
-                *f = u8::from(!hole & (k >= 1) & (k <= MAX_HOLE as u16) & (a == l) & is_obj(l));
-                any |= *f;
-            }
-            if any != 0 {
-                for u in 0..w {
-                    if fire[u] != 0 {
-                        let l = labels[row + u];
-                        for r in v - len[u] as usize..v {
-                            labels[r * w + u] = l;
-                        }
-                    }
-                }
-            }
-            let (lrow, drow) = (&labels[row..row + w], &depth[row..row + w]);
-            for (((k, a), &l), &d) in len.iter_mut().zip(above.iter_mut()).zip(lrow).zip(drow) {
-                let hole = (l == 0) & (d == 0);
-                *k = if hole { (*k + 1).min(cap) } else { 0 };
-                *a = if hole { *a } else { l };
-            }
+        let (lrow, drow) = (&labels[row..row + w], &depth[row..row + w]);
+        for (((k, a), &l), &d) in len.iter_mut().zip(above.iter_mut()).zip(lrow).zip(drow) {
+            let hole = (l == 0) & (d == 0);
+            *k = if hole { (*k + 1).min(cap) } else { 0 };
+            *a = if hole { *a } else { l };
         }
     }
 }
@@ -111,114 +121,124 @@ kernel! {
         wh: (usize, usize),
         np: usize,
         acc: &mut [Acc],
-    ) {
-        let (w, h) = wh;
-        let n = w * h;
-        let (labels, depth) = (&mut labels[..n], &depth[..n]);
-        let hole = |j: usize| depth[j] == 0 && labels[j] == 0;
-        // Runs `[v, l, r]` (pixels `l..=r` of row `v`), row by row; `first[v]` is row `v`'s first.
-        let mut runs: Vec<[u32; 3]> = Vec::new();
-        let mut first: Vec<usize> = Vec::with_capacity(h + 1);
-        // Per run, then per region (at its root): whether it can still be enclosed, the lowest
-        // and highest label of its labelled or measured neighbours, its pixels.
-        let mut ok: Vec<bool> = Vec::new();
-        let mut lab: Vec<[u16; 2]> = Vec::new();
-        let mut size: Vec<u32> = Vec::new();
-        for v in 0..h {
-            first.push(runs.len());
-            let row = v * w;
-            let mut u = 0;
-            while u < w {
-                if !hole(row + u) {
-                    u += 1;
-                    continue;
-                }
-                let l = u;
-                while u < w && hole(row + u) {
-                    u += 1;
-                }
-                let r = u - 1;
-                let fine = l > 0 && r + 1 < w && v > 0 && v + 1 < h;
-                // Left and right of a run lie pixels with a label or a depth (or the border).
-                let (mut lo, mut hi) = (u16::MAX, 0u16);
-                for j in [l.checked_sub(1), (r + 1 < w).then_some(r + 1)]
-                    .into_iter()
-                    .flatten()
-                {
-                    lo = lo.min(labels[row + j]);
-                    hi = hi.max(labels[row + j]);
-                }
-                // Above and below: the other regions' pixels are theirs; joined runs share one.
-                for nv in [v.wrapping_sub(1), v + 1] {
-                    if fine && nv < h {
-                        let (nl, nd) = (
-                            &labels[nv * w + l..=nv * w + r],
-                            &depth[nv * w + l..=nv * w + r],
-                        );
-                        for (&x, &d) in nl.iter().zip(nd) {
-                            let other = d != 0 || x != 0;
-                            lo = if other && x < lo { x } else { lo };
-                            hi = if other && x > hi { x } else { hi };
-                        }
-                    }
-                }
-                runs.push([v as u32, l as u32, r as u32]);
-                ok.push(fine);
-                lab.push([lo, hi]);
-                size.push((r + 1 - l) as u32);
-            }
-        }
+    ) => fill_enclosed_body;
+}
+
+/// The body of [`fill_enclosed`], compiled into both of its copies.
+#[inline(always)]
+fn fill_enclosed_body(
+    labels: &mut [u16],
+    depth: &[u16],
+    wh: (usize, usize),
+    np: usize,
+    acc: &mut [Acc],
+) {
+    let (w, h) = wh;
+    let n = w * h;
+    let (labels, depth) = (&mut labels[..n], &depth[..n]);
+    let hole = |j: usize| depth[j] == 0 && labels[j] == 0;
+    // Runs `[v, l, r]` (pixels `l..=r` of row `v`), row by row; `first[v]` is row `v`'s first.
+    let mut runs: Vec<[u32; 3]> = Vec::new();
+    let mut first: Vec<usize> = Vec::with_capacity(h + 1);
+    // Per run, then per region (at its root): whether it can still be enclosed, the lowest
+    // and highest label of its labelled or measured neighbours, its pixels.
+    let mut ok: Vec<bool> = Vec::new();
+    let mut lab: Vec<[u16; 2]> = Vec::new();
+    let mut size: Vec<u32> = Vec::new();
+    for v in 0..h {
         first.push(runs.len());
-        // Join runs of neighbouring rows that share a column (lower index as the root).
-        let mut parent: Vec<u32> = (0..runs.len() as u32).collect();
-        for v in 1..h {
-            let (mut a, a1) = (first[v - 1], first[v]);
-            let (mut b, b1) = (first[v], first[v + 1]);
-            while a < a1 && b < b1 {
-                let ([_, al, ar], [_, bl, br]) = (runs[a], runs[b]);
-                if al <= br && bl <= ar {
-                    let (ra, rb) = (find(&mut parent, a as u32), find(&mut parent, b as u32));
-                    if ra != rb {
-                        parent[ra.max(rb) as usize] = ra.min(rb);
+        let row = v * w;
+        let mut u = 0;
+        while u < w {
+            if !hole(row + u) {
+                u += 1;
+                continue;
+            }
+            let l = u;
+            while u < w && hole(row + u) {
+                u += 1;
+            }
+            let r = u - 1;
+            let fine = l > 0 && r + 1 < w && v > 0 && v + 1 < h;
+            // Left and right of a run lie pixels with a label or a depth (or the border).
+            let (mut lo, mut hi) = (u16::MAX, 0u16);
+            for j in [l.checked_sub(1), (r + 1 < w).then_some(r + 1)]
+                .into_iter()
+                .flatten()
+            {
+                lo = lo.min(labels[row + j]);
+                hi = hi.max(labels[row + j]);
+            }
+            // Above and below: the other regions' pixels are theirs; joined runs share one.
+            for nv in [v.wrapping_sub(1), v + 1] {
+                if fine && nv < h {
+                    let (nl, nd) = (
+                        &labels[nv * w + l..=nv * w + r],
+                        &depth[nv * w + l..=nv * w + r],
+                    );
+                    for (&x, &d) in nl.iter().zip(nd) {
+                        let other = d != 0 || x != 0;
+                        lo = if other && x < lo { x } else { lo };
+                        hi = if other && x > hi { x } else { hi };
                     }
                 }
-                // The run ending first overlaps nothing further on in the other row.
-                if ar <= br {
-                    a += 1;
-                } else {
-                    b += 1;
+            }
+            runs.push([v as u32, l as u32, r as u32]);
+            ok.push(fine);
+            lab.push([lo, hi]);
+            size.push((r + 1 - l) as u32);
+        }
+    }
+    first.push(runs.len());
+    // Join runs of neighbouring rows that share a column (lower index as the root).
+    let mut parent: Vec<u32> = (0..runs.len() as u32).collect();
+    for v in 1..h {
+        let (mut a, a1) = (first[v - 1], first[v]);
+        let (mut b, b1) = (first[v], first[v + 1]);
+        while a < a1 && b < b1 {
+            let ([_, al, ar], [_, bl, br]) = (runs[a], runs[b]);
+            if al <= br && bl <= ar {
+                let (ra, rb) = (find(&mut parent, a as u32), find(&mut parent, b as u32));
+                if ra != rb {
+                    parent[ra.max(rb) as usize] = ra.min(rb);
                 }
             }
-        }
-        let root: Vec<u32> = (0..runs.len() as u32)
-            .map(|k| find(&mut parent, k))
-            .collect();
-        for k in 0..runs.len() {
-            let r = root[k] as usize;
-            if r != k {
-                ok[r] &= ok[k];
-                lab[r] = [lab[r][0].min(lab[k][0]), lab[r][1].max(lab[k][1])];
-                size[r] += size[k];
+            // The run ending first overlaps nothing further on in the other row.
+            if ar <= br {
+                a += 1;
+            } else {
+                b += 1;
             }
         }
-        // Objects' pixels before any region is given to them.
-        let pixels: Vec<u32> = acc.iter().map(|a| a.count + a.holes).collect();
-        for (k, &[v, l, r]) in runs.iter().enumerate() {
-            let g = root[k] as usize;
-            let [o, o2] = lab[g];
-            // One owner, an object (label > np >= 0): row `o - 1` of `acc`.
-            if !ok[g] || o != o2 || (o as usize) <= np {
-                continue;
-            }
-            let Some(&own) = pixels.get(o as usize - 1) else {
-                continue;
-            };
-            if size[g] as f64 <= MAX_ENCLOSED_FRACTION * own as f64 {
-                let row = v as usize * w;
-                labels[row + l as usize..=row + r as usize].fill(o);
-                if let Some(a) = acc.get_mut(o as usize - 1) {
-                    a.holes += r + 1 - l;
-                }
+    }
+    let root: Vec<u32> = (0..runs.len() as u32)
+        .map(|k| find(&mut parent, k))
+        .collect();
+    for k in 0..runs.len() {
+        let r = root[k] as usize;
+        if r != k {
+            ok[r] &= ok[k];
+            lab[r] = [lab[r][0].min(lab[k][0]), lab[r][1].max(lab[k][1])];
+            size[r] += size[k];
+        }
+    }
+    // Objects' pixels before any region is given to them.
+    let pixels: Vec<u32> = acc.iter().map(|a| a.count + a.holes).collect();
+    for (k, &[v, l, r]) in runs.iter().enumerate() {
+        let g = root[k] as usize;
+        let [o, o2] = lab[g];
+        // One owner, an object (label > np >= 0): row `o - 1` of `acc`.
+        if !ok[g] || o != o2 || (o as usize) <= np {
+            continue;
+        }
+        let Some(&own) = pixels.get(o as usize - 1) else {
+            continue;
+        };
+        if size[g] as f64 <= MAX_ENCLOSED_FRACTION * own as f64 {
+            let row = v as usize * w;
+            labels[row + l as usize..=row + r as usize].fill(o);
+            if let Some(a) = acc.get_mut(o as usize - 1) {
+                a.holes += r + 1 - l;
             }
         }
     }

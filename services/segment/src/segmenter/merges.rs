@@ -353,260 +353,265 @@ kernel! {
         frame: &FrameHeader,
         planes: &[[f32; 4]],
         cfg: &SegmentConfig,
-    ) {
-        let (comp, root) = parts;
-        let n = objs.len();
-        if n < 2 || planes.is_empty() {
-            return;
+    ) => merge_overlapping_body;
+}
+
+/// The body of [`merge_overlapping`], compiled into both of its copies.
+#[inline(always)]
+fn merge_overlapping_body(
+    objs: &mut [Acc],
+    parts: (&[u32], &mut [u32]),
+    zbuf: &[f32],
+    ax: &[f32],
+    frame: &FrameHeader,
+    planes: &[[f32; 4]],
+    cfg: &SegmentConfig,
+) {
+    let (comp, root) = parts;
+    let n = objs.len();
+    if n < 2 || planes.is_empty() {
+        return;
+    }
+    let every = vec![true; planes.len()];
+    let support: Vec<u32> = objs
+        .iter()
+        .map(|o| support_of(o, planes, &every, cfg.support_gap_m, cfg))
+        .collect();
+    let supported: Vec<bool> = support.iter().map(|&s| s != 0).collect();
+    // Heights and footprints are taken in the frame of the largest plane, unless nothing
+    // stands on it: seen from low, the largest is the wall behind the table, and heights
+    // above a wall join nothing that belongs together. Then the plane most object pixels
+    // stand on.
+    let mut on = vec![0u64; planes.len()];
+    for (o, &s) in objs.iter().zip(&support) {
+        if let Some(c) = (s as usize).checked_sub(1).and_then(|k| on.get_mut(k))
+            && o.count >= OVERLAP_MIN_PIXELS
+        {
+            *c += u64::from(o.count);
         }
-        let every = vec![true; planes.len()];
-        let support: Vec<u32> = objs
-            .iter()
-            .map(|o| support_of(o, planes, &every, cfg.support_gap_m, cfg))
-            .collect();
-        let supported: Vec<bool> = support.iter().map(|&s| s != 0).collect();
-        // Heights and footprints are taken in the frame of the largest plane, unless nothing
-        // stands on it: seen from low, the largest is the wall behind the table, and heights
-        // above a wall join nothing that belongs together. Then the plane most object pixels
-        // stand on.
-        let mut on = vec![0u64; planes.len()];
-        for (o, &s) in objs.iter().zip(&support) {
-            if let Some(c) = (s as usize).checked_sub(1).and_then(|k| on.get_mut(k))
-                && o.count >= OVERLAP_MIN_PIXELS
+    }
+    let k = if on[0] > 0 {
+        0
+    } else {
+        on.iter()
+            .enumerate()
+            .fold(0, |best, (k, &c)| if c > on[best] { k } else { best })
+    };
+    let plane = planes[k];
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let nrm = [plane[0], plane[1], plane[2]];
+    let axes = in_plane_axes(nrm.map(f64::from)).map(|e| e.map(|v| v as f32));
+    let [e1, e2] = axes;
+    let mut lo = vec![[f32::MAX; 3]; n];
+    let mut hi = vec![[f32::MIN; 3]; n];
+    // Footprint of the supported parts: occupied cells of the plane's in-plane grid
+    // (sorted, distinct). Only pairs of supported parts compare footprints, but a part
+    // resting on nothing that joins a supported one (a bowl's cut-off front rim) brings its
+    // cells, taken then ([`part_cells`]; such joins are rare): the rest of the bowl's near
+    // wall lies next to the rim, not next to the inside (Washington bowl_1_1_1 when the
+    // turntable top is found as a plane: the wall stayed apart).
+    let mut cells: Vec<Vec<[i32; 2]>> = vec![Vec::new(); n];
+    // Per part: 0 too small to take part, 1 taking part, 2 also supported (footprint).
+    let role: Vec<u8> = objs
+        .iter()
+        .zip(&supported)
+        .map(|(o, &s)| match (o.count >= OVERLAP_MIN_PIXELS, s) {
+            (false, _) => 0,
+            (true, false) => 1,
+            (true, true) => 2,
+        })
+        .collect();
+    // Per column, the part and cell last seen there: a cell spans several pixels of a row
+    // and several rows, and a cell already seen (to the left in the run, or above in the
+    // same column, by the same part) is already in the part's list. Only such repeats are
+    // skipped, so the sorted, distinct lists are the same.
+    let (mut above_c, mut above_u, mut above_v) = (vec![0u32; w], vec![0i32; w], vec![0i32; w]);
+    // One row's in-plane coordinates and heights, and one run's cells.
+    let mut q = [vec![0f32; w], vec![0f32; w], vec![0f32; w]];
+    let (mut cell_u, mut cell_v, mut seen) = (vec![0i32; w], vec![0i32; w], vec![0u8; w]);
+    // Run by run of one part: the bounds in registers across the run, eight lanes wide
+    // (per pixel, each bound waited on the last pixel's store).
+    for v in 0..h {
+        let ay = ((v as f64 - frame.cy) / frame.fy) as f32;
+        let (crow, zrow) = (&comp[v * w..(v + 1) * w], &zbuf[v * w..(v + 1) * w]);
+        for (c, run) in row_runs(crow) {
+            let c = root.get(c as usize).copied().unwrap_or(0) as usize;
+            let r = c
+                .checked_sub(1)
+                .and_then(|k| role.get(k))
+                .copied()
+                .unwrap_or(0);
+            if r == 0 {
+                continue;
+            }
+            let [q0, q1, q2] = &mut q;
+            let (q0, q1, q2) = (
+                &mut q0[run.clone()],
+                &mut q1[run.clone()],
+                &mut q2[run.clone()],
+            );
+            for ((((x, y), t), &z), &a) in q0
+                .iter_mut()
+                .zip(q1.iter_mut())
+                .zip(q2.iter_mut())
+                .zip(&zrow[run.clone()])
+                .zip(&ax[run.clone()])
             {
-                *c += u64::from(o.count);
+                let p = [a * z, ay * z, z];
+                (*x, *y, *t) = (dot3(e1, p), dot3(e2, p), dot3(nrm, p) + plane[3]);
+            }
+            let (l, hh) = (&mut lo[c - 1], &mut hi[c - 1]);
+            for (k, qk) in [&*q0, &*q1, &*q2].into_iter().enumerate() {
+                (l[k], hh[k]) = run_bounds(qk, l[k], hh[k]);
+            }
+            if r == 2 {
+                // In vector lanes: the cells, whether each repeats its left or upper
+                // neighbour's; then a push per new cell only.
+                let n = run.len();
+                let (cu, cv) = (&mut cell_u[..n], &mut cell_v[..n]);
+                for (((a, b), &x), &y) in cu.iter_mut().zip(cv.iter_mut()).zip(&*q0).zip(&*q1) {
+                    (*a, *b) = (footprint_cell(x), footprint_cell(y));
+                }
+                let c32 = c as u32;
+                let (ac, au, av) = (
+                    &mut above_c[run.clone()],
+                    &mut above_u[run.clone()],
+                    &mut above_v[run.clone()],
+                );
+                let sn = &mut seen[..n];
+                for k in 0..n {
+                    let up = (ac[k] == c32) & (au[k] == cu[k]) & (av[k] == cv[k]);
+                    let left = k > 0 && (cu[k] == cu[k - 1]) & (cv[k] == cv[k - 1]);
+                    sn[k] = u8::from(up | left);
+                }
+                for k in 0..n {
+                    if sn[k] == 0 {
+                        cells[c - 1].push([cu[k], cv[k]]);
+                    }
+                }
+                ac.fill(c32);
+                au.copy_from_slice(cu);
+                av.copy_from_slice(cv);
             }
         }
-        let k = if on[0] > 0 {
-            0
-        } else {
-            on.iter()
-                .enumerate()
-                .fold(0, |best, (k, &c)| if c > on[best] { k } else { best })
-        };
-        let plane = planes[k];
-        let (w, h) = (frame.width as usize, frame.height as usize);
-        let nrm = [plane[0], plane[1], plane[2]];
-        let axes = in_plane_axes(nrm.map(f64::from)).map(|e| e.map(|v| v as f32));
-        let [e1, e2] = axes;
-        let mut lo = vec![[f32::MAX; 3]; n];
-        let mut hi = vec![[f32::MIN; 3]; n];
-        // Footprint of the supported parts: occupied cells of the plane's in-plane grid
-        // (sorted, distinct). Only pairs of supported parts compare footprints, but a part
-        // resting on nothing that joins a supported one (a bowl's cut-off front rim) brings its
-        // cells, taken then ([`part_cells`]; such joins are rare): the rest of the bowl's near
-        // wall lies next to the rim, not next to the inside (Washington bowl_1_1_1 when the
-        // turntable top is found as a plane: the wall stayed apart).
-        let mut cells: Vec<Vec<[i32; 2]>> = vec![Vec::new(); n];
-        // Per part: 0 too small to take part, 1 taking part, 2 also supported (footprint).
-        let role: Vec<u8> = objs
-            .iter()
-            .zip(&supported)
-            .map(|(o, &s)| match (o.count >= OVERLAP_MIN_PIXELS, s) {
-                (false, _) => 0,
-                (true, false) => 1,
-                (true, true) => 2,
-            })
-            .collect();
-        // Per column, the part and cell last seen there: a cell spans several pixels of a row
-        // and several rows, and a cell already seen (to the left in the run, or above in the
-        // same column, by the same part) is already in the part's list. Only such repeats are
-        // skipped, so the sorted, distinct lists are the same.
-        let (mut above_c, mut above_u, mut above_v) = (vec![0u32; w], vec![0i32; w], vec![0i32; w]);
-        // One row's in-plane coordinates and heights, and one run's cells.
-        let mut q = [vec![0f32; w], vec![0f32; w], vec![0f32; w]];
-        let (mut cell_u, mut cell_v, mut seen) = (vec![0i32; w], vec![0i32; w], vec![0u8; w]);
-        // Run by run of one part: the bounds in registers across the run, eight lanes wide
-        // (per pixel, each bound waited on the last pixel's store).
-        for v in 0..h {
-            let ay = ((v as f64 - frame.cy) / frame.fy) as f32;
-            let (crow, zrow) = (&comp[v * w..(v + 1) * w], &zbuf[v * w..(v + 1) * w]);
-            for (c, run) in row_runs(crow) {
-                let c = root.get(c as usize).copied().unwrap_or(0) as usize;
-                let r = c
-                    .checked_sub(1)
-                    .and_then(|k| role.get(k))
-                    .copied()
-                    .unwrap_or(0);
-                if r == 0 {
+    }
+    for c in cells.iter_mut() {
+        c.sort_unstable();
+        c.dedup();
+    }
+    // The original parts each alive part holds (for the adjacency of merged parts).
+    let mut members: Vec<Vec<usize>> = (0..n).map(|c| vec![c]).collect();
+    let big: Vec<usize> = (0..n)
+        .filter(|&c| objs[c].count >= OVERLAP_MIN_PIXELS && lo[c][2] > 0.0)
+        .collect();
+    let pads: Vec<f32> = objs
+        .iter()
+        .map(|o| {
+            let zz = (o.sum[2] / o.count.max(1) as f64).max(0.5);
+            (cfg.depth_continuity_m * zz * zz) as f32
+        })
+        .collect();
+    let mut parent: Vec<u32> = (0..=n as u32).collect();
+    let mut any = false;
+    // Greedy to a fixed point: a merged box can reach parts its pieces did not.
+    let mut alive: Vec<usize> = big;
+    loop {
+        let mut changed = false;
+        let mut x = 0;
+        while x < alive.len() {
+            let a = alive[x];
+            let mut y = x + 1;
+            while y < alive.len() {
+                let b = alive[y];
+                let (pa, pb) = (pads[a], pads[b]);
+                // Footprint boxes within the tolerance of each other (most pairs fail here)...
+                let boxes_near = (0..2)
+                    .all(|k| lo[a][k] - pa <= hi[b][k] + pb && lo[b][k] - pb <= hi[a][k] + pa);
+                if !boxes_near {
+                    y += 1;
                     continue;
                 }
-                let [q0, q1, q2] = &mut q;
-                let (q0, q1, q2) = (
-                    &mut q0[run.clone()],
-                    &mut q1[run.clone()],
-                    &mut q2[run.clone()],
-                );
-                for ((((x, y), t), &z), &a) in q0
-                    .iter_mut()
-                    .zip(q1.iter_mut())
-                    .zip(q2.iter_mut())
-                    .zip(&zrow[run.clone()])
-                    .zip(&ax[run.clone()])
-                {
-                    let p = [a * z, ay * z, z];
-                    (*x, *y, *t) = (dot3(e1, p), dot3(e2, p), dot3(nrm, p) + plane[3]);
-                }
-                let (l, hh) = (&mut lo[c - 1], &mut hi[c - 1]);
-                for (k, qk) in [&*q0, &*q1, &*q2].into_iter().enumerate() {
-                    (l[k], hh[k]) = run_bounds(qk, l[k], hh[k]);
-                }
-                if r == 2 {
-                    // In vector lanes: the cells, whether each repeats its left or upper
-                    // neighbour's; then a push per new cell only.
-                    let n = run.len();
-                    let (cu, cv) = (&mut cell_u[..n], &mut cell_v[..n]);
-                    for (((a, b), &x), &y) in cu.iter_mut().zip(cv.iter_mut()).zip(&*q0).zip(&*q1) {
-                        (*a, *b) = (footprint_cell(x), footprint_cell(y));
-                    }
-                    let c32 = c as u32;
-                    let (ac, au, av) = (
-                        &mut above_c[run.clone()],
-                        &mut above_u[run.clone()],
-                        &mut above_v[run.clone()],
-                    );
-                    let sn = &mut seen[..n];
-                    for k in 0..n {
-                        let up = (ac[k] == c32) & (au[k] == cu[k]) & (av[k] == cv[k]);
-                        let left = k > 0 && (cu[k] == cu[k - 1]) & (cv[k] == cv[k - 1]);
-                        sn[k] = u8::from(up | left);
-                    }
-                    for k in 0..n {
-                        if sn[k] == 0 {
-                            cells[c - 1].push([cu[k], cv[k]]);
-                        }
-                    }
-                    ac.fill(c32);
-                    au.copy_from_slice(cu);
-                    av.copy_from_slice(cv);
-                }
-            }
-        }
-        for c in cells.iter_mut() {
-            c.sort_unstable();
-            c.dedup();
-        }
-        // The original parts each alive part holds (for the adjacency of merged parts).
-        let mut members: Vec<Vec<usize>> = (0..n).map(|c| vec![c]).collect();
-        let big: Vec<usize> = (0..n)
-            .filter(|&c| objs[c].count >= OVERLAP_MIN_PIXELS && lo[c][2] > 0.0)
-            .collect();
-        let pads: Vec<f32> = objs
-            .iter()
-            .map(|o| {
-                let zz = (o.sum[2] / o.count.max(1) as f64).max(0.5);
-                (cfg.depth_continuity_m * zz * zz) as f32
-            })
-            .collect();
-        let mut parent: Vec<u32> = (0..=n as u32).collect();
-        let mut any = false;
-        // Greedy to a fixed point: a merged box can reach parts its pieces did not.
-        let mut alive: Vec<usize> = big;
-        loop {
-            let mut changed = false;
-            let mut x = 0;
-            while x < alive.len() {
-                let a = alive[x];
-                let mut y = x + 1;
-                while y < alive.len() {
-                    let b = alive[y];
-                    let (pa, pb) = (pads[a], pads[b]);
-                    // Footprint boxes within the tolerance of each other (most pairs fail here)...
-                    let boxes_near = (0..2)
-                        .all(|k| lo[a][k] - pa <= hi[b][k] + pb && lo[b][k] - pb <= hi[a][k] + pa);
-                    if !boxes_near {
-                        y += 1;
-                        continue;
-                    }
-                    // ...heights overlapping by half the lower range (1 cm at least)...
-                    let ov = hi[a][2].min(hi[b][2]) - lo[a][2].max(lo[b][2]);
-                    let ra = (hi[a][2] - lo[a][2]).max(0.01);
-                    let rb = (hi[b][2] - lo[b][2]).max(0.01);
-                    let ext = |k: usize| hi[a][k].max(hi[b][k]) - lo[a][k].min(lo[b][k]);
-                    // ...and, where both parts stand on a plane, one footprint mostly next to or
-                    // under the other, or the smaller a fragment of the larger (tested last: they
-                    // are the costly ones, and need near boxes).
-                    let mixed = supported[a] != supported[b];
-                    let diag = ext(0).hypot(ext(1));
-                    let fragment = || {
-                        let (small, large) = if objs[a].count <= objs[b].count {
-                            (a, b)
-                        } else {
-                            (b, a)
-                        };
-                        diag <= MIXED_MAX_M
-                            && 2 * objs[small].count < objs[large].count
-                            && lo[small][2] >= lo[large][2] + FRAGMENT_LIFT_M
-                            && hi[small][2] <= hi[large][2] + pads[small].max(pads[large])
-                            && parts_touch(
-                                (comp, root),
-                                w,
-                                h,
-                                objs,
-                                &members[small],
-                                &members[large],
-                            )
-                    };
-                    let rim = || {
-                        diag <= MIXED_MAX_M
-                            && (hi[a][2] - hi[b][2]).abs() <= RIM_LEVEL_M
-                            && rim_split(&objs[a], &cells[a], &objs[b], &cells[b], axes)
-                            && parts_touch((comp, root), w, h, objs, &members[a], &members[b])
-                    };
-                    let near = ov >= 0.5 * ra.min(rb)
-                        && diag <= if mixed { MIXED_MAX_M } else { MAX_OBJECT_M }
-                        && (!(supported[a] && supported[b])
-                            || nested_footprints(&cells[a], &cells[b])
-                            || fragment()
-                            || rim());
-                    if near {
-                        // `a < b`: the lower id absorbs the higher.
-                        parent[b + 1] = a as u32 + 1;
-                        for k in 0..3 {
-                            lo[a][k] = lo[a][k].min(lo[b][k]);
-                            hi[a][k] = hi[a][k].max(hi[b][k]);
-                        }
-                        let mb = std::mem::take(&mut members[b]);
-                        let cb = std::mem::take(&mut cells[b]);
-                        cells[a].extend(cb);
-                        if supported[a] {
-                            for &m in mb.iter().filter(|&&m| !supported[m]) {
-                                let grid = ((comp, &*root), zbuf, ax, frame, axes);
-                                part_cells(m, &objs[m], grid, &mut cells[a]);
-                            }
-                        }
-                        members[a].extend(mb);
-                        cells[a].sort_unstable();
-                        cells[a].dedup();
-                        alive.remove(y);
-                        any = true;
-                        changed = true;
+                // ...heights overlapping by half the lower range (1 cm at least)...
+                let ov = hi[a][2].min(hi[b][2]) - lo[a][2].max(lo[b][2]);
+                let ra = (hi[a][2] - lo[a][2]).max(0.01);
+                let rb = (hi[b][2] - lo[b][2]).max(0.01);
+                let ext = |k: usize| hi[a][k].max(hi[b][k]) - lo[a][k].min(lo[b][k]);
+                // ...and, where both parts stand on a plane, one footprint mostly next to or
+                // under the other, or the smaller a fragment of the larger (tested last: they
+                // are the costly ones, and need near boxes).
+                let mixed = supported[a] != supported[b];
+                let diag = ext(0).hypot(ext(1));
+                let fragment = || {
+                    let (small, large) = if objs[a].count <= objs[b].count {
+                        (a, b)
                     } else {
-                        y += 1;
+                        (b, a)
+                    };
+                    diag <= MIXED_MAX_M
+                        && 2 * objs[small].count < objs[large].count
+                        && lo[small][2] >= lo[large][2] + FRAGMENT_LIFT_M
+                        && hi[small][2] <= hi[large][2] + pads[small].max(pads[large])
+                        && parts_touch((comp, root), w, h, objs, &members[small], &members[large])
+                };
+                let rim = || {
+                    diag <= MIXED_MAX_M
+                        && (hi[a][2] - hi[b][2]).abs() <= RIM_LEVEL_M
+                        && rim_split(&objs[a], &cells[a], &objs[b], &cells[b], axes)
+                        && parts_touch((comp, root), w, h, objs, &members[a], &members[b])
+                };
+                let near = ov >= 0.5 * ra.min(rb)
+                    && diag <= if mixed { MIXED_MAX_M } else { MAX_OBJECT_M }
+                    && (!(supported[a] && supported[b])
+                        || nested_footprints(&cells[a], &cells[b])
+                        || fragment()
+                        || rim());
+                if near {
+                    // `a < b`: the lower id absorbs the higher.
+                    parent[b + 1] = a as u32 + 1;
+                    for k in 0..3 {
+                        lo[a][k] = lo[a][k].min(lo[b][k]);
+                        hi[a][k] = hi[a][k].max(hi[b][k]);
                     }
+                    let mb = std::mem::take(&mut members[b]);
+                    let cb = std::mem::take(&mut cells[b]);
+                    cells[a].extend(cb);
+                    if supported[a] {
+                        for &m in mb.iter().filter(|&&m| !supported[m]) {
+                            let grid = ((comp, &*root), zbuf, ax, frame, axes);
+                            part_cells(m, &objs[m], grid, &mut cells[a]);
+                        }
+                    }
+                    members[a].extend(mb);
+                    cells[a].sort_unstable();
+                    cells[a].dedup();
+                    alive.remove(y);
+                    any = true;
+                    changed = true;
+                } else {
+                    y += 1;
                 }
-                x += 1;
             }
-            if !changed {
-                break;
-            }
+            x += 1;
         }
-        if !any {
-            return;
+        if !changed {
+            break;
         }
-        let top: Vec<u32> = (0..=n as u32).map(|c| find(&mut parent, c)).collect();
-        for c in 1..=n {
-            let r = top[c] as usize;
-            if r != c {
-                let o = objs[c - 1].clone();
-                objs[r - 1].merge(&o);
-                objs[c - 1].count = 0;
-                objs[c - 1].holes = 0;
-            }
+    }
+    if !any {
+        return;
+    }
+    let top: Vec<u32> = (0..=n as u32).map(|c| find(&mut parent, c)).collect();
+    for c in 1..=n {
+        let r = top[c] as usize;
+        if r != c {
+            let o = objs[c - 1].clone();
+            objs[r - 1].merge(&o);
+            objs[c - 1].count = 0;
+            objs[c - 1].holes = 0;
         }
-        for r in root.iter_mut() {
-            *r = top.get(*r as usize).copied().unwrap_or(0);
-        }
+    }
+    for r in root.iter_mut() {
+        *r = top.get(*r as usize).copied().unwrap_or(0);
     }
 }
 

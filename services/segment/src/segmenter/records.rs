@@ -513,20 +513,31 @@ kernel! {
         kept: &[Kept],
         np: usize,
         n: usize,
-    ) {
-        let mut comp_label = vec![0u16; n + 1];
-        for (r, &(ci, _, _)) in kept.iter().enumerate() {
-            comp_label[ci + 1] = (np + r + 1) as u16;
-        }
-        // Per component (before the merges): its final label.
-        let label_of: Vec<u16> = root
-            .iter()
-            .map(|&r| comp_label.get(r as usize).copied().unwrap_or(0))
-            .collect();
-        for (l, &c) in labels.iter_mut().zip(comp) {
-            if *l == CANDIDATE {
-                *l = label_of.get(c as usize).copied().unwrap_or(0);
-            }
+    ) => final_labels_body;
+}
+
+/// The body of [`final_labels`], compiled into both of its copies.
+#[inline(always)]
+fn final_labels_body(
+    labels: &mut [u16],
+    comp: &[u32],
+    root: &[u32],
+    kept: &[Kept],
+    np: usize,
+    n: usize,
+) {
+    let mut comp_label = vec![0u16; n + 1];
+    for (r, &(ci, _, _)) in kept.iter().enumerate() {
+        comp_label[ci + 1] = (np + r + 1) as u16;
+    }
+    // Per component (before the merges): its final label.
+    let label_of: Vec<u16> = root
+        .iter()
+        .map(|&r| comp_label.get(r as usize).copied().unwrap_or(0))
+        .collect();
+    for (l, &c) in labels.iter_mut().zip(comp) {
+        if *l == CANDIDATE {
+            *l = label_of.get(c as usize).copied().unwrap_or(0);
         }
     }
 }
@@ -535,23 +546,28 @@ kernel! {
     /// Step 7: the table's `rows` accumulators (planes, then kept components) summed from
     /// the final labels, run by run of one label (a filled hole has no point; it counts as
     /// a pixel).
-    pub(super) fn sum_rows(labels: &[u16], zbuf: &[f32], rays: &Rays<'_>, rows: usize) -> Vec<Acc> {
-        let (ax, ay) = (rays.ax, rays.ay);
-        let w = ax.len();
-        let mut acc: Vec<Acc> = (0..rows).map(|_| Acc::new(0)).collect();
-        for (v, (lrow, zrow)) in labels
-            .chunks_exact(w)
-            .zip(zbuf.chunks_exact(w))
-            .enumerate()
-        {
-            for (l, run) in row_runs(lrow) {
-                if let Some(a) = (l as usize).checked_sub(1).and_then(|k| acc.get_mut(k)) {
-                    a.add_run::<true>(v, (run.start, run.end - 1), zrow, ax, ay[v]);
-                }
+    pub(super) fn sum_rows(
+        labels: &[u16],
+        zbuf: &[f32],
+        rays: &Rays<'_>,
+        rows: usize,
+    ) -> Vec<Acc> => sum_rows_body;
+}
+
+/// The body of [`sum_rows`], compiled into both of its copies.
+#[inline(always)]
+fn sum_rows_body(labels: &[u16], zbuf: &[f32], rays: &Rays<'_>, rows: usize) -> Vec<Acc> {
+    let (ax, ay) = (rays.ax, rays.ay);
+    let w = ax.len();
+    let mut acc: Vec<Acc> = (0..rows).map(|_| Acc::new(0)).collect();
+    for (v, (lrow, zrow)) in labels.chunks_exact(w).zip(zbuf.chunks_exact(w)).enumerate() {
+        for (l, run) in row_runs(lrow) {
+            if let Some(a) = (l as usize).checked_sub(1).and_then(|k| acc.get_mut(k)) {
+                a.add_run::<true>(v, (run.start, run.end - 1), zrow, ax, ay[v]);
             }
         }
-        acc
     }
+    acc
 }
 
 /// The table's rows from their accumulators (`acc`: the `pf.len()` planes, then the
