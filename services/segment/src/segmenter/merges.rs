@@ -26,7 +26,7 @@ const RECLAIM_MAX_COS: f32 = 0.866;
 /// Returns, per component id (0: none), the id it was folded into (its own if none); `comp`
 /// is not relabelled.
 ///
-/// Not a kernel (`crate::simd`): compiled for AVX2 it ran a quarter more instructions
+/// Not a kernel (`crate::simd`): compiled for AVX2 it ran an eighth more instructions
 /// (callgrind, desk_1 frame 11); it stays on the baseline build, as before the split.
 pub(super) fn merge_near(
     objs: &mut [Acc],
