@@ -7,11 +7,18 @@
 //!   per frame of the published detections; per-class average precision over the scores;
 //!   calibration of the scores).
 //! * [`Calibration`]: expected calibration error and reliability bins of scored predictions.
-//! * [`svg`]: the precision-recall and reliability plots.
+//! * [`SceneEval`] and [`Classification`]: the typed parts of `eval`'s `report.json`, with
+//!   the summaries `eval` prints.
+//! * [`svg`]: the precision-recall, reliability and confusion plots.
 
+pub mod report;
 pub mod svg;
 
-use depthflow_contract::PixelBox;
+pub use report::{
+    ClassAccuracy, Classification, DetectionFigures, SceneClass, SceneEval, SceneObjects,
+};
+
+use depthflow_contract::{Detection, PixelBox};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -35,6 +42,25 @@ pub struct Scored {
     /// Probability that it is an object of class `best`.
     pub score: f64,
     pub bbox: PixelBox,
+}
+
+impl Scored {
+    /// A detection as the classify stage publishes it; `class_names`: the model's classes,
+    /// which its class ids index (ids outside them, such as -1, are no class).
+    pub fn of_detection<S: AsRef<str>>(d: &Detection, class_names: &[S]) -> Scored {
+        let name = |c: i32| {
+            usize::try_from(c)
+                .ok()
+                .and_then(|c| class_names.get(c))
+                .map(|n| n.as_ref().to_string())
+        };
+        Scored {
+            named: name(d.class_id),
+            best: name(d.best_class),
+            score: d.score as f64,
+            bbox: d.bbox,
+        }
+    }
 }
 
 /// Predictions with a score each and whether they were right.
@@ -235,9 +261,30 @@ pub struct SceneReport {
     pub class_rankings: BTreeMap<String, Ranking>,
 }
 
+impl SceneReport {
+    /// The precision-recall plot: all detections, and each class with labelled objects;
+    /// `score_min` marks the publishing threshold.
+    pub fn pr_svg(&self, score_min: f64) -> String {
+        let classes: Vec<(&str, &Ranking)> = self
+            .class_rankings
+            .iter()
+            .filter(|(_, k)| k.positives > 0)
+            .map(|(c, k)| (c.as_str(), k))
+            .collect();
+        svg::precision_recall(&self.ranking, &classes, Some(score_min))
+    }
+
+    /// The reliability diagram of the detections' scores.
+    pub fn reliability_svg(&self) -> String {
+        svg::reliability(&self.calibration, "the scene detections")
+    }
+}
+
 /// Accumulates frames of a scene dataset, then [`SceneScoring::report`].
 #[derive(Debug, Clone, Default)]
 pub struct SceneScoring {
+    /// The model's classes, in its order (detections' class ids index them).
+    names: Vec<String>,
     known: BTreeSet<String>,
     frames: u64,
     per_class: BTreeMap<String, ClassScore>,
@@ -272,12 +319,24 @@ pub struct FrameMatch {
 }
 
 impl SceneScoring {
-    /// `known`: the classes the model names.
+    /// `known`: the classes the model names, in its order.
     pub fn new<S: AsRef<str>>(known: &[S]) -> SceneScoring {
+        let names: Vec<String> = known.iter().map(|s| s.as_ref().to_string()).collect();
         SceneScoring {
-            known: known.iter().map(|s| s.as_ref().to_string()).collect(),
+            known: names.iter().cloned().collect(),
+            names,
             ..Default::default()
         }
+    }
+
+    /// Scores one frame's detections as the classify stage published them (their class ids
+    /// index the classes given to [`SceneScoring::new`]; see [`Scored::of_detection`]).
+    pub fn add_detections(&mut self, truth: &[Truth], dets: &[Detection]) -> FrameMatch {
+        let scored: Vec<Scored> = dets
+            .iter()
+            .map(|d| Scored::of_detection(d, &self.names))
+            .collect();
+        self.add_frame(truth, &scored)
     }
 
     /// Scores one frame with labelled objects.

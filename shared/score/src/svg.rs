@@ -168,6 +168,55 @@ pub fn reliability(c: &Calibration, what: &str) -> String {
     s
 }
 
+/// A confusion matrix picture: a row per true class, a column per published class and
+/// unknown, each cell shaded by its share of the row.
+pub fn confusion(classes: &[String], confusion: &[Vec<u64>]) -> String {
+    let n = classes.len();
+    let cell = 48.0;
+    let left = 120.0;
+    let top = 120.0;
+    let size_w = left + cell * (n as f64 + 1.0) + 20.0;
+    let size_h = top + cell * n as f64 + 20.0;
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{size_w}\" height=\"{size_h}\" font-family=\"sans-serif\" font-size=\"11\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
+    );
+    let mut cols: Vec<String> = classes.to_vec();
+    cols.push("unknown".into());
+    for (j, c) in cols.iter().enumerate() {
+        let x = left + cell * j as f64 + cell / 2.0;
+        s.push_str(&format!(
+            "<text x=\"{x}\" y=\"{}\" transform=\"rotate(-45 {x} {})\">{}</text>\n",
+            top - 6.0,
+            top - 6.0,
+            escape(c)
+        ));
+    }
+    for (i, row) in confusion.iter().enumerate() {
+        let total: u64 = row.iter().sum::<u64>().max(1);
+        let y = top + cell * i as f64;
+        s.push_str(&format!(
+            "<text x=\"{}\" y=\"{}\" text-anchor=\"end\">{}</text>\n",
+            left - 6.0,
+            y + cell / 2.0 + 4.0,
+            escape(classes.get(i).map(String::as_str).unwrap_or("?"))
+        ));
+        for (j, v) in row.iter().enumerate() {
+            let f = *v as f64 / total as f64;
+            let shade = (255.0 * (1.0 - f)) as u8;
+            let x = left + cell * j as f64;
+            s.push_str(&format!(
+                "<rect x=\"{x}\" y=\"{y}\" width=\"{cell}\" height=\"{cell}\" fill=\"rgb({shade},{shade},255)\" stroke=\"#999\"/>\n<text x=\"{}\" y=\"{}\" text-anchor=\"middle\" fill=\"{}\">{:.0}</text>\n",
+                x + cell / 2.0,
+                y + cell / 2.0 + 4.0,
+                if f > 0.5 { "white" } else { "black" },
+                100.0 * f
+            ));
+        }
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
