@@ -260,11 +260,33 @@ fn accuracy_of(truth: &[usize], preds: &[i32]) -> f64 {
     depthflow_classify::accuracy(truth, preds)
 }
 
+/// `report.json`: the scene part with `--model` on whole scenes, the classification part
+/// (with its time per step) when objects were classified, the protocol and result of a
+/// cross-validation or sweep.
+#[derive(Default, serde::Serialize)]
+struct EvalReport {
+    #[serde(flatten)]
+    scene: Option<depthflow_score::SceneEval>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scene_timings: Option<serde_json::Value>,
+    #[serde(flatten)]
+    classification: Option<depthflow_score::Classification>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    timings: Option<Timings>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    protocol: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    not_evaluable: Option<std::collections::BTreeMap<String, usize>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sweep: Option<serde_json::Value>,
+    wall_s: f64,
+}
+
 pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&a.report).with_context(|| format!("create {}", a.report.display()))?;
     let cfg = train_config(a.config.as_deref(), &a.classifier)?;
     let manifest = launch::default_manifest()?;
-    let mut report = serde_json::Map::new();
+    let mut report = EvalReport::default();
     let t0 = Instant::now();
 
     // A bad model file stops the run before the datasets are read.
@@ -274,15 +296,16 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
     if let Some(model) = &model
         && scenes
     {
-        let (entries, objects) = scene_eval(
+        let run = scene_eval(
             model,
             &a.datasets,
             a.classes.as_deref(),
             &manifest,
             &a.report,
         )?;
-        report.extend(entries);
-        scene_objects = objects;
+        report.scene = Some(run.report);
+        report.scene_timings = Some(run.timings);
+        scene_objects = run.sampled;
     }
     // The labelled objects (masks or matched segments), for their classification. The scene
     // pass has already classified those of `washington-scenes:` datasets.
@@ -325,13 +348,13 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             decided.extend(scene_known.iter().map(|&(_, d)| d));
             let preds: Vec<i32> = decided.iter().map(|d| d.class).collect();
             let scored: Vec<(u32, f32)> = decided.iter().map(|d| (d.best, d.score)).collect();
-            add_classification(
+            classification(
                 &mut report,
                 &model.class_names,
                 &truth,
                 &preds,
                 &scored,
-                &t,
+                t,
                 &a.report,
             )?;
         } else if !scenes {
@@ -352,16 +375,13 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             a.leave_video_out,
             cfg.seed,
         )?;
-        report.insert(
-            "protocol".into(),
-            json!(if a.leave_instance_out {
-                "leave-instance-out".to_string()
-            } else if a.leave_video_out {
-                "leave-video-out".to_string()
-            } else {
-                format!("{}-fold", a.folds.unwrap_or(10))
-            }),
-        );
+        report.protocol = Some(if a.leave_instance_out {
+            "leave-instance-out".to_string()
+        } else if a.leave_video_out {
+            "leave-video-out".to_string()
+        } else {
+            format!("{}-fold", a.folds.unwrap_or(10))
+        });
         if a.sweep.is_empty() {
             let cv = learn::cross_validate(&cfg, &samples, &names, &splits)?;
             t.add(&cv.timings);
@@ -371,13 +391,13 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
                 .copied()
                 .zip(cv.scores.iter().copied())
                 .collect();
-            add_classification(
+            classification(
                 &mut report,
                 &names,
                 &cv.truth,
                 &cv.preds,
                 &scored,
-                &t,
+                t,
                 &a.report,
             )?;
             if !cv.not_evaluable.is_empty() {
@@ -386,78 +406,47 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
                     cv.not_evaluable
                 );
             }
-            report.insert("not_evaluable".into(), json!(cv.not_evaluable));
+            report.not_evaluable = Some(cv.not_evaluable);
         } else {
             let sweep = run_sweep(&cfg, &samples, &names, &splits, &a.sweep)?;
-            report.insert("sweep".into(), sweep);
+            report.sweep = Some(sweep);
         }
     }
-    report.insert("wall_s".into(), json!(t0.elapsed().as_secs_f64()));
+    report.wall_s = t0.elapsed().as_secs_f64();
     let path = a.report.join("report.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
-        .with_context(|| format!("write {}", path.display()))?;
+    // Through a `Value`: its keys come out sorted, as they always have, so that reports of
+    // two versions diff line by line.
+    let text = serde_json::to_string_pretty(&serde_json::to_value(&report)?)?;
+    write_file(&path, &(text + "\n"))?;
     eprintln!("report: {}", path.display());
     Ok(())
 }
 
-/// The classification part of a report: `preds` as published (-1 unknown), `scored` each
-/// sample's best class and score (for the calibration: a score is the probability that
-/// the best class is right).
-fn add_classification(
-    report: &mut serde_json::Map<String, serde_json::Value>,
+/// The classification part of a report ([`depthflow_score::Classification`]): `preds` as
+/// published (-1 unknown), `scored` each sample's best class and score; prints it and the
+/// time per step, writes its plots.
+fn classification(
+    report: &mut EvalReport,
     names: &[String],
     truth: &[usize],
     preds: &[i32],
     scored: &[(u32, f32)],
-    t: &Timings,
+    t: Timings,
     dir: &Path,
 ) -> anyhow::Result<()> {
-    let confusion = learn::confusion(truth, preds, names.len());
-    let acc = accuracy_of(truth, preds);
-    let calibration = depthflow_score::Calibration::of(
-        truth
-            .iter()
-            .zip(scored)
-            .map(|(&t, &(b, s))| (s as f64, b as usize == t)),
-        10,
-    );
-    let best_right = truth
-        .iter()
-        .zip(scored)
-        .filter(|(t, (b, _))| **t == *b as usize)
-        .count();
-    let unknown = preds.iter().filter(|&&p| p < 0).count();
-    println!("{}", learn::confusion_table(names, &confusion));
-    println!(
-        "mean accuracy: {:.2} % over {} objects ({unknown} called unknown; best class right {:.2} %); score calibration error {:.4}",
-        100.0 * acc,
-        truth.len(),
-        100.0 * best_right as f64 / truth.len().max(1) as f64,
-        calibration.ece
-    );
-    report.insert("accuracy".into(), json!(acc));
-    report.insert(
-        "best_class_accuracy".into(),
-        json!(best_right as f64 / truth.len().max(1) as f64),
-    );
-    report.insert("called_unknown".into(), json!(unknown));
-    report.insert("ece".into(), json!(calibration.ece));
-    report.insert("calibration".into(), serde_json::to_value(&calibration)?);
-    let rel = dir.join("reliability.svg");
-    std::fs::write(
-        &rel,
-        depthflow_score::svg::reliability(&calibration, "the classified objects"),
-    )
-    .with_context(|| format!("write {}", rel.display()))?;
-    report.insert("samples".into(), json!(truth.len()));
-    report.insert("classes".into(), json!(names));
-    report.insert("confusion".into(), json!(confusion));
-    report.insert("per_class".into(), learn::per_class(names, &confusion));
+    let c = depthflow_score::Classification::of(names, truth, preds, scored);
+    println!("{c}");
     println!("time per step: {}", t.summary());
-    report.insert("timings".into(), serde_json::to_value(t)?);
-    let svg = dir.join("confusion.svg");
-    std::fs::write(&svg, learn::confusion_svg(names, &confusion))
-        .with_context(|| format!("write {}", svg.display()))?;
+    write_file(
+        &dir.join("reliability.svg"),
+        &depthflow_score::svg::reliability(&c.calibration, "the classified objects"),
+    )?;
+    write_file(
+        &dir.join("confusion.svg"),
+        &depthflow_score::svg::confusion(&c.classes, &c.confusion),
+    )?;
+    report.classification = Some(c);
+    report.timings = Some(t);
     Ok(())
 }
 
@@ -541,9 +530,6 @@ fn sweep_table(kernels: &[usize], iterations: &[usize], cells: &[serde_json::Val
     s
 }
 
-/// Entries of `report.json`.
-type Report = serde_json::Map<String, serde_json::Value>;
-
 /// Spec prefix of RGB-D Scenes datasets (boxes only: objects are classified as segmented).
 const SCENES_V1: &str = "washington-scenes:";
 
@@ -555,6 +541,14 @@ fn is_scene_spec(spec: &str) -> bool {
 
 /// A classified labelled object: its class, and what the classify stage decided for it.
 pub type Classified = (String, depthflow_classify::Decision);
+
+/// What [`scene_eval`] gives `eval`.
+struct SceneRun {
+    report: depthflow_score::SceneEval,
+    /// The graph's time per stage.
+    timings: serde_json::Value,
+    sampled: Vec<Classified>,
+}
 
 /// The paper's multi-object experiment: segment every frame with the graph's code, classify,
 /// score the detections against the labelled boxes ([`depthflow_score::SceneScoring`]).
@@ -568,18 +562,12 @@ fn scene_eval(
     classes: Option<&[String]>,
     manifest: &depthflow_runtime::manifest::Manifest,
     dir: &Path,
-) -> anyhow::Result<(Report, Vec<Classified>)> {
-    use depthflow_score::{SceneScoring, Scored, Truth};
+) -> anyhow::Result<SceneRun> {
+    use depthflow_score::{SceneEval, SceneScoring, Truth};
     let want = |c: &str| classes.is_none_or(|cs| cs.iter().any(|x| x == c));
     let mut sampled = Vec::new();
     let mut offline = Offline::new(manifest, Some(model.clone()))?;
     let mut scoring = SceneScoring::new(&model.class_names);
-    let name_of = |c: i32| {
-        usize::try_from(c)
-            .ok()
-            .and_then(|c| model.class_names.get(c))
-            .cloned()
-    };
     let t0 = Instant::now();
     for spec in datasets.iter().filter(|d| is_scene_spec(d)) {
         let mut src = depthflow_ingest::open(spec, &Default::default())?;
@@ -638,39 +626,8 @@ fn scene_eval(
                     bbox: o.bbox,
                 })
                 .collect();
-            let scored: Vec<Scored> = dets
-                .iter()
-                .map(|d| Scored {
-                    named: name_of(d.class_id),
-                    best: name_of(d.best_class),
-                    score: d.score as f64,
-                    bbox: d.bbox,
-                })
-                .collect();
-            let m = scoring.add_frame(&truth, &scored);
-            for (o, hit) in truth.iter().zip(&m.found) {
-                tracing::debug!(
-                    frame = %h.stem(),
-                    class = %o.class,
-                    truth = ?o.bbox,
-                    named = ?hit.map(|i| (dets[i].class_id, dets[i].class_name(), dets[i].score)),
-                    novelty = hit.map(|i| dets[i].novelty).unwrap_or(0.0),
-                    "scene object"
-                );
-            }
-            for (d, _) in dets
-                .iter()
-                .zip(&m.right)
-                .filter(|(d, r)| d.class_id >= 0 && !**r)
-            {
-                tracing::debug!(
-                    frame = %h.stem(),
-                    class = %d.class_name(),
-                    score = d.score,
-                    bbox = ?d.bbox,
-                    "false detection"
-                );
-            }
+            let m = scoring.add_detections(&truth, &dets);
+            log_frame(&h.stem(), &truth, &dets, &m);
         }
         if labelled == 0 {
             bail!(
@@ -683,52 +640,9 @@ fn scene_eval(
         }
     }
     let r = scoring.report();
-    println!(
-        "scenes: {} frames, {} labelled objects of known classes: found {:.3}, named {:.3}; {} of unseen classes: found {}, called unknown {}",
-        r.frames,
-        r.known,
-        r.found_share,
-        r.named_share,
-        r.unseen,
-        r.unseen_found,
-        r.unseen_called_unknown
-    );
-    println!(
-        "  detections (score >= {:.2}): precision {:.3}, recall {:.3}, F1 {:.3}, {} false ({:.2} per frame); mAP {:.3}; score calibration error {:.3}",
-        offline.score_min,
-        r.precision,
-        r.recall,
-        r.f1,
-        r.false_detections,
-        r.false_per_frame,
-        r.map,
-        r.calibration.ece
-    );
-    println!(
-        "  {} named detections match no labelled box, {} more are called unknown; {} of the found objects of known classes are called unknown",
-        r.unmatched_named, r.unmatched_unknown, r.found_called_unknown
-    );
-    for (c, row) in &r.per_class {
-        let wrong: Vec<String> = row
-            .named_as
-            .iter()
-            .filter(|(a, _)| *a != c)
-            .map(|(a, v)| format!("{a} {v}"))
-            .collect();
-        let wrong = if wrong.is_empty() {
-            String::new()
-        } else {
-            format!("; found but called: {}", wrong.join(", "))
-        };
-        let ap = row
-            .average_precision
-            .map(|a| format!(", AP {a:.3}"))
-            .unwrap_or_default();
-        println!(
-            "  {c:<12} {:>4} labelled, found {:>4}, named {:>4}; detections {} right, {} wrong{ap}{wrong}",
-            row.labelled, row.found, row.named, row.true_detections, row.false_detections
-        );
-    }
+    let score_min = offline.score_min as f64;
+    let report = SceneEval::new(&r, score_min, t0.elapsed().as_secs_f64());
+    println!("{report}");
     let st = &offline.times;
     let per_frame: Vec<String> = st
         .named()
@@ -740,77 +654,49 @@ fn scene_eval(
         st.frames,
         per_frame.join(", ")
     );
-    let classes: Vec<(&str, &depthflow_score::Ranking)> = r
-        .class_rankings
+    write_file(&dir.join("pr.svg"), &r.pr_svg(score_min))?;
+    write_file(&dir.join("scene_reliability.svg"), &r.reliability_svg())?;
+    Ok(SceneRun {
+        report,
+        timings: offline.times.to_json(),
+        sampled,
+    })
+}
+
+/// Each labelled object and each false detection of a frame, at debug level.
+fn log_frame(
+    stem: &str,
+    truth: &[depthflow_score::Truth],
+    dets: &[depthflow_contract::Detection],
+    m: &depthflow_score::FrameMatch,
+) {
+    for (o, hit) in truth.iter().zip(&m.found) {
+        tracing::debug!(
+            frame = %stem,
+            class = %o.class,
+            truth = ?o.bbox,
+            named = ?hit.map(|i| (dets[i].class_id, dets[i].class_name(), dets[i].score)),
+            novelty = hit.map(|i| dets[i].novelty).unwrap_or(0.0),
+            "scene object"
+        );
+    }
+    for (d, _) in dets
         .iter()
-        .filter(|(_, k)| k.positives > 0)
-        .map(|(c, k)| (c.as_str(), k))
-        .collect();
-    let pr = dir.join("pr.svg");
-    std::fs::write(
-        &pr,
-        depthflow_score::svg::precision_recall(
-            &r.ranking,
-            &classes,
-            Some(offline.score_min as f64),
-        ),
-    )
-    .with_context(|| format!("write {}", pr.display()))?;
-    let rel = dir.join("scene_reliability.svg");
-    std::fs::write(
-        &rel,
-        depthflow_score::svg::reliability(&r.calibration, "the scene detections"),
-    )
-    .with_context(|| format!("write {}", rel.display()))?;
-    let mut m = serde_json::Map::new();
-    m.insert(
-        "scene_per_class".into(),
-        json!(
-            r.per_class
-                .iter()
-                .map(|(c, k)| (
-                    c.clone(),
-                    json!({"labelled": k.labelled, "found": k.found, "named": k.named,
-                           "true_detections": k.true_detections,
-                           "false_detections": k.false_detections,
-                           "average_precision": k.average_precision})
-                ))
-                .collect::<serde_json::Map<_, _>>()
-        ),
-    );
-    m.insert(
-        "scene_named_as".into(),
-        json!(
-            r.per_class
-                .iter()
-                .filter(|(_, k)| !k.named_as.is_empty())
-                .map(|(c, k)| (c.clone(), json!(k.named_as)))
-                .collect::<serde_json::Map<_, _>>()
-        ),
-    );
-    m.insert("scene_timings".into(), offline.times.to_json());
-    m.insert("found".into(), json!(r.found_share));
-    m.insert("named".into(), json!(r.named_share));
-    m.insert(
-        "detection".into(),
-        json!({"score_min": offline.score_min, "precision": r.precision, "recall": r.recall,
-               "f1": r.f1, "true": r.true_detections, "false": r.false_detections,
-               "false_per_frame": r.false_per_frame, "map": r.map,
-               "average_precision": r.ranking.average_precision,
-               "ece": r.calibration.ece, "reliability": r.calibration.reliability,
-               "pr_curve": r.ranking.curve}),
-    );
-    m.insert(
-        "scene_objects".into(),
-        json!({"frames": r.frames, "known": r.known, "found": r.found, "named": r.named,
-               "unseen_class_objects": r.unseen, "unseen_found": r.unseen_found,
-               "unseen_called_unknown": r.unseen_called_unknown,
-               "unmatched_detections": r.unmatched_named,
-               "unmatched_unknown": r.unmatched_unknown,
-               "found_called_unknown": r.found_called_unknown,
-               "seconds": t0.elapsed().as_secs_f64()}),
-    );
-    Ok((m, sampled))
+        .zip(&m.right)
+        .filter(|(d, r)| d.class_id >= 0 && !**r)
+    {
+        tracing::debug!(
+            frame = %stem,
+            class = %d.class_name(),
+            score = d.score,
+            bbox = ?d.bbox,
+            "false detection"
+        );
+    }
+}
+
+fn write_file(path: &Path, text: &str) -> anyhow::Result<()> {
+    std::fs::write(path, text).with_context(|| format!("write {}", path.display()))
 }
 
 /// Writes `frames` frames of stream `seed` with the default scenes, or those of a

@@ -6,7 +6,6 @@ use crate::pipeline::{Offline, StageTimes, best_match, centred_object, frame_hea
 use anyhow::{Context, anyhow, bail};
 use depthflow_classify::{
     Calibrator, Classifier, ClassifierConfig, Gated, Model, SizeGate, TrainingInfo,
-    confusion_matrix,
 };
 use depthflow_contract::{PixelBox, StageId};
 use depthflow_descriptor::{
@@ -876,100 +875,6 @@ pub fn class_names(samples: &[Sample]) -> Vec<String> {
         .collect()
 }
 
-/// The confusion matrix in the form of the paper's Table 1 (rows: true class; columns:
-/// predicted, %; last column: unknown).
-pub fn confusion_table(classes: &[String], confusion: &[Vec<u64>]) -> String {
-    let w = classes.iter().map(|c| c.len()).max().unwrap_or(5).max(7);
-    let mut s = format!("{:>w$}", "");
-    for c in classes {
-        s.push_str(&format!(" {:>w$}", c));
-    }
-    s.push_str(&format!(" {:>w$}\n", "unknown"));
-    for (i, row) in confusion.iter().enumerate() {
-        let total: u64 = row.iter().sum();
-        s.push_str(&format!(
-            "{:>w$}",
-            classes.get(i).map(String::as_str).unwrap_or("?")
-        ));
-        for v in row {
-            let pct = if total > 0 {
-                100.0 * *v as f64 / total as f64
-            } else {
-                0.0
-            };
-            s.push_str(&format!(" {:>w$.1}", pct));
-        }
-        s.push('\n');
-    }
-    s
-}
-
-/// A confusion matrix picture (SVG).
-pub fn confusion_svg(classes: &[String], confusion: &[Vec<u64>]) -> String {
-    let n = classes.len();
-    let cell = 48.0;
-    let left = 120.0;
-    let top = 120.0;
-    let size_w = left + cell * (n as f64 + 1.0) + 20.0;
-    let size_h = top + cell * n as f64 + 20.0;
-    let mut s = format!(
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{size_w}\" height=\"{size_h}\" font-family=\"sans-serif\" font-size=\"11\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
-    );
-    let mut cols: Vec<String> = classes.to_vec();
-    cols.push("unknown".into());
-    for (j, c) in cols.iter().enumerate() {
-        let x = left + cell * j as f64 + cell / 2.0;
-        s.push_str(&format!(
-            "<text x=\"{x}\" y=\"{}\" transform=\"rotate(-45 {x} {})\">{c}</text>\n",
-            top - 6.0,
-            top - 6.0
-        ));
-    }
-    for (i, row) in confusion.iter().enumerate() {
-        let total: u64 = row.iter().sum::<u64>().max(1);
-        let y = top + cell * i as f64;
-        s.push_str(&format!(
-            "<text x=\"{}\" y=\"{}\" text-anchor=\"end\">{}</text>\n",
-            left - 6.0,
-            y + cell / 2.0 + 4.0,
-            classes.get(i).map(String::as_str).unwrap_or("?")
-        ));
-        for (j, v) in row.iter().enumerate() {
-            let f = *v as f64 / total as f64;
-            let shade = (255.0 * (1.0 - f)) as u8;
-            let x = left + cell * j as f64;
-            s.push_str(&format!(
-                "<rect x=\"{x}\" y=\"{y}\" width=\"{cell}\" height=\"{cell}\" fill=\"rgb({shade},{shade},255)\" stroke=\"#999\"/>\n<text x=\"{}\" y=\"{}\" text-anchor=\"middle\" fill=\"{}\">{:.0}</text>\n",
-                x + cell / 2.0,
-                y + cell / 2.0 + 4.0,
-                if f > 0.5 { "white" } else { "black" },
-                100.0 * f
-            ));
-        }
-    }
-    s.push_str("</svg>\n");
-    s
-}
-
-/// Accuracy per class (recall) from a confusion matrix.
-pub fn per_class(classes: &[String], confusion: &[Vec<u64>]) -> serde_json::Value {
-    let mut m = serde_json::Map::new();
-    for (i, c) in classes.iter().enumerate() {
-        let row = &confusion[i];
-        let total: u64 = row.iter().sum();
-        let acc = if total > 0 {
-            row[i] as f64 / total as f64
-        } else {
-            0.0
-        };
-        m.insert(
-            c.clone(),
-            serde_json::json!({"accuracy": acc, "samples": total}),
-        );
-    }
-    serde_json::Value::Object(m)
-}
-
 /// One evaluation split: its name, training indices, test indices.
 pub type Split = (String, Vec<usize>, Vec<usize>);
 
@@ -1094,10 +999,6 @@ pub fn cross_validate(
         timings: t,
         not_evaluable,
     })
-}
-
-pub fn confusion(truth: &[usize], preds: &[i32], n: usize) -> Vec<Vec<u64>> {
-    confusion_matrix(truth, preds, n)
 }
 
 #[cfg(test)]
