@@ -233,4 +233,16 @@ mod tests {
         assert!(s.contains("ECE 0.300"));
         assert_eq!(s.matches("<rect x=").count(), 3); // frame + 2 bins
     }
+
+    #[test]
+    fn confusion_plot_has_a_cell_per_class_pair() {
+        let names = ["a<b", "c"].map(String::from);
+        let s = confusion(&names, &[vec![3, 1, 0], vec![0, 0, 2]]);
+        assert!(s.starts_with("<svg") && s.trim_end().ends_with("</svg>"));
+        // Background + 2 rows x 3 columns (the last: unknown).
+        assert_eq!(s.matches("<rect").count(), 1 + 6);
+        assert!(s.contains(">a&lt;b</text>") && s.contains(">unknown</text>"));
+        // Row a: 75 % and 25 %; row c: all unknown.
+        assert!(s.contains(">75</text>") && s.contains(">25</text>") && s.contains(">100</text>"));
+    }
 }
