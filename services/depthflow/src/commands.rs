@@ -8,7 +8,6 @@ use anyhow::{Context, anyhow, bail};
 use depthflow_classify::{ClassifierKind, TrainingInfo};
 use depthflow_contract::StageId;
 use depthflow_descriptor::{DescriptorModel, Extractor};
-use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -278,7 +277,7 @@ struct EvalReport {
     #[serde(skip_serializing_if = "Option::is_none")]
     not_evaluable: Option<std::collections::BTreeMap<String, usize>>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    sweep: Option<serde_json::Value>,
+    sweep: Option<Vec<SweepCell>>,
     wall_s: f64,
 }
 
@@ -450,6 +449,15 @@ fn classification(
     Ok(())
 }
 
+/// One cross-validation of a sweep.
+#[derive(serde::Serialize)]
+struct SweepCell {
+    kernels: usize,
+    iterations: usize,
+    accuracy: f64,
+    time_s: f64,
+}
+
 /// The paper's Tables 4-6: accuracy and time per (number of kernels, iterations).
 fn run_sweep(
     base: &TrainConfig,
@@ -457,7 +465,7 @@ fn run_sweep(
     names: &[String],
     splits: &[learn::Split],
     sweep: &[String],
-) -> anyhow::Result<serde_json::Value> {
+) -> anyhow::Result<Vec<SweepCell>> {
     let mut kernels = vec![5usize];
     let mut iterations = vec![base.classifier.ksp.epochs];
     for s in sweep {
@@ -504,16 +512,21 @@ fn run_sweep(
             let acc = accuracy_of(&truth, &preds);
             let secs = t0.elapsed().as_secs_f64();
             println!("{k:>8} {it:>10} {:>9.2}% {secs:>9.1}", 100.0 * acc);
-            cells.push(json!({"kernels": k, "iterations": it, "accuracy": acc, "time_s": secs}));
+            cells.push(SweepCell {
+                kernels: k,
+                iterations: it,
+                accuracy: acc,
+                time_s: secs,
+            });
         }
     }
     println!("\n{}", sweep_table(&kernels, &iterations, &cells));
-    Ok(json!(cells))
+    Ok(cells)
 }
 
 /// The sweep as the paper's Tables 4-6 lay it out: a row per number of kernels, a column per
 /// number of iterations, accuracy and time in each cell.
-fn sweep_table(kernels: &[usize], iterations: &[usize], cells: &[serde_json::Value]) -> String {
+fn sweep_table(kernels: &[usize], iterations: &[usize], cells: &[SweepCell]) -> String {
     let mut s = format!("{:<18}", "kernels \\ iterations");
     for it in iterations {
         s += &format!(" {it:>18}");
@@ -522,8 +535,7 @@ fn sweep_table(kernels: &[usize], iterations: &[usize], cells: &[serde_json::Val
         s += &format!("\n{k:<18}");
         for col in 0..iterations.len() {
             let c = cells.get(row * iterations.len() + col);
-            let get = |key: &str| c.and_then(|c| c[key].as_f64()).unwrap_or(f64::NAN);
-            let (acc, t) = (get("accuracy"), get("time_s"));
+            let (acc, t) = c.map_or((f64::NAN, f64::NAN), |c| (c.accuracy, c.time_s));
             s += &format!(" {:>18}", format!("{:.2} % {t:.1} s", 100.0 * acc));
         }
     }
