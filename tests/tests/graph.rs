@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use depthflow_contract::{Edge, FrameHeader, Intrinsics, Qos, StageId};
+use depthflow_contract::{Edge, FrameHeader, Qos};
 use depthflow_preprocess::{PreprocessConfig, Preprocessor};
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -63,10 +63,7 @@ fn generated_frames_flow_lossless_and_bit_exact() {
     let frames = tmp.path().join("frames");
     generated_frames(&frames, 12);
     let spec = format!("images:{}", frames.display());
-    let lossless = ["--until", "preprocess", "--qos", "lossless"];
-    let (out, s) = up_preprocess(tmp.path(), &spec, "gen", 1, &lossless);
-    check_counts(&s, 12);
-    assert_eq!(assert_bit_exact(&spec, &out), 12);
+    assert_eq!(flow_lossless(tmp.path(), &spec, "gen", &[], 12), 12);
 }
 
 #[test]
@@ -76,18 +73,8 @@ fn real_tum_frames_flow_lossless_and_bit_exact() {
     };
     let tmp = tempfile::tempdir().unwrap();
     let spec = format!("tum:{}", dir.display());
-    let extra = [
-        "--loop",
-        "--frames",
-        "10",
-        "--until",
-        "preprocess",
-        "--qos",
-        "lossless",
-    ];
-    let (out, s) = up_preprocess(tmp.path(), &spec, "tum", 1, &extra);
-    check_counts(&s, 10);
-    assert_eq!(assert_bit_exact(&spec, &out), 2);
+    let extra = ["--loop", "--frames", "10"];
+    assert_eq!(flow_lossless(tmp.path(), &spec, "tum", &extra, 10), 2);
 }
 
 #[test]
@@ -141,63 +128,39 @@ fn up_preprocess(
     (out, s)
 }
 
+/// ingest + one preprocess, lossless, to the end of `spec` (`EXTRA` added): `frames` frames
+/// counted through both stages; returns how many output files [`assert_bit_exact`] checked.
+fn flow_lossless(dir: &Path, spec: &str, tag: &str, extra: &[&str], frames: u64) -> usize {
+    let mut args = vec!["--until", "preprocess", "--qos", "lossless"];
+    args.extend_from_slice(extra);
+    let (out, s) = up_preprocess(dir, spec, tag, 1, &args);
+    check_counts(&s, frames);
+    assert_bit_exact(spec, &out)
+}
+
 #[test]
 fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
-    use depthflow_runtime::{Tap, mono_ns, open_stats_subscriber};
     let prefix = unique_prefix("bad");
     let mut child = std::process::Command::new(program("depthflow-preprocess"))
         .args(["--prefix", &prefix, "--stats-interval-ms", "100"])
         .env("DEPTHFLOW_LOG", "error")
         .spawn()
         .unwrap();
-    let (mut src, out) = test_source(&prefix);
-    let node = depthflow_runtime::tool_node("test-bad-sink", None).unwrap();
-    let tap =
-        Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8).unwrap();
-    let stats = open_stats_subscriber(&node, &prefix).unwrap();
-    wait_for_preprocess(&node, &prefix);
-    let good = tiny_frame();
-    let frames: [(u64, usize); 3] = [(0, 64), (1, 50), (2, 64)];
-    for (seq, len) in frames {
-        let mut h = good;
-        h.sequence = seq;
-        h.capture_mono_ns = mono_ns();
-        out.send_with(&mut src, &h, mono_ns(), len, |_, p| {
-            p.fill(1000);
-            Ok::<(), std::convert::Infallible>(())
-        })
-        .unwrap();
-    }
-    let mut got = vec![];
-    let start = Instant::now();
-    while got.len() < 2 && start.elapsed() < Duration::from_secs(20) {
-        match tap.receive().unwrap() {
-            Some(Ok(s)) => got.push(s.user_header().sequence),
-            Some(Err(e)) => panic!("preprocess published an invalid sample: {e}"),
-            None => std::thread::sleep(Duration::from_millis(5)),
-        }
-    }
+    let run = stage::malformed_sample_run(&mut child, &prefix);
+    let seqs: Vec<u64> = run.passed.iter().map(|(h, _)| h.sequence).collect();
     assert_eq!(
-        got,
-        vec![0, 2],
+        seqs,
+        [0, 2],
         "the good frames around the bad one get through"
     );
-    let mut rejected = None;
-    let start = Instant::now();
-    while rejected.is_none() && start.elapsed() < Duration::from_secs(10) {
-        while let Ok(Some(s)) = stats.receive() {
-            let s = s.payload();
-            if s.name() == "preprocess" && s.frames_in == 3 {
-                rejected = Some((s.rejected, s.frames_out));
-            }
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let status = wait_timeout(&mut child, Duration::from_secs(10)).expect("preprocess stops");
-    assert!(status.success(), "preprocess exit {status}");
-    assert_eq!(rejected, Some((1, 2)), "1 rejected, 2 processed");
+    assert!(run.exit.success(), "preprocess exit {}", run.exit);
+    let (frames_in, frames_out, rejected, pid) = run.stats.expect("preprocess stats");
+    assert_eq!(
+        (frames_in, frames_out, rejected),
+        (3, 2, 1),
+        "1 rejected, 2 processed"
+    );
+    assert_eq!(pid, child.id());
 }
 
 /// A stage blocked on a full lossless queue (its consumer reads nothing) that gets SIGTERM
@@ -207,6 +170,7 @@ fn malformed_sample_is_rejected_counted_and_the_stream_goes_on() {
 #[test]
 fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
     use depthflow_runtime::{Tap, mono_ns};
+    use stage::{test_source, tiny_frame, wait_for_preprocess};
     for round in 0..3 {
         let prefix = unique_prefix(&format!("blocked{round}"));
         let mut child = std::process::Command::new(program("depthflow-preprocess"))
@@ -242,65 +206,6 @@ fn sigterm_while_blocked_on_a_full_queue_exits_cleanly() {
             "round {round}: preprocess blocked in a send exited {status}"
         );
     }
-}
-
-/// A stand-in source of `prefix`: a stage named `test-source` and its raw-depth output.
-fn test_source(
-    prefix: &str,
-) -> (
-    depthflow_runtime::StageProcess,
-    depthflow_runtime::Output<u16, FrameHeader>,
-) {
-    let args = depthflow_runtime::StageArgs {
-        prefix: prefix.to_string(),
-        ..Default::default()
-    };
-    let src =
-        depthflow_runtime::StageProcess::named(StageId::Ingest, "test-source", &args).unwrap();
-    let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
-    (src, out)
-}
-
-/// Waits (at most 20 s) until preprocess has subscribed to the raw depth.
-fn wait_for_preprocess(
-    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-    prefix: &str,
-) {
-    let start = Instant::now();
-    while depthflow_runtime_subscribers(node, prefix) == 0
-        && start.elapsed() < Duration::from_secs(20)
-    {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-/// An 8x8 frame header with Washington's intrinsics.
-fn tiny_frame() -> FrameHeader {
-    let mut h = FrameHeader {
-        width: 8,
-        height: 8,
-        ..Default::default()
-    };
-    h.set_intrinsics(Intrinsics::WASHINGTON);
-    h
-}
-
-fn depthflow_runtime_subscribers(
-    node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-    prefix: &str,
-) -> usize {
-    use iceoryx2::prelude::*;
-    let name: ServiceName = Edge::RawDepth
-        .service_name(prefix)
-        .as_str()
-        .try_into()
-        .unwrap();
-    node.service_builder(&name)
-        .publish_subscribe::<[u16]>()
-        .user_header::<FrameHeader>()
-        .open()
-        .map(|s| s.dynamic_config().number_of_subscribers())
-        .unwrap_or(0)
 }
 
 /// `depthflow up` of ingest and preprocess on a looped `source` at `rate`, once both stage
@@ -574,10 +479,7 @@ fn ros2_bag_from_the_official_python_writer_replays_through_the_graph() {
     }
     // And through the graph: every frame arrives, preprocessed as the library does it.
     let spec = format!("mcap:{}", tmp.path().join("16UC1.mcap").display());
-    let lossless = ["--until", "preprocess", "--qos", "lossless"];
-    let (out, s) = up_preprocess(tmp.path(), &spec, "bag", 1, &lossless);
-    check_counts(&s, 8);
-    assert_eq!(assert_bit_exact(&spec, &out), 8);
+    assert_eq!(flow_lossless(tmp.path(), &spec, "bag", &[], 8), 8);
 }
 
 /// A typo in the manifest's `[ros2]` table stops `up` before anything starts, naming the key

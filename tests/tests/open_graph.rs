@@ -5,7 +5,7 @@
 mod common;
 
 use common::*;
-use depthflow_contract::{FrameHeader, Intrinsics};
+use depthflow_contract::FrameHeader;
 use depthflow_preprocess::{PreprocessConfig, Preprocessor};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -147,8 +147,7 @@ fn python_preprocess_stage_gives_the_default_graphs_segments() {
 /// does not match its header is counted as rejected, and the frames around it go through.
 #[test]
 fn python_stage_rejects_a_malformed_sample_and_goes_on() {
-    use depthflow_contract::{Edge, Qos, StageId};
-    use depthflow_runtime::{StageArgs, StageProcess, Tap, mono_ns, open_stats_subscriber};
+    use depthflow_contract::StageId;
     if !python_ok(&[]) {
         return;
     }
@@ -158,81 +157,24 @@ fn python_stage_rejects_a_malformed_sample_and_goes_on() {
         .args(["--prefix", &prefix, "--stats-interval-ms", "100"])
         .spawn()
         .unwrap();
-    let args = StageArgs {
-        prefix: prefix.clone(),
-        ..Default::default()
-    };
-    let mut src = StageProcess::named(StageId::Ingest, "test-source", &args).unwrap();
-    let out = src.output::<u16, FrameHeader>(Edge::RawDepth, 64).unwrap();
-    let node = depthflow_runtime::tool_node("test-pybad-sink", None).unwrap();
-    let tap =
-        Tap::<u16, FrameHeader>::open(&node, &prefix, Edge::CleanDepth, Qos::Lossless, 8).unwrap();
-    let stats = open_stats_subscriber(&node, &prefix).unwrap();
-    // Ready once it has published its first stats sample (it subscribes before that).
-    let start = Instant::now();
-    let mut ready = false;
-    while !ready && start.elapsed() < Duration::from_secs(30) {
-        while let Ok(Some(s)) = stats.receive() {
-            ready |= s.payload().name() == "preprocess";
-        }
-        std::thread::sleep(Duration::from_millis(20));
+    let run = stage::malformed_sample_run(&mut child, &prefix);
+    for (h, depth) in &run.passed {
+        assert_eq!(depth, &stage::ramp(64), "depth passes through unchanged");
+        assert_eq!(h.hops().len(), 2, "the source's hop and the Python stage's");
+        assert_eq!(h.hops()[1].stage, StageId::Preprocess as u16);
     }
-    assert!(ready, "the Python stage came up");
-    let mut good = FrameHeader {
-        width: 8,
-        height: 8,
-        ..Default::default()
-    };
-    good.set_intrinsics(Intrinsics::WASHINGTON);
-    for (seq, len) in [(0u64, 64usize), (1, 50), (2, 64)] {
-        let mut h = good;
-        h.sequence = seq;
-        h.capture_mono_ns = mono_ns();
-        out.send_with(&mut src, &h, mono_ns(), len, |_, p| {
-            for (i, v) in p.iter_mut().enumerate() {
-                *v = 1000 + i as u16;
-            }
-            Ok::<(), std::convert::Infallible>(())
-        })
-        .unwrap();
-    }
-    let mut got = vec![];
-    let start = Instant::now();
-    while got.len() < 2 && start.elapsed() < Duration::from_secs(20) {
-        match tap.receive().unwrap() {
-            Some(Ok(s)) => {
-                let expected: Vec<u16> = (0..64).map(|i| 1000 + i).collect();
-                assert_eq!(s.payload(), &expected[..], "depth passes through unchanged");
-                let h = s.user_header();
-                assert_eq!(h.hops().len(), 2, "the source's hop and the Python stage's");
-                assert_eq!(h.hops()[1].stage, StageId::Preprocess as u16);
-                got.push(h.sequence);
-            }
-            Some(Err(e)) => panic!("the Python stage published an invalid sample: {e}"),
-            None => std::thread::sleep(Duration::from_millis(5)),
-        }
-    }
+    let seqs: Vec<u64> = run.passed.iter().map(|(h, _)| h.sequence).collect();
     assert_eq!(
-        got,
-        vec![0, 2],
+        seqs,
+        [0, 2],
         "the good frames around the bad one get through"
     );
-    let mut seen = None;
-    let start = Instant::now();
-    while seen.is_none() && start.elapsed() < Duration::from_secs(10) {
-        while let Ok(Some(s)) = stats.receive() {
-            let s = s.payload();
-            if s.name() == "preprocess" && s.frames_in == 3 && s.frames_out == 2 {
-                seen = Some((s.rejected, s.pid));
-            }
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let status = wait_timeout(&mut child, Duration::from_secs(10)).expect("the stage stops");
-    assert!(status.success(), "Python stage exit {status}");
-    assert_eq!(seen, Some((1, child.id())), "1 rejected, 2 processed");
+    assert!(run.exit.success(), "Python stage exit {}", run.exit);
+    assert_eq!(
+        run.stats,
+        Some((3, 2, 1, child.id())),
+        "1 rejected, 2 processed, by the Python stage"
+    );
 }
 
 /// examples/python/publish_depth.py in place of ingest feeds the Rust stages: every frame

@@ -4,6 +4,7 @@
 #![allow(dead_code)]
 
 pub mod bags;
+pub mod stage;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
