@@ -95,14 +95,7 @@ fn foxglove_client_sees_depth_labels_annotations_and_latency() {
     assert!(!boxes.is_empty() && boxes.iter().all(|b| b == 4), "{ann}");
     assert_eq!(ann["texts"].as_array().unwrap().len(), boxes.len());
     let lat = &m["/depthflow/latency"];
-    for s in [
-        "ingest",
-        "preprocess",
-        "segment",
-        "descriptor",
-        "reduce",
-        "classify",
-    ] {
+    for s in pipeline_stages() {
         assert!(lat["stages"][s]["proc_ms"].as_f64().is_some(), "{s}: {lat}");
     }
     assert!(lat["end_to_end_ms"].as_f64().unwrap() > 0.0, "{lat}");

@@ -117,36 +117,6 @@ fn fakenect(dump: &Path, program: &Path) -> Command {
     c
 }
 
-fn run_graph(mut c: Command) -> std::process::Output {
-    let out = c.output().expect("run fakenect");
-    assert!(
-        out.status.success(),
-        "{c:?} failed ({}):\nstdout:\n{}\nstderr:\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-/// A small model for the stages past segment, trained once per test binary.
-fn model() -> &'static Path {
-    static MODEL: std::sync::OnceLock<(tempfile::TempDir, PathBuf)> = std::sync::OnceLock::new();
-    let (_, p) = MODEL.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap();
-        let model = tmp.path().join("m.dfm");
-        run_ok(depthflow(&[
-            "train",
-            "--dataset",
-            "synthetic:5?frames=40",
-            "--out",
-            model.to_str().unwrap(),
-        ]));
-        (tmp, model)
-    });
-    p
-}
-
 #[test]
 fn dump_replays_through_all_six_stages() {
     let tmp = tempfile::tempdir().unwrap();
@@ -167,20 +137,13 @@ fn dump_replays_through_all_six_stages() {
         "--prefix",
         &prefix,
     ]);
-    c.args(["--model", model().to_str().unwrap()]);
+    c.args(["--model", shared_model().to_str().unwrap()]);
     c.args(["--out", out.to_str().unwrap()]);
     c.args(["--summary-json", summary.to_str().unwrap()]);
-    run_graph(c);
+    run_ok(c);
     let s = read_json(&summary);
     assert_eq!(s["frames"], FRAMES, "{s:#}");
-    for name in [
-        "ingest",
-        "preprocess",
-        "segment",
-        "descriptor",
-        "reduce",
-        "classify",
-    ] {
+    for name in pipeline_stages() {
         let st = stage(&s, name);
         assert_eq!(st.len(), 1, "{name}: {s:#}");
         let st = st[0];
@@ -234,7 +197,7 @@ fn dump_depth_reaches_the_graph_as_recorded() {
     ]);
     c.args(["--prefix", &prefix, "--out", out.to_str().unwrap()]);
     c.args(["--summary-json", summary.to_str().unwrap()]);
-    run_graph(c);
+    run_ok(c);
     let s = read_json(&summary);
     assert_eq!(stage(&s, "ingest")[0]["frames_out"], FRAMES, "{s:#}");
     assert_eq!(stage(&s, "ingest")[0]["rejected"], 0, "{s:#}");
@@ -321,7 +284,7 @@ fn the_commands_read_the_kinect_too() {
     let mut c = fakenect(&dump, &program("depthflow"));
     c.args(["process", "--source", "freenect:0", "--until", "preprocess"]);
     c.args(["--out", out.to_str().unwrap()]);
-    run_graph(c);
+    run_ok(c);
     let n = std::fs::read_dir(&out)
         .unwrap()
         .filter(|e| {

@@ -413,27 +413,15 @@ fn tiny_frames_flow_lossless() {
 /// Writes a ROS 2 bag with the official Python writer (`mcap-ros2-support`); false when
 /// python3 or the packages are missing (the caller skips).
 fn python_bag(path: &Path, frames: usize, encoding: &str) -> bool {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", "import mcap_ros2.writer, numpy"])
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    if !ok {
-        println!("skipped: python3 with mcap, mcap-ros2-support and numpy not found");
+    let what = "mcap, mcap-ros2-support and numpy";
+    if !python_with(&["mcap_ros2.writer", "numpy"], what) {
         return false;
     }
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/python/write_ros2_bag.py");
-    let out = std::process::Command::new("python3")
-        .arg(&script)
-        .args(["--out", path.to_str().unwrap()])
-        .args(["--frames", &frames.to_string(), "--encoding", encoding])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "write_ros2_bag.py failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let frames = frames.to_string();
+    let path = path.to_str().unwrap();
+    let args = ["--out", path, "--frames", &frames, "--encoding", encoding];
+    run_python(&script, &args);
     true
 }
 

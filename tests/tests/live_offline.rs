@@ -92,25 +92,6 @@ fn segment_outputs_are_identical_live_and_offline() {
     live_and_offline("seg", "synthetic:21?frames=6", "segment", "6", None);
 }
 
-/// A small model trained once for this test binary.
-fn model() -> &'static Path {
-    static MODEL: std::sync::OnceLock<(tempfile::TempDir, std::path::PathBuf)> =
-        std::sync::OnceLock::new();
-    let (_, p) = MODEL.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap();
-        let model = tmp.path().join("m.dfm");
-        run_ok(depthflow(&[
-            "train",
-            "--dataset",
-            "synthetic:5?frames=40",
-            "--out",
-            model.to_str().unwrap(),
-        ]));
-        (tmp, model)
-    });
-    p
-}
-
 #[test]
 fn full_graph_detections_are_identical_live_and_offline() {
     let (_t, _) = live_and_offline(
@@ -118,25 +99,18 @@ fn full_graph_detections_are_identical_live_and_offline() {
         "synthetic:22?frames=5",
         "classify",
         "5",
-        Some(model()),
+        Some(shared_model()),
     );
 }
 
 #[test]
 fn python_client_reads_detections_through_official_iceoryx2() {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", "import iceoryx2"])
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    if !ok {
-        println!(
-            "skipped: python3 with the iceoryx2 package (pip install iceoryx2==0.10.0) not found"
-        );
+    let what = "the iceoryx2 package (pip install iceoryx2==0.10.0)";
+    if !python_with(&["iceoryx2"], what) {
         return;
     }
     let prefix = unique_prefix("py");
-    let m = model().to_str().unwrap().to_string();
+    let m = shared_model().to_str().unwrap().to_string();
     let mut up = depthflow(&[
         "up",
         "--source",
@@ -199,7 +173,7 @@ fn scenes_layout_eval_equals_synthetic_eval() {
         "--out",
         data.to_str().unwrap(),
     ]));
-    let m = model().to_str().unwrap();
+    let m = shared_model().to_str().unwrap();
     let eval = |spec: &str, dir: &str| {
         let report = tmp.path().join(dir);
         depthflow(&[
@@ -237,14 +211,7 @@ fn scenes_layout_eval_equals_synthetic_eval() {
     // classifies a Scenes dataset's labelled objects), and the classification of the
     // objects read through their masks (the synthetic spec; no segment stage there).
     assert_eq!(ra["scene_timings"]["frames"], ra["scene_objects"]["frames"]);
-    let stages = [
-        "ingest",
-        "preprocess",
-        "segment",
-        "descriptor",
-        "reduce",
-        "classify",
-    ];
+    let stages = pipeline_stages();
     for stage in stages {
         let scene = ra["scene_timings"]["seconds"][stage]
             .as_f64()
@@ -319,7 +286,7 @@ fn size_gate(path: &Path) -> depthflow_classify::SizeGate {
 /// class, as far as `train` knows), every range is open.
 #[test]
 fn size_ranges_only_for_classes_with_synthetic_objects() {
-    let g = size_gate(model());
+    let g = size_gate(shared_model());
     assert_eq!(g.dims.len(), 4, "three extents and the area's root");
     let open = |r: &[f32; 2]| *r == [0.0, f32::MAX];
     assert!(
@@ -366,7 +333,7 @@ fn size_ranges_only_for_classes_with_synthetic_objects() {
 fn shipped_manifests_give_the_default_graphs_detections() {
     let pipelines = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/pipelines");
     let tmp = tempfile::tempdir().unwrap();
-    let m = model().to_str().unwrap().to_string();
+    let m = shared_model().to_str().unwrap().to_string();
     let spec = "synthetic:24?frames=5";
     let offline = |manifest: &Path, out: &Path| {
         run_ok(depthflow(&[

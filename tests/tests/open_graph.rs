@@ -21,19 +21,8 @@ fn pipelines() -> PathBuf {
 /// python3 with the official iceoryx2 package and `modules`; false (the caller skips) when
 /// they are missing.
 fn python_ok(modules: &[&str]) -> bool {
-    let imports = std::iter::once("iceoryx2").chain(modules.iter().copied());
-    let ok = std::process::Command::new("python3")
-        .args([
-            "-c",
-            &format!("import {}", imports.collect::<Vec<_>>().join(", ")),
-        ])
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    if !ok {
-        println!("skipped: python3 with iceoryx2==0.10.0 and {modules:?} not found");
-    }
-    ok
+    let what = format!("iceoryx2==0.10.0 and {modules:?}");
+    python_with(&[&["iceoryx2"], modules].concat(), &what)
 }
 
 /// `up MANIFEST --until STAGE --source SPEC --out DIR --summary-json ...` to the end of a

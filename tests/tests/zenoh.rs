@@ -281,14 +281,7 @@ fn two_hosts_stats_echo_python_and_a_cut_link() {
     hosts.children.push(graph);
 
     // Host B: every stage listed, through Zenoh only.
-    let stage_names = [
-        "ingest",
-        "preprocess",
-        "segment",
-        "descriptor",
-        "reduce",
-        "classify",
-    ];
+    let stage_names = pipeline_stages();
     let deadline = Instant::now() + Duration::from_secs(90);
     let remote = loop {
         let s = stats_json(hosts.on_b(

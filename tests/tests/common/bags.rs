@@ -6,24 +6,15 @@ use std::path::Path;
 
 /// Runs the writer with `args`; false (the caller skips) without python3 + rosbags.
 pub fn write_rosbag(args: &[&str]) -> bool {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", "import rosbags, numpy"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        println!("skipped: python3 with rosbags and numpy not found (pip install rosbags)");
+    if !python_with(
+        &["rosbags", "numpy"],
+        "rosbags and numpy (pip install rosbags)",
+    ) {
         return false;
     }
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/write_rosbags.py");
-    let out = std::process::Command::new("python3")
-        .arg(&script)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "write_rosbags.py {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
+    run_python(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("python/write_rosbags.py"),
+        args,
     );
     true
 }

@@ -39,7 +39,7 @@ pub fn depthflow(args: &[&str]) -> Command {
 }
 
 pub fn run_ok(mut c: Command) -> Output {
-    let out = c.output().expect("run depthflow");
+    let out = c.output().unwrap_or_else(|e| panic!("{c:?}: {e}"));
     assert!(
         out.status.success(),
         "{:?} failed ({}):\nstdout:\n{}\nstderr:\n{}",
@@ -135,6 +135,41 @@ pub fn pid_alive(pid: u32) -> bool {
             .unwrap_or(false)
 }
 
+/// Whether python3 can import every one of `modules`; when not, prints `skipped: python3 with
+/// WHAT not found` and returns false (the caller skips).
+pub fn python_with(modules: &[&str], what: &str) -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", &format!("import {}", modules.join(", "))])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        println!("skipped: python3 with {what} not found");
+    }
+    ok
+}
+
+/// Runs `python3 SCRIPT ARGS...` to its end and asserts that it succeeded.
+pub fn run_python(script: &Path, args: &[&str]) -> Output {
+    let out = Command::new("python3")
+        .arg(script)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("python3 {}: {e}", script.display()));
+    assert!(
+        out.status.success(),
+        "{} {args:?} failed ({}): {}",
+        script.display(),
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// The six stages' names, in pipeline order.
+pub fn pipeline_stages() -> [&'static str; 6] {
+    depthflow_contract::StageId::PIPELINE.map(depthflow_contract::StageId::name)
+}
+
 /// Services whose name starts with `prefix/`.
 pub fn services_with_prefix(prefix: &str) -> Vec<String> {
     depthflow_runtime::services_with_prefix(prefix, None).unwrap()
@@ -166,4 +201,15 @@ pub fn small_model(dir: &Path) -> PathBuf {
         m.to_str().unwrap(),
     ]));
     m
+}
+
+/// [`small_model`] trained once per test binary, for the tests that only read it.
+pub fn shared_model() -> &'static Path {
+    static MODEL: std::sync::OnceLock<(tempfile::TempDir, PathBuf)> = std::sync::OnceLock::new();
+    let (_, p) = MODEL.get_or_init(|| {
+        let tmp = tempfile::tempdir().unwrap();
+        let model = small_model(tmp.path());
+        (tmp, model)
+    });
+    p
 }
