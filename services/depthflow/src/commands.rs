@@ -97,13 +97,26 @@ pub fn features(
 ) -> anyhow::Result<()> {
     let manifest = launch::default_manifest()?;
     let mut t = Timings::default();
-    let samples = learn::collect(datasets, classes.as_deref(), mask, &manifest, None, &mut t)?;
+    let given: Option<DescriptorModel> = model
+        .map(|p| load_model(&p))
+        .transpose()?
+        .map(|m| m.descriptor);
+    let dcfg = given.as_ref().map(|d| d.config.clone()).unwrap_or_default();
+    let samples = learn::collect(
+        datasets,
+        classes.as_deref(),
+        mask,
+        &manifest,
+        None,
+        &dcfg,
+        &mut t,
+    )?;
     if samples.is_empty() {
         bail!("no labelled objects found in {datasets:?}");
     }
     let refs: Vec<&Sample> = samples.iter().collect();
-    let dm: DescriptorModel = match model {
-        Some(p) => load_model(&p)?.descriptor,
+    let dm: DescriptorModel = match given {
+        Some(d) => d,
         None => {
             eprintln!("learning codebooks from the dataset (no --model)");
             learn::learn_descriptor(&TrainConfig::default(), &refs)?
@@ -168,6 +181,7 @@ pub fn train_model(
             mask,
             &manifest,
             Some(&cfg.background),
+            &cfg.descriptor,
             &mut t,
         )?,
         &classes,
@@ -322,6 +336,10 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<()> {
             a.mask,
             &manifest,
             None,
+            // A given model's patch features; without one, those the folds are trained with.
+            model
+                .as_ref()
+                .map_or(&cfg.descriptor, |m| &m.descriptor.config),
             &mut t,
         )?,
         &a.classes,

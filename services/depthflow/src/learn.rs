@@ -239,9 +239,13 @@ pub fn collect(
     mask: MaskMode,
     manifest: &Manifest,
     background: Option<&BackgroundConfig>,
+    descriptor: &DescriptorConfig,
     t: &mut Timings,
 ) -> anyhow::Result<Vec<Sample>> {
-    let untrained = Extractor::new(DescriptorModel::untrained(DescriptorConfig::default()))?;
+    // The patch features with the configuration the model will describe with (the training
+    // configuration's, or the model's), not the library default: the codebooks are learnt
+    // from these, and the stages describe with the model's.
+    let untrained = Extractor::new(DescriptorModel::untrained(descriptor.clone()))?;
     let mut offline = Offline::new(manifest, None)?;
     let mut samples = Vec::new();
     for spec in specs {
@@ -1015,5 +1019,31 @@ mod tests {
         assert_eq!(pick(MaskMode::Segment), [true, true, true, true]);
         // whole scenes through the segment stage, crops keep their masks
         assert_eq!(pick(MaskMode::Auto), [true, false, true, true]);
+    }
+
+    /// The training configuration's descriptor settings reach the patch features the
+    /// codebooks are learnt from (they were the library default's, whatever the
+    /// configuration said, while the model then described with the configuration's).
+    #[test]
+    fn collect_describes_with_the_given_configuration() {
+        let manifest = crate::launch::default_manifest().unwrap();
+        let spec = ["synthetic:4?frames=2".to_string()];
+        let run = |cfg: &depthflow_descriptor::DescriptorConfig| {
+            let mut t = super::Timings::default();
+            super::collect(&spec, None, MaskMode::Auto, &manifest, None, cfg, &mut t).unwrap()
+        };
+        let full = run(&Default::default());
+        let mut cfg = depthflow_descriptor::DescriptorConfig::default();
+        cfg.families.kpca = false;
+        cfg.curvature = false;
+        let lean = run(&cfg);
+        assert!(full.len() >= 4, "{} objects", full.len());
+        assert_eq!(full.len(), lean.len());
+        for (f, l) in full.iter().zip(&lean) {
+            assert_eq!(f.pf.kpca.len(), depthflow_descriptor::KPCA_COUNT);
+            assert!(l.pf.kpca.is_empty());
+            assert_eq!(l.pf.curvatures, [0.0, 0.0]);
+            assert_eq!(f.pf.gradient.values, l.pf.gradient.values);
+        }
     }
 }

@@ -194,9 +194,12 @@ pub struct DescriptorConfig {
     ///
     /// Why: the dense families' cost is proportional to the pixels described, and on a real
     /// desk the largest segments are the nearest things: on Scenes desk_1 the 101 of 611
-    /// object segments longer than 30 cm held half of all object pixels. Bounding them
-    /// makes the descriptor's work per frame depend on how many segments there are, not on
-    /// how close the sensor stands to them (issue 38; figures in `docs/real-time.md`).
+    /// object segments longer than 30 cm held half of all object pixels. 12,000 took 30 %
+    /// of the descriptor's instructions on desk_1 away.
+    ///
+    /// Default 0 (off): models trained with 12,000 or 20,000 kept the crops' accuracy (a
+    /// little higher) but named more clutter on one desk_1 half (`tests/tests/scene_halves.rs`,
+    /// precision 0.912 -> 0.756 and 0.702). Figures in `docs/real-time.md`.
     pub max_pixels: usize,
 }
 
@@ -220,7 +223,7 @@ impl Default for DescriptorConfig {
             global_weight: 4.0,
             border_px: 0,
             curvature: true,
-            max_pixels: 12_000,
+            max_pixels: 0,
         }
     }
 }
